@@ -1,0 +1,304 @@
+"""Following-target selection and tracking from radar detections (paper section 2.2, eqs. 5-8).
+
+Each step, every ego's detections are placed relative to its predicted path by the chosen
+distance compensation (``geometry.path_coordinates``); an object is a candidate when its
+lateral offset is within half a lane width and it is ahead; the target is the nearest candidate
+by along-path distance, chosen as an argmin over the stacked candidates (data, not branches, as
+openpilot's lead selection). A :class:`TargetTracker` holds a target through a short dropout by
+predicting its gap forward. Also here: the summary figures ``target_switches`` and
+``target_agreement`` of DESIGN section 4.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sumo_cavoid.geometry import Compensation, ego_frame, path_coordinates
+from sumo_cavoid.sensors import Detections, SensorParams
+
+
+def candidate_mask(
+    along_m: ArrayLike, lateral_m: ArrayLike, valid: ArrayLike, lane_width_m: ArrayLike
+) -> NDArray[np.bool_]:
+    """Following-target candidates: detected, ``|lateral| <= w/2`` and ``along > 0`` (DESIGN 1.2).
+
+    ``lane_width_m`` is a scalar or one width per ego row ``(n,)``. NaN coordinates (``"paper"``
+    mode without a chord, a faulty reading) are never candidates.
+    """
+    along = np.asarray(along_m, dtype=float)
+    lateral = np.asarray(lateral_m, dtype=float)
+    w = np.asarray(lane_width_m, dtype=float)
+    half_w = (w[:, None] if w.ndim == 1 else w) / 2.0
+    return np.asarray(valid, dtype=bool) & (np.abs(lateral) <= half_w) & (along > 0.0)
+
+
+def select_targets(
+    along_m: ArrayLike, lateral_m: ArrayLike, valid: ArrayLike, lane_width_m: ArrayLike
+) -> NDArray[np.int64]:
+    """Index of each ego's target: the nearest candidate by along-path distance, or -1.
+
+    Parameters
+    ----------
+    along_m, lateral_m : (n, m) arrays
+        Path coordinates of every object for every ego (``geometry.path_coordinates``).
+    valid : (n, m) bool array
+        Detected this step.
+    lane_width_m : float or (n,) array
+        The corridor is ``|lateral| <= lane_width_m / 2`` (the paper's 4 m road: +-2 m).
+
+    Returns
+    -------
+    (n,) int array
+        Column of the target in the object arrays, -1 where there is no candidate. Ties go to
+        the lower column.
+    """
+    along = np.asarray(along_m, dtype=float)
+    cand = candidate_mask(along, lateral_m, valid, lane_width_m)
+    if along.shape[-1] == 0:
+        return np.full(along.shape[0], -1, dtype=np.int64)
+    score = np.where(cand, along, np.inf)
+    best = np.argmin(score, axis=-1)
+    return np.where(cand.any(axis=-1), best, -1).astype(np.int64)
+
+
+@dataclasses.dataclass(frozen=True)
+class Selection:
+    """Each ego's following target this step: ``(n,)`` arrays.
+
+    Attributes
+    ----------
+    index : int array
+        Column of the target in the object arrays, -1 for none.
+    gap_m : float array
+        The target's along-path distance ``s0`` [m] (bumper to bumper; NaN if none).
+    range_rate_mps : float array
+        Its range rate [m/s], negative while closing (NaN if none).
+    lateral_m : float array
+        Its lateral offset from the ego's path, left positive [m] (NaN if none): logged with
+        the compensation mode, it says why this object won.
+    held : bool array
+        True where the target was not measured this step and its gap is a prediction.
+    """
+
+    index: NDArray[np.int64]
+    gap_m: NDArray[np.float64]
+    range_rate_mps: NDArray[np.float64]
+    lateral_m: NDArray[np.float64]
+    held: NDArray[np.bool_]
+
+    @property
+    def has_target(self) -> NDArray[np.bool_]:
+        return self.index >= 0
+
+
+class TargetTracker:
+    """Target selection with a short hold through dropouts, for ``n`` egos.
+
+    Each :meth:`update`:
+
+    1. converts the detections to path coordinates with the chosen compensation
+       (``x = rho cos(theta)``, ``y = rho sin(theta)``, then eqs. 6-8 or the exact form);
+    2. stacks the measured candidates and, for an ego whose previous target is *not detected*
+       this step (a dropout or a momentary miss), that target's predicted gap as one more
+       candidate, and takes the nearest (an argmin): a nearer measured vehicle, e.g. a cut-in,
+       still wins, but a farther one does not steal the target during a dropout;
+    3. predicts a held target's gap forward by its closing speed: with ``ego_speed_mps`` given,
+       the target keeps the speed it had when last measured (``v_ego + range_rate``, the
+       paper's constant-speed leader, eq. 13) while the ego's own current speed is used; without
+       it, the last range rate is held. The gap is clipped at 0. After ``target_hold_s`` without
+       a measurement the target is dropped.
+
+    A previous target that is detected but no longer a candidate (it left the corridor: a
+    cut-out, or the curve's compensation placed it in the next lane) is let go at once; holding
+    is for targets that are not seen.
+
+    Identity: with ``object_ids`` (the ``(m,)`` vehicle ids of the object columns) a target is
+    followed by id, so the caller may reorder or resize the object arrays between steps; a held
+    target whose id is absent from this step's arrays is dropped. Without ids, a column is
+    assumed to be the same object from step to step.
+    """
+
+    def __init__(self, n: int, params: SensorParams, dt_s: float) -> None:
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        self.n = int(n)
+        self.params = params
+        self.dt_s = float(dt_s)
+        self._index = np.full(self.n, -1, dtype=np.int64)
+        self._id: NDArray[Any] = np.full(self.n, None, dtype=object)
+        self._gap = np.full(self.n, np.nan)
+        self._rate = np.full(self.n, np.nan)
+        self._lateral = np.full(self.n, np.nan)
+        self._target_speed = np.full(self.n, np.nan)
+        self._unseen_s = np.zeros(self.n)
+
+    def reset(self, mask: ArrayLike | None = None) -> None:
+        """Forget the targets of the egos in ``mask`` (all if None)."""
+        sel = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self._index[sel] = -1
+        self._id[sel] = None
+        for arr in (self._gap, self._rate, self._lateral, self._target_speed):
+            arr[sel] = np.nan
+        self._unseen_s[sel] = 0.0
+
+    def _previous_column(self, m: int, object_ids: NDArray[Any] | None) -> NDArray[np.int64]:
+        """This step's column of each ego's previous target (-1: none or no longer present)."""
+        if object_ids is None:
+            return np.where(self._index < m, self._index, -1)
+        col = {oid: j for j, oid in enumerate(object_ids.tolist())}
+        return np.array([col.get(oid, -1) if oid is not None else -1 for oid in self._id])
+
+    def update(
+        self,
+        detections: Detections,
+        curvature_1pm: ArrayLike,
+        mode: Compensation,
+        lane_width_m: ArrayLike,
+        ego_speed_mps: ArrayLike | None = None,
+        object_ids: Sequence[str] | None = None,
+    ) -> Selection:
+        """Select this step's targets.
+
+        Parameters
+        ----------
+        detections : Detections
+            ``(n, m)`` radar scan.
+        curvature_1pm : float or (n,) array
+            Path curvature of each ego (``sensors.curvature``), left positive.
+        mode : {"none", "paper", "exact"}
+            Distance compensation (``geometry.path_coordinates``).
+        lane_width_m : float or (n,) array
+        ego_speed_mps : (n,) array, optional
+            For the held-target prediction (see the class docstring).
+        object_ids : sequence of str, optional
+            Ids of the ``m`` object columns, for identity across steps.
+
+        Returns
+        -------
+        Selection
+        """
+        n, m = detections.valid.shape
+        if n != self.n:
+            raise ValueError(f"detections have {n} egos, tracker has {self.n}")
+        ids = None if object_ids is None else np.asarray(list(object_ids), dtype=object)
+        if ids is not None and ids.shape != (m,):
+            raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
+
+        x, y = ego_frame(detections.range_m, detections.bearing_rad)
+        c = np.broadcast_to(np.asarray(curvature_1pm, dtype=float), (n,))
+        c = np.where(np.isfinite(c), c, 0.0)  # a bad curvature reads as a straight road
+        along, lateral = path_coordinates(x, y, c[:, None], mode)
+        valid = detections.valid & np.isfinite(along) & np.isfinite(lateral)
+        cand = candidate_mask(along, lateral, valid, lane_width_m)
+        rate_all = detections.range_rate_mps
+
+        # The held target's predicted gap: a candidate only if it is not seen this step.
+        prev = self._previous_column(m, ids)
+        rows = np.arange(n)
+        prev_seen = np.zeros(n, dtype=bool)
+        has_prev = prev >= 0
+        prev_seen[has_prev] = valid[rows[has_prev], prev[has_prev]]
+        unseen_s = self._unseen_s + self.dt_s
+        # A small tolerance so that hold / dt steps are allowed despite float summation.
+        can_hold = has_prev & ~prev_seen & (unseen_s <= self.params.target_hold_s + 1e-9)
+        if ego_speed_mps is not None:
+            v_ego = np.broadcast_to(np.asarray(ego_speed_mps, dtype=float), (n,))
+            pred_rate = np.where(
+                np.isfinite(self._target_speed), self._target_speed - v_ego, np.nan
+            )
+            pred_rate = np.where(np.isfinite(pred_rate), pred_rate, self._rate)
+        else:
+            v_ego = None
+            pred_rate = self._rate
+        pred_rate = np.where(np.isfinite(pred_rate), pred_rate, 0.0)
+        pred_gap = np.maximum(self._gap + pred_rate * self.dt_s, 0.0)
+        can_hold &= np.isfinite(pred_gap)
+
+        # Stack: m measured candidates and one held column; argmin picks the nearest.
+        def stacked(measured_part: NDArray[Any], held_part: NDArray[Any]) -> NDArray[Any]:
+            return np.concatenate((measured_part, held_part[:, None]), axis=1)
+
+        score = stacked(np.where(cand, along, np.inf), np.where(can_hold, pred_gap, np.inf))
+        best = np.argmin(score, axis=1)
+        found = np.isfinite(score[rows, best])
+        held = found & (best == m)
+        col = np.where(held, prev, np.where(found, best, -1)).astype(np.int64)
+        nan = np.float64(np.nan)
+        gap = np.where(found, score[rows, best], nan)
+        rate = np.where(found, stacked(rate_all, pred_rate)[rows, best], nan)
+        lat = np.where(found, stacked(lateral, self._lateral)[rows, best], nan)
+
+        # Remember for the next step.
+        self._index = col
+        if ids is not None:
+            self._id = np.array([ids[j] if j >= 0 else None for j in col.tolist()], dtype=object)
+        self._gap, self._rate, self._lateral = gap.copy(), rate.copy(), lat.copy()
+        if v_ego is not None:
+            speed = np.maximum(v_ego + rate, 0.0)
+            measured = found & ~held
+            self._target_speed = np.where(measured, speed, np.where(held, self._target_speed, nan))
+        self._unseen_s = np.where(held, unseen_s, 0.0)
+
+        return Selection(index=col, gap_m=gap, range_rate_mps=rate, lateral_m=lat, held=held)
+
+
+def _no_target(value: object) -> bool:
+    """None, NaN and the empty string all mean "no target" (a CSV round trip yields any)."""
+    if value is None:
+        return True
+    if isinstance(value, float) and math.isnan(value):
+        return True
+    return isinstance(value, str) and value == ""
+
+
+def _normalise(ids: Sequence[object]) -> list[object]:
+    return [None if _no_target(v) else v for v in ids]
+
+
+def count_target_switches(target_ids: Sequence[str | None]) -> int:
+    """``target_switches`` of DESIGN section 4: how often the target changes to another vehicle.
+
+    A step counts when its target is a vehicle different from the last vehicle that was the
+    target. Acquiring a first target is not a switch, nor is losing one (a step without a
+    target), nor re-acquiring the *same* vehicle after a gap; losing a target and then acquiring
+    a *different* one counts as one switch (the ego did change whom it follows, which is what
+    the paper's Fig. 15 failure looks like when the adjacent-lane vehicle is picked up after the
+    leader fell out of the corridor). ``None``, NaN and ``""`` mean no target.
+    """
+    switches = 0
+    last: object = None
+    for tid in _normalise(target_ids):
+        if tid is None:
+            continue
+        if last is not None and tid != last:
+            switches += 1
+        last = tid
+    return switches
+
+
+def target_agreement(selected_ids: Sequence[str | None], truth_ids: Sequence[str | None]) -> float:
+    """``target_agreement`` of DESIGN section 4: share of steps with the right target.
+
+    The truth is SUMO's own lane leader within radar range (None when there is none). A step
+    agrees when the selected target is that vehicle, or when both are None (no leader and no
+    target is right; a target where there is no leader is wrong). ``None``, NaN and ``""`` mean
+    none. NaN for an empty sequence.
+
+    Raises
+    ------
+    ValueError
+        If the sequences differ in length.
+    """
+    sel = _normalise(selected_ids)
+    truth = _normalise(truth_ids)
+    if len(sel) != len(truth):
+        raise ValueError(f"{len(sel)} selected ids but {len(truth)} truth ids")
+    if not sel:
+        return math.nan
+    return sum(s == t for s, t in zip(sel, truth, strict=True)) / len(sel)
