@@ -71,6 +71,11 @@ def coerce(value: Any, tp: Any, field: str) -> Any:
         if value is None:
             return None
         return coerce(value, args[0], field)
+    if origin is tuple:  # tuple[X, ...]: a TOML array of X
+        if not isinstance(value, list | tuple):
+            raise ConfigError(field, f"must be a list, got {value!r}")
+        item = typing.get_args(tp)[0]
+        return tuple(coerce(v, item, join(field, i)) for i, v in enumerate(value))
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(field, f"must be true or false, got {value!r}")

@@ -1,0 +1,110 @@
+"""The ``sumo-cavoid`` command line (DESIGN section 4).
+
+Exit status: 0 done; 2 bad input (one line ``error: FILE: FIELD: what is wrong``, nothing written);
+1 a run failed (the others still finish).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from sumo_cavoid.scenario import ScenarioError
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse exits with 2 already; keep its one-line form
+        self.exit(EXIT_BAD_INPUT, f"error: {message}\n")
+
+
+class Progress:
+    """A one-line progress indicator on a terminal; silent when output is a file or a pipe."""
+
+    def __init__(self, label: str, stream=sys.stderr) -> None:
+        self.label, self.stream = label, stream
+        self.live = stream.isatty()
+        self.start = time.perf_counter()
+        self.shown = -1
+
+    def __call__(self, fraction: float) -> None:
+        pct = int(fraction * 100)
+        if self.live and pct != self.shown and time.perf_counter() - self.start > 0.5:
+            self.shown = pct
+            self.stream.write(f"\r{self.label}: {pct:3d} %")
+            self.stream.flush()
+
+    def done(self) -> None:
+        if self.live and self.shown >= 0:
+            self.stream.write("\r" + " " * (len(self.label) + 8) + "\r")
+
+
+def _fail(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from sumo_cavoid import scenario as scenario_mod
+
+    try:
+        scenarios = [scenario_mod.load(p) for p in args.scenarios]
+    except ScenarioError as e:
+        return _fail(str(e))
+    names = [s.name for s in scenarios]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        return _fail(f"{', '.join(sorted(dup))}: name: two scenarios would write the same output")
+    from sumo_cavoid import loop, results
+
+    status = EXIT_OK
+    backend = "traci" if args.gui else args.backend
+    for sc in scenarios:
+        progress = Progress(sc.name)
+        try:
+            result = loop.run(sc, backend=backend, gui=args.gui, progress=progress)
+            summary = results.write_run(result, Path(args.out), figures=not args.no_figures)
+        except Exception as e:  # noqa: BLE001 - one failed run must not stop the others
+            progress.done()
+            print(f"{sc.name}: failed: {type(e).__name__}: {e}", file=sys.stderr)
+            status = EXIT_FAILED
+            continue
+        progress.done()
+        print(
+            f"{sc.name}: collisions {summary['collisions']}, min gap {_fmt(summary['min_gap_m'])} m, "
+            f"final gap {_fmt(summary['final_gap_m'])} m, max decel {summary['max_decel_mps2']:.2f} "
+            f"m/s², target switches {summary['target_switches']} ({result.wall_s:.1f} s)"
+        )
+    return status
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.1f}"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="sumo-cavoid",
+        description="Longitudinal predictive collision avoidance (Yin et al. 2022) in SUMO.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    run = sub.add_parser("run", help="run scenario files and write time series and summaries")
+    run.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml")
+    run.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    run.add_argument("--backend", choices=("libsumo", "traci"), default="libsumo")
+    run.add_argument("--gui", action="store_true", help="watch the run in sumo-gui (TraCI)")
+    run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    run.set_defaults(func=cmd_run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""The co-simulation loop: each step read SUMO, run the controller, write speeds back, log a row.
+
+Timing: SUMO inserts the vehicles during its first step, so the state read after it is the state at
+t = 0. From then on, step k reads the state at ``t = k dt``, the controller chooses the acceleration
+``a`` over the next step, and SUMO is told the speed ``v + a dt`` it has at ``t + dt`` (``setSpeed``
+with the safety guard off delivers it exactly, so SUMO's reported acceleration equals ``a``).
+Profile-driven vehicles get their profile's speed at ``t + dt`` the same way.
+"""
+
+from __future__ import annotations
+
+import time
+import xml.etree.ElementTree as ET
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sumo_cavoid import controllers, sim
+from sumo_cavoid.controllers import Observation
+from sumo_cavoid.scenario import SUMO_MODELS, Scenario
+
+EGO_ID = "ego"
+TRUTH_RANGE_M = 250.0  # how far SUMO's lane leader is looked up for scoring and TTC
+
+# Columns of controlled vehicles, in DESIGN section 4's order, then this package's extras.
+CONTROL_COLUMNS = (
+    "target", "gap_m", "range_rate_mps", "d_des_m", "a_des_mps2", "throttle_pct", "brake_mpa",
+    "ttc_s", "mode",
+)  # fmt: skip
+EXTRA_COLUMNS = ("target_lateral_m", "leader", "leader_gap_m")
+BASE_COLUMNS = ("time_s", "vehicle", "lane", "x_m", "y_m", "speed_mps", "accel_mps2")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Everything one run produced, before it is written anywhere."""
+
+    scenario: Scenario
+    timeseries: pd.DataFrame
+    collisions: tuple[sim.Collision, ...]
+    ssm: dict[str, float]
+    wall_s: float
+    ended_early: bool  # the ego left the road (or the network) before duration_s
+
+
+def run(
+    scenario: Scenario,
+    backend: sim.Backend = "libsumo",
+    gui: bool = False,
+    progress: Callable[[float], None] | None = None,
+) -> RunResult:
+    """Run ``scenario`` in SUMO to its end and return the logs (nothing is written to disk)."""
+    wall = time.perf_counter()
+    simulation = sim.start(scenario, backend=backend, gui=gui)
+    try:
+        rows, collisions, ended_early = _loop(simulation, scenario, progress)
+    finally:
+        simulation.close()
+    ssm = read_ssm(simulation.ssm_file)
+    simulation.cleanup()
+    return RunResult(
+        scenario=scenario,
+        timeseries=_frame(rows),
+        collisions=tuple(collisions),
+        ssm=ssm,
+        wall_s=time.perf_counter() - wall,
+        ended_early=ended_early,
+    )
+
+
+def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
+    ego = scenario.ego
+    by_sumo = ego.controller in SUMO_MODELS
+    ids = (EGO_ID,)
+    simulation.step()  # SUMO inserts every vehicle: this state is t = 0
+    t0 = simulation.time_s
+    others = {v.id: v for v in scenario.vehicles}
+    for vid in others:
+        simulation.take_control(vid)
+    if by_sumo:
+        simulation.hold_lane(EGO_ID)
+        controller = None
+    else:
+        simulation.take_control(EGO_ID)
+        controller = controllers.resolve(ego.controller)(scenario, ids)
+    pending = sorted((t, vid, int(lane)) for vid, v in others.items() for t, lane in v.lane_changes)
+    set_speed = np.full(len(ids), ego.set_speed_mps)
+    rows: list[dict[str, np.ndarray]] = []
+    collisions: dict[tuple[str, str], sim.Collision] = {}
+    dt = scenario.step_s
+    ended_early = False
+    for k in range(scenario.steps + 1):
+        t = k * dt
+        world = simulation.world()
+        index = world.index(ids)
+        if (index < 0).any():
+            ended_early = True
+            break
+        leader, leader_gap = simulation.lane_leader(EGO_ID, TRUTH_RANGE_M)
+        leader_speed = (
+            world.speed_mps[world.index([leader])[0]] if leader is not None else np.nan
+        )
+        obs = Observation(
+            time_s=t, step_s=dt, mu=scenario.mu, ids=ids, index=index, world=world,
+            set_speed_mps=set_speed, leader_gap_m=np.array([leader_gap]),
+            leader_speed_mps=np.array([leader_speed]),
+        )  # fmt: skip
+        if controller is not None:
+            command = controller.step(obs)
+            accel = np.asarray(command.accel_mps2, dtype=float)
+            log = dict(command.log)
+        else:
+            accel, log = None, {"target": np.array([leader], dtype=object)}
+        rows.append(_rows(t, world, index, obs, log, [leader]))
+        if progress is not None:
+            progress(t / scenario.duration_s)
+        if k == scenario.steps:
+            break
+        while pending and pending[0][0] <= t + 1e-9:
+            _, vid, lane = pending.pop(0)
+            if vid in world.ids:
+                simulation.change_lane(vid, lane)
+        present = [vid for vid in others if vid in world.ids]
+        simulation.set_speeds(present, np.array([others[v].speed_mps_at(t + dt) for v in present]))
+        if accel is not None:
+            speed = world.speed_mps[index]
+            simulation.set_speeds(ids, np.maximum(speed + accel * dt, 0.0))
+        simulation.step()
+        for c in simulation.collisions():
+            key = (c.collider, c.victim)
+            if key not in collisions:
+                collisions[key] = sim.Collision(simulation.time_s - t0, c.collider, c.victim, c.kind)
+    return rows, list(collisions.values()), ended_early
+
+
+def _rows(t, world, index, obs, log, leaders) -> dict[str, np.ndarray]:
+    n_all = len(world.ids)
+    row: dict[str, np.ndarray] = {
+        "time_s": np.full(n_all, round(t, 9)),
+        "vehicle": np.array(world.ids, dtype=object),
+        "lane": world.lane,
+        "x_m": world.x_m,
+        "y_m": world.y_m,
+        "speed_mps": world.speed_mps,
+        "accel_mps2": world.accel_mps2,
+    }
+    # Perceived gap and range rate where the controller logged them; ground truth otherwise.
+    gap = np.asarray(log.get("gap_m", obs.leader_gap_m), dtype=float)
+    rate = np.asarray(log.get("range_rate_mps", obs.leader_speed_mps - obs.speed_mps), dtype=float)
+    closing = -rate
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ttc = np.where(closing > 0, gap / closing, np.inf)
+    ttc = np.where(np.isnan(gap), np.inf, ttc)
+    control = {**log, "gap_m": gap, "range_rate_mps": rate, "ttc_s": ttc}
+    control.setdefault("target", np.array(leaders, dtype=object))
+    control["leader"] = np.array(leaders, dtype=object)
+    control["leader_gap_m"] = obs.leader_gap_m
+    for name in CONTROL_COLUMNS + EXTRA_COLUMNS:
+        values = control.get(name)
+        dtype = object if name in ("target", "mode", "leader") else float
+        column = np.full(n_all, None if dtype is object else np.nan, dtype=dtype)
+        if values is not None:
+            column[index] = np.asarray(values, dtype=dtype)
+        row[name] = column
+    return row
+
+
+def _frame(rows: list[dict[str, np.ndarray]]) -> pd.DataFrame:
+    columns = BASE_COLUMNS + CONTROL_COLUMNS + EXTRA_COLUMNS
+    if not rows:
+        return pd.DataFrame(columns=list(columns))
+    return pd.DataFrame({c: np.concatenate([r[c] for r in rows]) for c in columns})
+
+
+def read_ssm(path: Path) -> dict[str, float]:
+    """The SSM device's extremes over the run: minimum TTC, maximum DRAC, minimum PET, conflicts."""
+    out = {"ssm_min_ttc_s": np.inf, "ssm_max_drac_mps2": 0.0, "ssm_min_pet_s": np.inf,
+           "ssm_conflicts": 0}  # fmt: skip
+    if not path.exists():
+        return out
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError:
+        return out
+    for conflict in root.iter("conflict"):
+        out["ssm_conflicts"] += 1
+        for tag, key, better in (
+            ("minTTC", "ssm_min_ttc_s", min),
+            ("maxDRAC", "ssm_max_drac_mps2", max),
+            ("PET", "ssm_min_pet_s", min),
+        ):
+            el = conflict.find(tag)
+            if el is not None and el.get("value") not in (None, "NA"):
+                out[key] = better(out[key], float(el.get("value")))
+    return out

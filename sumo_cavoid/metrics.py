@@ -1,0 +1,96 @@
+"""Run summaries (DESIGN section 4): safety, comfort and target-selection figures from a time series.
+
+Safety figures use SUMO's ground truth (its lane leader), not what the controller perceived, so a
+controller that misjudges the gap is scored on what really happened.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sumo_cavoid.actuation import pedal_switches, rms_tracking_error
+from sumo_cavoid.comfort import comfort_exceed_share
+from sumo_cavoid.loop import EGO_ID, RunResult
+from sumo_cavoid.targeting import count_target_switches, target_agreement
+
+
+def _finite_or_none(x: float) -> float | None:
+    """JSON has no infinity: an absent figure (no conflict, no leader) is written as null."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def ego_series(ts: pd.DataFrame, vehicle: str = EGO_ID) -> pd.DataFrame:
+    return ts[ts["vehicle"] == vehicle].reset_index(drop=True)
+
+
+def time_to_speed(ego: pd.DataFrame, target_mps: float, tol_mps: float = 0.5) -> float:
+    """First time the ego's speed is within ``tol_mps`` of ``target_mps`` (NaN: never)."""
+    hit = np.flatnonzero(np.abs(ego["speed_mps"].to_numpy() - target_mps) <= tol_mps)
+    return float(ego["time_s"].iloc[hit[0]]) if hit.size else math.nan
+
+
+def summary(result: RunResult) -> dict[str, Any]:
+    """The summary.json figures of one run."""
+    sc = result.scenario
+    ts = result.timeseries
+    ego = ego_series(ts)
+    dt = sc.step_s
+    speed = ego["speed_mps"].to_numpy(dtype=float)
+    accel = ego["accel_mps2"].to_numpy(dtype=float)
+    truth_gap = ego["leader_gap_m"].to_numpy(dtype=float)
+    leaders = ego["leader"].to_numpy(dtype=object)
+    leader_speed = np.full(len(ego), np.nan)
+    if len(ego):
+        others = ts[["time_s", "vehicle", "speed_mps"]].rename(columns={"speed_mps": "lead_v"})
+        joined = ego[["time_s", "leader"]].merge(
+            others, left_on=["time_s", "leader"], right_on=["time_s", "vehicle"], how="left"
+        )
+        leader_speed = joined["lead_v"].to_numpy(dtype=float)
+    closing = speed - leader_speed
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ttc = np.where(closing > 0, truth_gap / closing, np.inf)
+    ttc = ttc[np.isfinite(ttc)]
+    jerk = np.abs(np.diff(accel)) / dt if accel.size > 1 else np.zeros(1)
+    targets = [None if t is None or (isinstance(t, float) and math.isnan(t)) else t
+               for t in ego["target"].tolist()]  # fmt: skip
+    truth = [None if t is None else t for t in leaders.tolist()]
+    out: dict[str, Any] = {
+        "scenario": sc.name,
+        "controller": sc.ego.controller,
+        "compensation": sc.ego.compensation if sc.ego.controller == "cavoid" else None,
+        "actuation": sc.ego.actuation if sc.ego.controller == "cavoid" else None,
+        "collisions": len(result.collisions),
+        "min_gap_m": _finite_or_none(np.nanmin(truth_gap)) if np.isfinite(truth_gap).any() else None,
+        "min_ttc_s": _finite_or_none(ttc.min()) if ttc.size else None,
+        "max_decel_mps2": float(max(0.0, -accel.min())) if accel.size else 0.0,
+        "max_accel_mps2": float(max(0.0, accel.max())) if accel.size else 0.0,
+        "max_jerk_mps3": float(jerk.max()),
+        "target_switches": count_target_switches(targets),
+        "target_agreement": target_agreement(targets, truth),
+        "final_gap_m": _finite_or_none(truth_gap[-1]) if len(ego) else None,
+        # DESIGN's dv convention: leader minus ego (negative while the ego is faster)
+        "final_speed_diff_mps": _finite_or_none(leader_speed[-1] - speed[-1]) if len(ego) else None,
+        "final_speed_mps": float(speed[-1]) if len(ego) else None,
+        "comfort_exceed_share": comfort_exceed_share(speed, accel, dt),
+        "pedal_switches": None,
+        "rms_accel_error_mps2": None,
+        **{k: _finite_or_none(v) for k, v in result.ssm.items()},
+        "first_collision_s": result.collisions[0].time_s if result.collisions else None,
+        "ended_early": result.ended_early,
+        "wall_s": round(result.wall_s, 3),
+    }
+    out["ssm_conflicts"] = int(result.ssm.get("ssm_conflicts", 0))
+    if ego["throttle_pct"].notna().any():
+        out["pedal_switches"] = pedal_switches(
+            ego["throttle_pct"].fillna(0).to_numpy(), ego["brake_mpa"].fillna(0).to_numpy()
+        )
+    a_des = ego["a_des_mps2"].to_numpy(dtype=float)
+    if np.isfinite(a_des).any() and len(a_des) > 1:
+        # a_des at step k is realised over step k, which SUMO reports at step k + 1
+        out["rms_accel_error_mps2"] = rms_tracking_error(a_des[:-1], accel[1:])
+    return out

@@ -1,0 +1,270 @@
+"""Scenario files (TOML, DESIGN section 3): parsed once into frozen dataclasses, checked field by field.
+
+A bad file raises :class:`ScenarioError` naming the file and the dotted field, before SUMO starts;
+the command line prints it as one line ``error: FILE: FIELD: what is wrong`` and exits with 2.
+
+Lanes are SUMO's lane indices: 0 is the rightmost lane. Gaps and positions are measured along the
+road (SUMO's lane positions), bumper to bumper.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from sumo_cavoid import config, controllers
+from sumo_cavoid.actuation import ActuationParams
+from sumo_cavoid.config import ConfigError
+from sumo_cavoid.planner import PlannerParams
+from sumo_cavoid.roads import Road
+from sumo_cavoid.sensors import SensorParams
+
+SUMO_MODELS = ("sumo:ACC", "sumo:CACC", "sumo:IDM", "sumo:EIDM", "sumo:Krauss")
+VEHICLE_LENGTH_M = 4.5
+VEHICLE_WIDTH_M = 1.8
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be run: ``file``, the dotted ``field`` and the ``message``."""
+
+    def __init__(self, file: str, field: str, message: str) -> None:
+        super().__init__(f"{file}: {field}: {message}")
+        self.file, self.field, self.message = file, field, message
+
+
+@dataclass(frozen=True)
+class Ego:
+    """The scenario's ``[ego]`` table: the vehicle under test."""
+
+    speed_kmh: float = 72.0
+    set_speed_kmh: float | None = None  # v_des; default: speed_kmh
+    lane: int = 0
+    start_m: float = 20.0  # position of the front bumper along the route at t = 0
+    controller: str = "cavoid"  # "cavoid", a registered plug-in, or one of SUMO_MODELS
+    compensation: Literal["exact", "paper", "none"] = "exact"
+    actuation: Literal["plant", "lag", "ideal"] = "plant"
+    length_m: float = VEHICLE_LENGTH_M
+    width_m: float = VEHICLE_WIDTH_M
+
+    @property
+    def set_speed_mps(self) -> float:
+        kmh = self.speed_kmh if self.set_speed_kmh is None else self.set_speed_kmh
+        return kmh / 3.6
+
+    def problems(self) -> list[tuple[str, str]]:
+        out = config.within(self, "speed_kmh", 0.0, 200.0)
+        if self.set_speed_kmh is not None:
+            out += config.within(self, "set_speed_kmh", 1.0, 200.0)
+        out += config.non_negative(self, "lane", "start_m") + config.positive(self, "length_m")
+        out += config.positive(self, "width_m")
+        return out
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """One ``[[vehicle]]`` entry: other traffic, placed by its gap ahead of the ego."""
+
+    id: str = ""
+    lane: int = 0
+    gap_m: float = 65.0  # initial bumper-to-bumper distance ahead of the ego (negative: behind it)
+    speed_kmh: float = 36.0
+    speed_profile: tuple[tuple[float, ...], ...] = ()  # (time s, km/h) breakpoints
+    lane_changes: tuple[tuple[float, ...], ...] = ()  # (time s, lane)
+    length_m: float = VEHICLE_LENGTH_M
+    width_m: float = VEHICLE_WIDTH_M
+
+    def problems(self) -> list[tuple[str, str]]:
+        out = []
+        if not self.id:
+            out.append(("id", "is required (a non-empty string)"))
+        out += config.non_negative(self, "lane") + config.within(self, "speed_kmh", 0.0, 200.0)
+        out += config.positive(self, "length_m", "width_m")
+        for i, point in enumerate(self.speed_profile):
+            if len(point) != 2:
+                out.append((f"speed_profile[{i}]", "must be a pair [time_s, speed_kmh]"))
+            elif point[0] < 0 or point[1] < 0 or point[1] > 200:
+                out.append((f"speed_profile[{i}]", "needs time >= 0 and 0 <= speed <= 200 km/h"))
+            elif i and point[0] <= self.speed_profile[i - 1][0]:
+                out.append((f"speed_profile[{i}]", "times must increase strictly"))
+        for i, change in enumerate(self.lane_changes):
+            if len(change) != 2 or change[0] < 0 or change[1] != int(change[1]) or change[1] < 0:
+                out.append((f"lane_changes[{i}]", "must be a pair [time_s >= 0, lane index]"))
+        return out
+
+    def speed_mps_at(self, t_s: float) -> float:
+        """The speed profile (linear between breakpoints, held outside); constant without one."""
+        if not self.speed_profile:
+            return self.speed_kmh / 3.6
+        times, kmh = zip(*self.speed_profile, strict=True)
+        return float(np.interp(t_s, times, kmh)) / 3.6
+
+
+def front_position_m(ego: Ego, vehicle: Vehicle) -> float:
+    """Position of ``vehicle``'s front bumper along the route at t = 0 (SUMO's departPos)."""
+    if vehicle.gap_m >= 0:
+        return ego.start_m + vehicle.gap_m + vehicle.length_m
+    return ego.start_m - ego.length_m + vehicle.gap_m
+
+
+@dataclass(frozen=True)
+class Traffic:
+    """The optional ``[traffic]`` table: background traffic for traffic-level studies."""
+
+    flow_veh_h: float = 0.0
+    cavoid_share: float = 0.0
+
+    def problems(self) -> list[tuple[str, str]]:
+        return config.within(self, "flow_veh_h", 0.0, 10000.0) + config.within(
+            self, "cavoid_share", 0.0, 1.0
+        )
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: everything a run needs, nothing left to check."""
+
+    name: str
+    path: Path
+    duration_s: float
+    step_s: float
+    mu: float
+    seed: int
+    road: Road
+    ego: Ego
+    vehicles: tuple[Vehicle, ...]
+    planner: PlannerParams
+    actuation: ActuationParams
+    sensors: SensorParams
+    traffic: Traffic
+    net_path: Path | None = None  # kind = "net": the resolved network file
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration_s / self.step_s)
+
+
+TOP_KEYS = ("name", "duration_s", "step_s", "mu", "seed")
+TABLES = ("road", "ego", "controller", "sensors", "vehicle", "traffic")
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and validate a scenario file.
+
+    Raises
+    ------
+    ScenarioError
+        For a missing or unreadable file, a TOML syntax error, or any bad field.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ScenarioError(str(path), "file", "not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(str(path), "toml", f"not valid TOML ({e})") from None
+    except OSError as e:
+        raise ScenarioError(str(path), "file", f"cannot be read ({e.strerror})") from None
+    try:
+        return from_mapping(data, path)
+    except ConfigError as e:
+        raise ScenarioError(str(path), e.field, e.message) from None
+
+
+def _number(data: Mapping[str, Any], key: str, default: float, lo: float, hi: float) -> float:
+    value = config.coerce(data.get(key, default), float, key)
+    if not lo <= value <= hi:
+        raise ConfigError(key, f"must be between {lo:g} and {hi:g}, got {value!r}")
+    return value
+
+
+def _controller_params(table: Any) -> tuple[PlannerParams, ActuationParams]:
+    """Split the flat ``[controller]`` table between the planner's and the actuation's fields."""
+    if table is None:
+        table = {}
+    if not isinstance(table, Mapping):
+        raise ConfigError("controller", "must be a table")
+    planner_keys = {f.name for f in dataclasses.fields(PlannerParams)}
+    actuation_keys = {f.name for f in dataclasses.fields(ActuationParams)}
+    config.check_keys(table, planner_keys | actuation_keys, "controller")
+    planner = config.build(
+        PlannerParams, {k: v for k, v in table.items() if k in planner_keys}, "controller"
+    )
+    actuation = config.build(
+        ActuationParams, {k: v for k, v in table.items() if k in actuation_keys}, "controller"
+    )
+    return planner, actuation
+
+
+def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
+    """Validate parsed TOML ``data``; raises :class:`ConfigError` naming the field."""
+    config.check_keys(data, TOP_KEYS + TABLES, "")
+    name = data.get("name", path.stem)
+    if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
+        raise ConfigError("name", f"must be a non-empty file-name-safe string, got {name!r}")
+    duration_s = _number(data, "duration_s", 40.0, 0.1, 86400.0)
+    step_s = _number(data, "step_s", 0.1, 0.001, 1.0)
+    if abs(duration_s / step_s - round(duration_s / step_s)) > 1e-6:
+        raise ConfigError("duration_s", f"must be a whole number of steps of {step_s:g} s")
+    mu = _number(data, "mu", 0.9, 0.05, 1.2)
+    seed = config.coerce(data.get("seed", 0), int, "seed")
+
+    road = config.build(Road, data.get("road"), "road")
+    net_path = None
+    if road.kind == "net":
+        net_path = (path.parent / road.net_file).resolve()
+        if not net_path.is_file():
+            raise ConfigError("road.net_file", f"no such file: {road.net_file}")
+    ego = config.build(Ego, data.get("ego"), "ego")
+    if ego.controller not in SUMO_MODELS and not controllers.is_plugin_name(ego.controller):
+        choices = ", ".join(["cavoid", *SUMO_MODELS, *sorted(controllers.registered())])
+        raise ConfigError(
+            "ego.controller",
+            f"unknown controller {ego.controller!r}; choose from {choices} or 'module:factory'",
+        )
+    raw_vehicles = data.get("vehicle", [])
+    if not isinstance(raw_vehicles, list):
+        raise ConfigError("vehicle", "must be an array of tables ([[vehicle]])")
+    vehicles = tuple(config.build(Vehicle, v, f"vehicle[{i}]") for i, v in enumerate(raw_vehicles))
+    planner, actuation = _controller_params(data.get("controller"))
+    sensors = config.build(SensorParams, data.get("sensors"), "sensors")
+    traffic = config.build(Traffic, data.get("traffic"), "traffic")
+
+    _check_placement(road, ego, vehicles)
+    return Scenario(
+        name=name, path=path, duration_s=duration_s, step_s=step_s, mu=mu, seed=seed, road=road,
+        ego=ego, vehicles=vehicles, planner=planner, actuation=actuation, sensors=sensors,
+        traffic=traffic, net_path=net_path,
+    )  # fmt: skip
+
+
+def _check_placement(road: Road, ego: Ego, vehicles: tuple[Vehicle, ...]) -> None:
+    """Lanes exist, ids are unique, and every vehicle fits on the road without overlapping."""
+    lanes = road.lanes if road.kind != "net" else 64
+    if ego.lane >= lanes:
+        raise ConfigError("ego.lane", f"must be below the road's {road.lanes} lanes, got {ego.lane}")
+    seen = {"ego"}
+    length = road.route_length_m
+    if not ego.length_m <= ego.start_m <= length:
+        raise ConfigError("ego.start_m", f"must be between the ego's length and the {length:g} m road's end")
+    for i, v in enumerate(vehicles):
+        where = f"vehicle[{i}]"
+        if v.id in seen:
+            raise ConfigError(f"{where}.id", f"duplicate id {v.id!r}")
+        seen.add(v.id)
+        if v.lane >= lanes:
+            raise ConfigError(f"{where}.lane", f"must be below the road's {road.lanes} lanes, got {v.lane}")
+        for j, (_, lane) in enumerate(v.lane_changes):
+            if lane >= lanes:
+                raise ConfigError(f"{where}.lane_changes[{j}]", f"lane {int(lane)} does not exist")
+        front = front_position_m(ego, v)
+        if front > length:
+            raise ConfigError(f"{where}.gap_m", f"places the vehicle beyond the end of the {length:g} m road")
+        if front - v.length_m < 0:
+            raise ConfigError(f"{where}.gap_m", "places the vehicle before the start of the road")

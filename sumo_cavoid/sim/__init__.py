@@ -1,0 +1,201 @@
+"""The one place that talks to SUMO: start a scenario and step it, through libsumo or TraCI.
+
+libsumo (default) runs SUMO inside this process and is far faster; TraCI talks to a SUMO process
+through a socket and is what lets a user watch a run in sumo-gui. Both modules share one API, so one
+class serves both: the module is a handle passed in, never a global reached for.
+
+Reads are bulk: every vehicle is subscribed once to the variables the controller needs, and one
+``getAllSubscriptionResults`` per step returns them all.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Literal
+
+import numpy as np
+import traci.constants as tc
+
+from sumo_cavoid.roads import build_network, sumo_binary, sumo_home
+from sumo_cavoid.scenario import Scenario
+from sumo_cavoid.sim.routes import route_xml
+
+Backend = Literal["libsumo", "traci"]
+
+_VARS = (
+    tc.VAR_POSITION,
+    tc.VAR_ANGLE,
+    tc.VAR_SPEED,
+    tc.VAR_ACCELERATION,
+    tc.VAR_LANE_INDEX,
+    tc.VAR_LANEPOSITION,
+    tc.VAR_LENGTH,
+    tc.VAR_WIDTH,
+)
+SPEED_MODE_UNCHECKED = 32  # all of SUMO's safety checks off: a bad controller really crashes
+LANE_CHANGE_MODE_NONE = 0  # SUMO changes no lane by itself; scripted changes happen as asked
+_labels = itertools.count()
+
+
+@dataclass(frozen=True)
+class World:
+    """Ground truth of every vehicle at one instant (arrays in the order of ``ids``)."""
+
+    time_s: float
+    ids: tuple[str, ...]
+    x_m: np.ndarray  # front bumper centre, network frame
+    y_m: np.ndarray
+    heading_rad: np.ndarray  # counter-clockwise from +x (SUMO's angle: degrees clockwise from north)
+    speed_mps: np.ndarray
+    accel_mps2: np.ndarray
+    lane: np.ndarray
+    lane_pos_m: np.ndarray
+    length_m: np.ndarray
+    width_m: np.ndarray
+
+    def index(self, ids: list[str] | tuple[str, ...]) -> np.ndarray:
+        where = {vid: i for i, vid in enumerate(self.ids)}
+        return np.array([where.get(v, -1) for v in ids], dtype=int)
+
+
+@dataclass(frozen=True)
+class Collision:
+    time_s: float
+    collider: str
+    victim: str
+    kind: str
+
+
+class Simulation:
+    """A running SUMO simulation of one scenario."""
+
+    def __init__(self, api: ModuleType, step_s: float, ssm_file: Path, tmp: tempfile.TemporaryDirectory):
+        self.api = api
+        self.step_s = step_s
+        self.ssm_file = ssm_file
+        self._tmp = tmp
+        self._subscribed: set[str] = set()
+        self.time_s = float(api.simulation.getTime())
+
+    def step(self) -> None:
+        self.api.simulationStep()
+        self.time_s = float(self.api.simulation.getTime())
+
+    def world(self) -> World:
+        """Every vehicle's state now, from the subscriptions (new vehicles are subscribed here)."""
+        vehicle = self.api.vehicle
+        ids = tuple(vehicle.getIDList())
+        for vid in ids:
+            if vid not in self._subscribed:
+                vehicle.subscribe(vid, _VARS)
+                self._subscribed.add(vid)
+        res = vehicle.getAllSubscriptionResults()
+        rows = [res[v] for v in ids]
+        xy = np.array([r[tc.VAR_POSITION] for r in rows], dtype=float).reshape(-1, 2)
+
+        def col(var: int) -> np.ndarray:
+            return np.array([r[var] for r in rows], dtype=float)
+
+        return World(
+            time_s=self.time_s,
+            ids=ids,
+            x_m=xy[:, 0],
+            y_m=xy[:, 1],
+            heading_rad=np.radians(90.0 - col(tc.VAR_ANGLE)),
+            speed_mps=col(tc.VAR_SPEED),
+            accel_mps2=col(tc.VAR_ACCELERATION),
+            lane=col(tc.VAR_LANE_INDEX).astype(int),
+            lane_pos_m=col(tc.VAR_LANEPOSITION),
+            length_m=col(tc.VAR_LENGTH),
+            width_m=col(tc.VAR_WIDTH),
+        )
+
+    def lane_leader(self, vid: str, dist_m: float) -> tuple[str | None, float]:
+        """SUMO's own lane leader and bumper-to-bumper gap: ground truth for scoring only."""
+        found = self.api.vehicle.getLeader(vid, dist_m)
+        if not found or not found[0]:
+            return None, math.nan
+        leader, gap = found
+        return leader, gap + self.api.vehicle.getMinGap(vid)  # getLeader excludes the minGap
+
+    def take_control(self, vid: str) -> None:
+        """Switch SUMO's safety guard and lane changing off for a vehicle this package drives."""
+        self.api.vehicle.setSpeedMode(vid, SPEED_MODE_UNCHECKED)
+        self.api.vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
+
+    def hold_lane(self, vid: str) -> None:
+        self.api.vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
+
+    def set_speeds(self, ids: list[str] | tuple[str, ...], speeds_mps: np.ndarray) -> None:
+        """The speed each vehicle has at the end of the next step (held until changed)."""
+        set_speed = self.api.vehicle.setSpeed
+        for vid, v in zip(ids, speeds_mps.tolist(), strict=True):
+            set_speed(vid, v)
+
+    def change_lane(self, vid: str, lane: int) -> None:
+        self.api.vehicle.changeLane(vid, int(lane), self.step_s)
+
+    def collisions(self) -> list[Collision]:
+        return [
+            Collision(self.time_s, c.collider, c.victim, c.type)
+            for c in self.api.simulation.getCollisions()
+        ]
+
+    def close(self) -> None:
+        """End SUMO (which writes the SSM output) and remove the temporary files later."""
+        try:
+            self.api.close()
+        except Exception:  # noqa: BLE001 - closing a connection that is already gone
+            pass
+
+    def cleanup(self) -> None:
+        self._tmp.cleanup()
+
+
+def command(
+    scenario: Scenario, net: Path, routes: Path, ssm_file: Path, gui: bool = False
+) -> list[str]:
+    """SUMO's command line for ``scenario``: the one function that builds it."""
+    return [
+        sumo_binary("sumo-gui" if gui else "sumo"),
+        "--net-file", str(net),
+        "--route-files", str(routes),
+        "--step-length", f"{scenario.step_s:g}",
+        "--begin", "0",
+        "--seed", str(scenario.seed),
+        "--collision.action", "warn",  # keep both vehicles: the collision is counted, not hidden
+        "--collision.mingap-factor", "0",  # physical contact only
+        "--collision.check-junctions", "true",
+        "--time-to-teleport", "-1",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--device.ssm.file", str(ssm_file),
+        *(["--start", "--quit-on-end"] if gui else []),
+    ]  # fmt: skip
+
+
+def start(scenario: Scenario, backend: Backend = "libsumo", gui: bool = False) -> Simulation:
+    """Build the road (cached), write the routes and start SUMO; vehicles enter at t = 0."""
+    net = scenario.net_path or build_network(scenario.road)
+    tmp = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
+    ssm_file = Path(tmp.name) / "ssm.xml"
+    routes = Path(tmp.name) / "scenario.rou.xml"
+    routes.write_text(route_xml(scenario, str(ssm_file)))
+    cmd = command(scenario, net, routes, ssm_file, gui)
+    if gui or backend == "traci":
+        import os
+
+        import traci as api
+
+        os.environ.setdefault("SUMO_HOME", sumo_home())
+        api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
+    else:
+        import libsumo as api
+
+        api.start(cmd)
+    return Simulation(api, scenario.step_s, ssm_file, tmp)
