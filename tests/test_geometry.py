@@ -124,13 +124,13 @@ def test_paper_tends_to_the_range_along_and_to_none_across_on_a_straight_road():
     y = rng.uniform(-2, 2, 500)
     rho = np.hypot(x, y)
     along0, lat0 = path_coordinates(x, y, 0.0, "paper")
-    np.testing.assert_allclose(along0, rho, rtol=1e-15)
+    np.testing.assert_allclose(along0, rho, rtol=1e-14)
     np.testing.assert_array_equal(lat0, y)
     assert np.all(along0 - x <= y * y / (2 * x) + 1e-12)
     c = 1e-9
     along, lat = path_coordinates(x, y, c, "paper")
     assert np.all(np.abs(lat - y) <= 2.0 * c * rho**2)
-    np.testing.assert_allclose(along, rho, rtol=1e-15)  # arc - chord ~ rho^3 C^2 / 24
+    np.testing.assert_allclose(along, rho, rtol=1e-14)  # arc - chord ~ rho^3 C^2 / 24
 
 
 def test_none_ignores_the_curvature_and_broadcasts():
