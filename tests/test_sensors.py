@@ -1,0 +1,329 @@
+"""Tests of the emulated radar, the yaw-rate sensor and the curvature estimate."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from sumo_cavoid import config
+from sumo_cavoid.sensors import SensorParams, YawRateSensor, curvature, radar
+
+IDEAL = SensorParams()
+
+
+def scan(ego, objs, params=IDEAL, seed=0, exclude=None):
+    """Radar of egos ``(x, y, heading, speed)`` against objects ``(x, y, heading, speed, L, W)``."""
+    ego = np.atleast_2d(np.asarray(ego, dtype=float))
+    objs = np.atleast_2d(np.asarray(objs, dtype=float))
+    return radar(
+        ego[:, :2],
+        ego[:, 2],
+        ego[:, 3],
+        objs[:, :2],
+        objs[:, 2],
+        objs[:, 3],
+        objs[:, 4],
+        objs[:, 5],
+        params,
+        np.random.default_rng(seed),
+        exclude=exclude,
+    )
+
+
+# --- parameters ---------------------------------------------------------------------------------
+
+
+def test_params_build_from_a_table_and_reject_bad_values():
+    p = config.build(SensorParams, {"radar_range_m": 150, "dropout": 0.1}, "sensors")
+    assert p.radar_range_m == 150.0 and p.dropout == 0.1 and p.target_hold_s == 0.5
+    assert SensorParams.from_table(None) == SensorParams()
+    for table, field in [
+        ({"dropout": 1.5}, "sensors.dropout"),
+        ({"range_noise_m": -1.0}, "sensors.range_noise_m"),
+        ({"radar_range_m": 0.0}, "sensors.radar_range_m"),
+        ({"radar_fov_deg": 400.0}, "sensors.radar_fov_deg"),
+        ({"radar_rnage_m": 100.0}, "sensors.radar_rnage_m"),
+    ]:
+        with pytest.raises(config.ConfigError) as err:
+            config.build(SensorParams, table, "sensors")
+        assert err.value.field == field
+
+
+# --- radar geometry -----------------------------------------------------------------------------
+
+
+def test_range_to_a_vehicle_straight_ahead_is_bumper_to_bumper():
+    # Leader's front bumper at 25 m, length 5 m: its rear bumper is at 20 m.
+    d = scan([0, 0, 0, 20], [25, 0, 0, 20, 5, 2])
+    assert d.valid[0, 0]
+    assert d.range_m[0, 0] == pytest.approx(20.0)
+    assert d.bearing_rad[0, 0] == pytest.approx(0.0)
+
+
+def test_range_to_an_offset_vehicle_is_to_its_nearest_rear_corner():
+    # Centre line 3 m to the left, width 2 m: the nearest point is the rear-right corner (20, 2).
+    d = scan([0, 0, 0, 20], [25, 3, 0, 20, 5, 2])
+    assert d.range_m[0, 0] == pytest.approx(math.hypot(20, 2))
+    assert d.bearing_rad[0, 0] == pytest.approx(math.atan2(2, 20))  # left positive
+    d = scan([0, 0, 0, 20], [25, -3, 0, 20, 5, 2])
+    assert d.bearing_rad[0, 0] == pytest.approx(-math.atan2(2, 20))
+
+
+def test_range_to_a_crossing_vehicle_is_to_its_side():
+    # Heading north, front bumper at (20, 3): the body covers x in [19, 21], y in [-2, 3].
+    d = scan([0, 0, 0, 20], [20, 3, math.pi / 2, 10, 5, 2])
+    assert d.range_m[0, 0] == pytest.approx(19.0)
+    assert d.bearing_rad[0, 0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_range_to_an_angled_vehicle_is_to_its_rear_left_corner():
+    # Heading 45 deg, front bumper at (30, 0), 5 m x 2 m: by hand, the corner nearest the origin
+    # is the rear-left one, (30, 0) - 5 u + 1 n with u = (c, c), n = (-c, c), c = cos 45 deg.
+    c = math.cos(math.pi / 4)
+    corner = (30 - 6 * c, -4 * c)
+    d = scan([0, 0, 0, 20], [30, 0, math.pi / 4, 10, 5, 2])
+    assert d.range_m[0, 0] == pytest.approx(math.hypot(*corner))
+    assert d.bearing_rad[0, 0] == pytest.approx(math.atan2(corner[1], corner[0]))
+
+
+def test_measurements_do_not_depend_on_the_network_frame():
+    rng = np.random.default_rng(3)
+    objs = np.column_stack(
+        [
+            rng.uniform(5, 150, 20),
+            rng.uniform(-10, 10, 20),
+            rng.uniform(-0.5, 0.5, 20),
+            rng.uniform(0, 30, 20),
+            np.full(20, 5.0),
+            np.full(20, 1.8),
+        ]
+    )
+    base = scan([0, 0, 0, 20], objs, SensorParams(radar_fov_deg=120))
+    rot, (tx, ty) = 2.4, (1234.5, -987.6)  # rotate and translate the whole scene
+    cr, sr = math.cos(rot), math.sin(rot)
+    moved = objs.copy()
+    moved[:, 0] = cr * objs[:, 0] - sr * objs[:, 1] + tx
+    moved[:, 1] = sr * objs[:, 0] + cr * objs[:, 1] + ty
+    moved[:, 2] = objs[:, 2] + rot
+    other = scan([tx, ty, rot, 20], moved, SensorParams(radar_fov_deg=120))
+    np.testing.assert_array_equal(base.valid, other.valid)
+    np.testing.assert_allclose(other.range_m, base.range_m, rtol=1e-9)
+    np.testing.assert_allclose(other.bearing_rad, base.bearing_rad, atol=1e-9)
+    np.testing.assert_allclose(other.range_rate_mps, base.range_rate_mps, atol=1e-9)
+
+
+def test_range_rate_is_negative_closing_and_positive_opening():
+    d = scan([0, 0, 0, 20], [[45, 0, 0, 10, 5, 2], [85, 0, 0, 25, 5, 2], [65, 0, 0, 20, 5, 2]])
+    np.testing.assert_allclose(d.range_rate_mps[0], [-10.0, 5.0, 0.0], atol=1e-12)
+    # Off the axis only the line-of-sight component is measured.
+    d = scan([0, 0, 0, 20], [25, 3, 0, 10, 5, 2])
+    assert d.range_rate_mps[0, 0] == pytest.approx(-10.0 * math.cos(math.atan2(2, 20)))
+
+
+def test_field_of_view_and_range_limits():
+    p = SensorParams(radar_range_m=200.0, radar_fov_deg=20.0)
+    b_in, b_out = math.radians(9.5), math.radians(10.5)
+    # Point-like objects (tiny body) placed by bearing and range from the ego's bumper.
+    objs = [
+        [100 * math.cos(b_in), 100 * math.sin(b_in), 0, 0, 1e-6, 1e-6],
+        [100 * math.cos(b_out), 100 * math.sin(b_out), 0, 0, 1e-6, 1e-6],
+        [100 * math.cos(b_out), -100 * math.sin(b_out), 0, 0, 1e-6, 1e-6],
+        [199.0, 0, 0, 0, 1e-6, 1e-6],
+        [201.0, 0, 0, 0, 1e-6, 1e-6],
+        [-30.0, 0, 0, 0, 5, 2],  # behind
+    ]
+    d = scan([0, 0, 0, 20], objs, p)
+    np.testing.assert_array_equal(d.valid[0], [True, False, False, True, False, False])
+    assert np.all(np.isnan(d.range_m[0, ~d.valid[0]]))  # undetected entries hold NaN
+
+
+def test_the_field_of_view_turns_with_the_ego():
+    # Ego heading north-west; an object 50 m ahead along that heading is straight ahead.
+    h = math.radians(135)
+    obj = [50 * math.cos(h), 50 * math.sin(h), h, 10, 1e-6, 1e-6]
+    d = scan([0, 0, h, 20], obj)
+    assert d.valid[0, 0] and d.bearing_rad[0, 0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_an_ego_never_sees_itself():
+    # Two egos on one lane, both among the objects (SUMO's vehicle list).
+    egos = [[0, 0, 0, 20], [30, 0, 0, 20]]
+    objs = [[0, 0, 0, 20, 5, 2], [30, 0, 0, 20, 5, 2], [80, 0, 0, 15, 5, 2]]
+    d = scan(egos, objs, exclude=np.array([0, 1]))
+    np.testing.assert_array_equal(d.valid, [[False, True, True], [False, False, True]])
+    assert d.range_m[0, 1] == pytest.approx(25.0)
+    d = scan(egos[:1], objs[1:], exclude=np.array([-1]))  # -1: the ego is not in the arrays
+    assert d.valid.all()
+
+
+def test_a_collision_reads_range_zero_toward_the_body_centre():
+    d = scan([0, 0, 0, 20], [4, 0.2, 0, 10, 5, 2])  # the ego's bumper is inside the leader's body
+    assert d.valid[0, 0]
+    assert d.range_m[0, 0] == 0.0
+    assert d.range_rate_mps[0, 0] < 0.0
+
+
+def test_nan_inputs_are_not_detected_and_raise_no_warning():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = scan([0, 0, 0, 20], [[np.nan, 0, 0, 10, 5, 2], [40, 0, 0, np.nan, 5, 2]])
+    assert not d.valid.any()
+
+
+def test_empty_object_list():
+    d = scan([0, 0, 0, 20], np.zeros((0, 6)))
+    assert d.valid.shape == (1, 0)
+
+
+# --- noise and dropout --------------------------------------------------------------------------
+
+
+def _many_objects(m=50):
+    return np.column_stack(
+        [np.linspace(20, 150, m), np.zeros(m), np.zeros(m), np.full(m, 10.0), np.full(m, 1e-3),
+         np.full(m, 1e-3)]
+    )  # fmt: skip
+
+
+def test_dropout_rate_matches_the_configured_probability():
+    p = SensorParams(dropout=0.3)
+    egos = np.column_stack([np.zeros(40), np.zeros(40), np.zeros(40), np.full(40, 20.0)])
+    rng = np.random.default_rng(11)
+    objs = _many_objects()
+    missing = []
+    for _ in range(25):
+        d = radar(egos[:, :2], egos[:, 2], egos[:, 3], objs[:, :2], objs[:, 2], objs[:, 3],
+                  objs[:, 4], objs[:, 5], p, rng)  # fmt: skip
+        missing.append(1.0 - d.valid.mean())
+    share = float(np.mean(missing))
+    sigma = math.sqrt(0.3 * 0.7 / (25 * 40 * 50))  # binomial standard error, 0.002
+    assert abs(share - 0.3) < 4 * sigma
+
+
+def test_noise_has_the_configured_spread_and_is_reproducible():
+    p = SensorParams(range_noise_m=0.5, range_rate_noise_mps=0.2, bearing_noise_deg=0.3)
+    egos = [[0, 0, 0, 20]] * 200
+    a = scan(egos, _many_objects(), p, seed=5)
+    b = scan(egos, _many_objects(), p, seed=5)
+    c = scan(egos, _many_objects(), p, seed=6)
+    ideal = scan(egos, _many_objects())
+    for field in ("range_m", "bearing_rad", "range_rate_mps"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+        assert not np.array_equal(getattr(a, field), getattr(c, field))
+    for field, sd in [
+        ("range_m", 0.5),
+        ("range_rate_mps", 0.2),
+        ("bearing_rad", math.radians(0.3)),
+    ]:
+        err = getattr(a, field) - getattr(ideal, field)
+        assert abs(err.mean()) < 4 * sd / math.sqrt(err.size)
+        assert err.std() == pytest.approx(sd, rel=0.03)
+
+
+# --- yaw rate and curvature ---------------------------------------------------------------------
+
+
+def sumo_like_headings(radius_m, speed_mps, dt_s, duration_s, spacing_m, length_m, start_rad):
+    """Headings of a vehicle driving a polyline of a circle, as SUMO reports them.
+
+    The lane is a polyline with a vertex every ``spacing_m`` on the circle. SUMO's angle is the
+    direction from the vehicle's back position to its front position on that polyline
+    (``MSVehicle::computeAngle``), both at their offsets along the lane.
+    """
+    sign = 1.0 if radius_m > 0 else -1.0
+    r = abs(radius_m)
+    th = np.arange(0.0, 3000.0 / r, spacing_m / r)
+    # Circle through the origin, heading start_rad there, turning by sign.
+    phi = start_rad - sign * np.pi / 2 + sign * th
+    centre = -r * np.array([math.cos(start_rad - sign * np.pi / 2),
+                            math.sin(start_rad - sign * np.pi / 2)])  # fmt: skip
+    pts = centre + r * np.column_stack([np.cos(phi), np.sin(phi)])
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+
+    def at(s):
+        i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2)
+        f = (s - cum[i]) / (cum[i + 1] - cum[i])
+        return pts[i] + f[:, None] * (pts[i + 1] - pts[i])
+
+    s = length_m + 1.0 + speed_mps * np.arange(0.0, duration_s, dt_s)
+    front, back = at(s), at(s - length_m)
+    return np.arctan2(front[:, 1] - back[:, 1], front[:, 0] - back[:, 0])
+
+
+@pytest.mark.parametrize("radius_m", [250.0, -250.0])
+@pytest.mark.parametrize("spacing_m", [1.0, 2.0, 3.0])
+def test_filtered_curvature_is_within_2_percent_on_a_sampled_circle(radius_m, spacing_m):
+    p = SensorParams()  # tau = 1 s
+    dt, v = 0.1, 30.0
+    # Start heading near pi so the run crosses the +-pi wrap (and, on 1200 m of a 1571 m
+    # circle, nearly every heading).
+    h = sumo_like_headings(
+        radius_m, v, dt, 40.0, spacing_m, 5.0, start_rad=math.copysign(3.0, radius_m)
+    )
+    assert np.any(np.abs(np.diff(h)) > math.pi)  # the reported heading does wrap
+    sensor = YawRateSensor(1, p, dt, np.random.default_rng(0))
+    c = np.array([curvature(sensor.update(hk[None]), v, p)[0] for hk in h])
+    settled = c[int(5 * p.yaw_filter_time_constant_s / dt) :]
+    assert np.max(np.abs(settled * radius_m - 1.0)) < 0.02
+
+
+def test_curve_entry_settles_within_four_time_constants():
+    p = SensorParams(yaw_filter_time_constant_s=0.8)
+    dt, omega = 0.1, 0.12
+    sensor = YawRateSensor(1, p, dt)
+    sensor.update([0.0])
+    sensor.update([0.0])  # seeded on a straight road: 0
+    h, out = 0.0, []
+    for _ in range(60):
+        h += omega * dt
+        out.append(sensor.update([h])[0])
+    out = np.array(out)
+    assert np.all(np.diff(out) >= 0) and np.all(out <= omega + 1e-12)  # first order: no overshoot
+    k = round(4 * 0.8 / dt)
+    assert out[k - 1] == pytest.approx(omega, rel=0.02)
+
+
+def test_heading_wrap_around_does_not_spike():
+    sensor = YawRateSensor(2, SensorParams(yaw_filter_time_constant_s=0.0), 0.1)
+    # Vehicle 0 turns left through +pi, vehicle 1 right through -pi, both at 0.2 rad/s.
+    h0 = math.pi - 0.05 + 0.02 * np.arange(6)
+    h1 = -math.pi + 0.05 - 0.02 * np.arange(6)
+    h0 = np.where(h0 > math.pi, h0 - 2 * math.pi, h0)
+    h1 = np.where(h1 <= -math.pi, h1 + 2 * math.pi, h1)
+    rates = np.array([sensor.update([a, b]) for a, b in zip(h0, h1, strict=True)])
+    np.testing.assert_allclose(rates[1:, 0], 0.2, atol=1e-9)
+    np.testing.assert_allclose(rates[1:, 1], -0.2, atol=1e-9)
+
+
+def test_first_update_returns_zero_and_nan_heading_holds_the_last_output():
+    sensor = YawRateSensor(1, SensorParams(yaw_filter_time_constant_s=0.5), 0.1)
+    assert sensor.update([1.0])[0] == 0.0
+    assert sensor.update([1.01])[0] == pytest.approx(0.1)  # seeded with the raw rate
+    assert sensor.update([np.nan])[0] == pytest.approx(0.1)
+    assert sensor.update([1.02])[0] == pytest.approx(0.1)  # 0.01 rad over the held step
+    sensor.reset()
+    assert sensor.update([2.0])[0] == 0.0
+
+
+def test_yaw_noise_is_filtered_and_reproducible():
+    p = SensorParams(yaw_rate_noise_radps=0.05, yaw_filter_time_constant_s=1.0)
+    out = []
+    for _ in range(2):
+        sensor = YawRateSensor(500, p, 0.1, np.random.default_rng(4))
+        for _ in range(50):
+            r = sensor.update(np.zeros(500))
+        out.append(r)
+    np.testing.assert_array_equal(out[0], out[1])
+    alpha = 1 - math.exp(-0.1)
+    expected_sd = 0.05 * math.sqrt(alpha / (2 - alpha))  # stationary first-order low-pass
+    assert out[0].std() == pytest.approx(expected_sd, rel=0.15)
+
+
+def test_curvature_guards():
+    p = SensorParams(min_speed_for_curvature_mps=2.0)
+    c = curvature([0.12, 0.12, 0.12, np.nan, 0.12, -0.04], [30.0, 1.0, 0.0, 30.0, np.nan, 20.0], p)
+    np.testing.assert_allclose(c, [0.004, 0.0, 0.0, 0.0, 0.0, -0.002])
+    assert np.all(np.isfinite(c))
