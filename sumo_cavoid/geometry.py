@@ -61,7 +61,8 @@ def ego_frame(
     """
     rho = np.asarray(range_m, dtype=float)
     theta = np.asarray(bearing_rad, dtype=float)
-    return rho * np.cos(theta), rho * np.sin(theta)
+    with np.errstate(invalid="ignore"):  # inf * sin(0) is NaN: a faulty reading, not a candidate
+        return rho * np.cos(theta), rho * np.sin(theta)
 
 
 def path_coordinates_none(
