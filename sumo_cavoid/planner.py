@@ -1,0 +1,549 @@
+"""The paper's predictive planner: objective eqs. 15-19, constraints eqs. 20-22, global solver."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sumo_cavoid.comfort import comfort_limits
+from sumo_cavoid.config import non_negative, positive, within
+from sumo_cavoid.modes import Mode
+from sumo_cavoid.prediction import (
+    horizon_times,
+    leader_displacement,
+    max_accel_within_reach,
+)
+from sumo_cavoid.spacing import desired_distance
+
+FloatArray = NDArray[np.float64]
+
+G_MPS2 = 9.81  # gravity: the tyre-road limit of eq. 22 is mu * g
+SIGMOID_SLOPE_PER_M = 1.0  # the paper's n in eq. 17
+# exp() overflows above ~709; S_j is 1 / (1 + e^x), so capping x at 700 changes it only from
+# 0 to e^-700 (~1e-304), far below anything that counts in J.
+_EXP_CAP = 700.0
+# Sensor-fault fallbacks (see plan()): a non-finite adhesion reading becomes this conservative
+# value, and any reading is held to a physically plausible range.
+MU_FALLBACK = 0.5
+MU_RANGE = (0.05, 1.5)
+LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
+
+# Solver (see _minimise): coarse points per cell, refinement levels, tolerances.
+_GRID_POINTS = 17
+_MAX_LEVELS = 10
+_NEWTON_ITERS = 80
+_X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
+_CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
+_TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Planner parameters; field names are the scenario's ``[controller]`` TOML keys.
+
+    Defaults are the paper's (eqs. 1-4: ``t_h``, ``d0``, ``k``, ``d_max``, ``d_min``; eq. 9:
+    horizon and step) and DESIGN 1.4's weights (``k_v``, ``k_s``, ``s_min``, ``d_s``,
+    ``v_eps``), which the kinematic closed-loop test checks against the paper's claims.
+    """
+
+    t_h_s: float = 1.6  # time headway (eq. 1), allowed 1.2-3 s
+    d0_m: float = 5.0  # standstill distance (eq. 1), allowed 2-5 m
+    k_buffer_s: float = 0.375  # the paper's k: weight of the range rate in d_des (eq. 3)
+    d_max_m: float = 100.0  # saturation of d_des (eq. 4)
+    d_min_m: float = 5.0
+    horizon_s: float = 10.0  # prediction horizon T (eq. 9)
+    dt_s: float = 0.1  # prediction step dt (eq. 9)
+    k_v: float = 1.0  # speed-cost weight (eq. 15)
+    k_s: float = 1.0  # distance-cost weight (eq. 18)
+    s_min_m: float = 15.0  # centre of the distance activation S_j (eq. 17)
+    d_s_m: float = 5.0  # smallest predicted gap allowed (eq. 20)
+    v_eps_mps: float = 0.5  # J1 uses 1 / max(v, v_eps)^2: no singularity at standstill
+    v_max_factor: float = 1.1  # v_max = factor * v_des (eq. 21)
+    leader_model: Literal["constant_speed", "constant_accel"] = "constant_speed"
+    comfort: Literal["none", "iso15622"] = "none"
+    cruise_gain_per_s: float = 0.5  # cruise (no target): a = gain * (v_des - v), ISO-limited
+
+    def problems(self) -> list[tuple[str, str]]:
+        """Range checks, as ``(field, message)`` pairs (empty when all is well)."""
+        out = positive(
+            self, "d_min_m", "horizon_s", "dt_s", "v_eps_mps", "cruise_gain_per_s"
+        ) + non_negative(self, "k_buffer_s", "k_v", "k_s", "s_min_m", "d_s_m")
+        out += within(self, "t_h_s", 1.2, 3.0) + within(self, "d0_m", 2.0, 5.0)
+        out += within(self, "v_max_factor", 1.0, 2.0)
+        if not self.d_max_m >= self.d_min_m:
+            out.append(("d_max_m", f"must be >= d_min_m ({self.d_min_m!r}), got {self.d_max_m!r}"))
+        if self.k_v == 0 and self.k_s == 0:
+            out.append(("k_v", "k_v and k_s must not both be 0"))
+        if self.horizon_s > 0 and self.dt_s > 0:
+            steps = self.horizon_s / self.dt_s
+            if not (1 <= round(steps) <= 10_000 and abs(steps - round(steps)) < 1e-9 * steps):
+                out.append(("horizon_s", "must be a whole number (1-10000) of dt_s steps"))
+        return out
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """What :func:`plan` decided, one entry per vehicle.
+
+    ``cost`` is J (eq. 19) at the command (NaN in cruise and in the ego-speed fallback),
+    ``constraint_active`` is True where the command sits at an end of the feasible interval
+    (the gap constraint eq. 20, the speed cap eq. 21, |a| <= mu g eq. 22 or a comfort limit)
+    and always in RISK; ``d_des_m`` is NaN without a target.
+    """
+
+    accel_mps2: FloatArray
+    cost: FloatArray
+    mode: NDArray[np.int8]
+    constraint_active: NDArray[np.bool_]
+    d_des_m: FloatArray
+
+
+@dataclass(frozen=True)
+class FollowProblem:
+    """The objective of eqs. 15-19 for n vehicles, with everything that does not depend on a.
+
+    Build it with :func:`follow_problem`; ``terms``, ``cost`` and ``derivatives`` evaluate it
+    for candidate accelerations (the solver, the benchmark and the tests share it).
+    """
+
+    t_s: FloatArray  # (N,) prediction instants
+    half_t2: FloatArray  # (N,) t^2 / 2
+    v1_mps: FloatArray  # (n,) ego speed
+    v_cap_mps: FloatArray  # (n,) speed cap of the prediction: max(v_max, v1)
+    gm_m: FloatArray  # (n, N) s0 + s2(t_i) - s_min: the gap minus s_min before the ego moves
+    w_s: FloatArray  # (n,) k_s * d_des: the weight of every S_j term (eq. 18)
+    k_v: float
+    v_eps_mps: float
+    slope_per_m: float
+
+    def take(self, idx: NDArray[np.intp]) -> FollowProblem:
+        """The sub-problem of the vehicles ``idx`` (repeats allowed)."""
+        return FollowProblem(
+            self.t_s,
+            self.half_t2,
+            self.v1_mps[idx],
+            self.v_cap_mps[idx],
+            self.gm_m[idx],
+            self.w_s[idx],
+            self.k_v,
+            self.v_eps_mps,
+            self.slope_per_m,
+        )
+
+    def _motion(self, a: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Ego speed, distance and acting time, shape ``a.shape + (N,)`` (eqs. 10-11, clipped)."""
+        v1 = self.v1_mps.reshape(self.v1_mps.shape + (1,) * (a.ndim - 1))
+        vc = self.v_cap_mps.reshape(v1.shape)
+        # time at which the ego stops (a < 0) or reaches its cap (a > 0); never for a = 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_lim = np.where(a > 0, vc - v1, -v1) / a
+        t_lim = np.where(a == 0, np.inf, np.maximum(t_lim, 0.0))
+        a3 = a[..., None]
+        tau = np.minimum(self.t_s, t_lim[..., None])
+        v = a3 * tau
+        v += v1[..., None]
+        s1 = v * self.t_s
+        s1 -= 0.5 * a3 * tau * tau
+        return v, s1, tau
+
+    def terms(self, accel_mps2: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """``(J1, J2)`` of eqs. 15 and 18 for accelerations of shape ``(n,)`` or ``(n, K)``.
+
+        ``J1 = k_v sum_i 1 / max(v_i, v_eps)^2`` and ``J2 = k_s d_des sum_i S_j(s_i)`` with
+        ``S_j(s) = 1 - 1 / (1 + exp(-n (s - s_min))) = 1 / (1 + exp(n (s - s_min)))``.
+        """
+        a = np.asarray(accel_mps2, dtype=float)
+        v, s1, _ = self._motion(a)
+        np.maximum(v, self.v_eps_mps, out=v)
+        np.reciprocal(v, out=v)
+        v *= v
+        j1 = self.k_v * v.sum(axis=-1)
+        gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
+        x = np.subtract(gm, s1, out=s1)  # s_i - s_min
+        if self.slope_per_m != 1.0:
+            x *= self.slope_per_m
+        np.minimum(x, _EXP_CAP, out=x)
+        np.exp(x, out=x)
+        x += 1.0
+        np.reciprocal(x, out=x)
+        w = self.w_s.reshape(self.w_s.shape + (1,) * (a.ndim - 1))
+        return j1, w * x.sum(axis=-1)
+
+    def cost(self, accel_mps2: ArrayLike) -> FloatArray:
+        """``J = J1 + J2`` (eq. 19)."""
+        j1, j2 = self.terms(accel_mps2)
+        return j1 + j2
+
+    def derivatives(self, accel_mps2: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``J, dJ/da, d2J/da2`` for one acceleration per vehicle, shape ``(n,)``.
+
+        With ``tau = min(t, t_lim)``: ``dv/da = t`` while the acceleration acts (else 0),
+        ``ds1/da = tau^2 / 2`` and ``d2s1/da2 = -tau^2 / a`` after a stop or cap (else 0). J is
+        continuous with kinks where a v_i reaches the cap or v_eps; the one-sided derivative
+        of the side the point lies on is returned.
+        """
+        a = np.asarray(accel_mps2, dtype=float)
+        v, s1, tau = self._motion(a)
+        t = self.t_s
+        acting = tau >= t  # the acceleration still acts at t_i
+        moving = v > self.v_eps_mps
+        w = 1.0 / np.maximum(v, self.v_eps_mps)
+        w2 = w * w
+        dv = np.where(acting & moving, t, 0.0)
+        j1 = self.k_v * w2.sum(axis=-1)
+        w3dv = w2 * w * dv
+        dj1 = -2.0 * self.k_v * w3dv.sum(axis=-1)
+        d2j1 = 6.0 * self.k_v * (w3dv * w * dv).sum(axis=-1)
+        n = self.slope_per_m
+        x = n * (self.gm_m - s1)
+        e = np.exp(np.minimum(x, _EXP_CAP))
+        S = 1.0 / (1.0 + e)
+        q = S * S * e  # S (1 - S), without the cancellation of 1 - S when S ~ 1
+        ds = 0.5 * tau * tau  # ds1/da
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d2s = np.where(acting, 0.0, -2.0 * ds / a[:, None])
+        dS = n * q * ds
+        d2S = n * ((1.0 - 2.0 * S) * dS * n * ds + q * d2s)
+        w_s = self.w_s
+        return (
+            j1 + w_s * S.sum(axis=-1),
+            dj1 + w_s * dS.sum(axis=-1),
+            d2j1 + w_s * d2S.sum(axis=-1),
+        )
+
+    def min_gap(self, accel_mps2: ArrayLike, s_min_m: float) -> FloatArray:
+        """Smallest predicted gap over the horizon, ``min_i s_i`` (eq. 20's left side)."""
+        a = np.asarray(accel_mps2, dtype=float)
+        _, s1, _ = self._motion(a)
+        gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
+        return (gm - s1).min(axis=-1) + s_min_m
+
+
+def follow_problem(
+    ego_speed_mps: ArrayLike,
+    set_speed_mps: ArrayLike,
+    gap_m: ArrayLike,
+    leader_speed_mps: ArrayLike,
+    params: PlannerParams,
+    leader_accel_mps2: ArrayLike | None = None,
+) -> tuple[FollowProblem, FloatArray, FloatArray]:
+    """Precompute the objective for finite, sanitised states.
+
+    Returns
+    -------
+    problem : FollowProblem
+    d_des_m : ndarray, shape (n,)
+        Desired distance of eq. 4 at the current speeds (held over the horizon, as eq. 18
+        writes a single d_des).
+    a_feas_mps2 : ndarray, shape (n,)
+        Largest acceleration with ``s_i >= d_s`` for all i (eq. 20); ``-inf`` if none.
+    """
+    v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
+    v_des = np.asarray(set_speed_mps, dtype=float)
+    s0 = np.asarray(gap_m, dtype=float)
+    v2 = np.asarray(leader_speed_mps, dtype=float)
+    v1, v_des, s0, v2 = np.broadcast_arrays(v1, v_des, s0, v2)
+    t = horizon_times(params.horizon_s, params.dt_s)
+    if params.leader_model == "constant_accel" and leader_accel_mps2 is not None:
+        a2 = np.broadcast_to(np.asarray(leader_accel_mps2, dtype=float), v1.shape)
+        s2 = leader_displacement(v2[:, None], t, a2[:, None])
+    else:
+        s2 = leader_displacement(v2[:, None], t)
+    g = s0[:, None] + s2  # gap before the ego's own travel
+    v_cap = np.maximum(params.v_max_factor * v_des, v1)
+    d_des = desired_distance(v1, v2, params)
+    problem = FollowProblem(
+        t_s=t,
+        half_t2=0.5 * t * t,
+        v1_mps=v1.astype(float),
+        v_cap_mps=v_cap,
+        gm_m=g - params.s_min_m,
+        w_s=params.k_s * d_des,
+        k_v=params.k_v,
+        v_eps_mps=params.v_eps_mps,
+        slope_per_m=SIGMOID_SLOPE_PER_M,
+    )
+    a_feas = max_accel_within_reach(v1, v_cap, t, g - params.d_s_m)
+    return problem, d_des, a_feas
+
+
+def _refine(
+    prob: FollowProblem, x: FloatArray, lo: FloatArray, hi: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Safeguarded Newton on dJ/da inside brackets ``lo <= x <= hi`` holding one minimum each.
+
+    Each iteration tries the Newton point ``x - J'/J''`` when ``J'' > 0`` and it falls inside
+    the bracket, else halves the bracket side J' points into; a trial that does not lower J
+    shrinks the bracket and forces a halving next (so kinks, where Newton would oscillate, are
+    bisected). A point at the bracket end with J' pointing out of it is a bound minimum.
+    Only unconverged items are evaluated again.
+
+    Returns
+    -------
+    x, J : ndarray
+        The refined acceleration and its cost.
+    """
+    x = x.copy()
+    lo = lo.copy()
+    hi = hi.copy()
+    f, g, h = prob.derivatives(x)
+    failed = np.zeros(x.shape, dtype=bool)
+    act = np.arange(x.size)
+    sub = prob
+    for _ in range(_NEWTON_ITERS):
+        xa, la, ha, fa, ga, hha, fl = x[act], lo[act], hi[act], f[act], g[act], h[act], failed[act]
+        far = np.where(ga < 0, ha, la)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c = xa - ga / hha
+        newton = (hha > 0) & ~fl & (c > la) & (c < ha)
+        c = np.where(newton, c, 0.5 * (xa + far))
+        tol = _X_TOL * (1.0 + np.abs(xa))
+        done = (np.abs(c - xa) <= tol) | (ha - la <= tol) | (ga == 0)
+        if np.all(done):
+            break
+        keep = ~done
+        act = act[keep]
+        sub = prob.take(act)
+        xa, la, ha, fa, c = xa[keep], la[keep], ha[keep], fa[keep], c[keep]
+        fc, gc, hc = sub.derivatives(c)
+        better = fc < fa
+        right = c > xa
+        # bracket update of a unimodal search: the better point becomes x, the other a bound
+        lo[act] = np.where(better & right, xa, np.where(~better & ~right, c, la))
+        hi[act] = np.where(better & ~right, xa, np.where(~better & right, c, ha))
+        x[act] = np.where(better, c, xa)
+        f[act] = np.where(better, fc, fa)
+        g[act] = np.where(better, gc, g[act])
+        h[act] = np.where(better, hc, h[act])
+        failed[act] = ~better
+    return x, f
+
+
+def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Global minimum of J over ``[lo, hi]`` for every vehicle at once (branch and bound).
+
+    J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
+    and never widens a predicted gap), so on a cell ``[a_j, a_j+1]``
+    ``J >= J1(a_j+1) + J2(a_j)``: a monotone lower bound from two grid values.
+
+    1. Evaluate J on a uniform grid over each cell (plus a = 0 on the first level, so flat
+       stretches such as a stopped ego resolve to 0), take the best grid point (ties toward
+       the smallest |a|) and refine it with :func:`_refine` inside its two neighbouring cells.
+    2. Every other cell whose lower bound is below the best J found (less a relative 1e-11)
+       may still hold a better minimum: it becomes a new item and goes back to 1.
+
+    The result is the global minimum provided the two cells around the best grid point hold
+    one local minimum; every other cell is excluded by its bound, not by assumption.
+
+    Returns
+    -------
+    a, J : ndarray, shape (n,)
+    """
+    n = lo.size
+    best_a = hi.copy()
+    best_j = np.full(n, np.inf)
+    owner = np.arange(n)
+    cell_lo, cell_hi = lo, hi
+    frac = np.linspace(0.0, 1.0, _GRID_POINTS)
+    for level in range(_MAX_LEVELS):
+        if owner.size == 0:
+            break
+        sub = prob.take(owner) if level else prob
+        grid = cell_lo[:, None] + (cell_hi - cell_lo)[:, None] * frac
+        grid[:, -1] = cell_hi
+        if level == 0:
+            zero = np.clip(0.0, cell_lo, cell_hi)[:, None]
+            grid = np.sort(np.concatenate([grid, zero], axis=1), axis=1)
+        j1, j2 = sub.terms(grid)
+        jg = j1 + j2
+        jmin = jg.min(axis=1)
+        tie = jg <= jmin[:, None] + _TIE_RTOL * np.abs(jmin)[:, None]
+        k = np.argmin(np.where(tie, np.abs(grid), np.inf), axis=1)
+        last = grid.shape[1] - 1
+        kl = np.maximum(k - 1, 0)
+        kr = np.minimum(k + 1, last)
+        rows = np.arange(owner.size)
+        xr, jr = _refine(sub, grid[rows, k], grid[rows, kl], grid[rows, kr])
+        # keep the best item per vehicle (items of one vehicle may compete on later levels)
+        order = np.lexsort((jr, owner))
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = owner[order][1:] != owner[order][:-1]
+        win = order[first]
+        better = jr[win] < best_j[owner[win]]
+        best_j[owner[win[better]]] = jr[win[better]]
+        best_a[owner[win[better]]] = xr[win[better]]
+        # cells the refinement did not cover and whose bound does not exclude them
+        bound = j1[:, 1:] + j2[:, :-1]
+        j_star = best_j[owner]
+        cell = np.arange(last)
+        covered = (cell[None, :] >= kl[:, None]) & (cell[None, :] < kr[:, None])
+        wide = grid[:, 1:] > grid[:, :-1]
+        open_ = ~covered & wide & (bound < (j_star - _CERT_RTOL * np.abs(j_star))[:, None])
+        item, c = np.nonzero(open_)
+        owner = owner[item]
+        cell_lo, cell_hi = grid[item, c], grid[item, c + 1]
+    return best_a, best_j
+
+
+def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> FloatArray:
+    if value is None:
+        return np.full(shape, fill)
+    return np.broadcast_to(np.asarray(value, dtype=float), shape).astype(float)
+
+
+def plan(
+    ego_speed_mps: ArrayLike,
+    set_speed_mps: ArrayLike,
+    gap_m: ArrayLike,
+    leader_speed_mps: ArrayLike,
+    mu: ArrayLike,
+    params: PlannerParams,
+    leader_accel_mps2: ArrayLike | None = None,
+    prev_accel_mps2: ArrayLike | None = None,
+    dt_s: float | None = None,
+) -> PlanResult:
+    """Desired acceleration of every controlled vehicle (paper section 3, eqs. 9-22).
+
+    With a target (finite ``gap_m``) the command minimises ``J = J1 + J2`` (eqs. 15-19) over
+    the feasible interval ``[lo, hi]`` (Mode.FOLLOW): ``hi`` is the smallest of ``mu g``
+    (eq. 22), the comfort acceleration limit, the speed cap (eq. 21: ``v1 + a dt <= v_max``;
+    above ``v_max`` a comfortable deceleration back toward it) and the largest acceleration
+    keeping ``s_i >= d_s`` for all i (eq. 20, closed form); ``lo`` is ``-mu g``, or the comfort
+    deceleration/jerk limit when that still leaves a feasible point (safety beats comfort).
+    When even ``-mu g`` cannot keep ``s_i >= d_s``, the collision-risk branch brakes with
+    ``-mu g`` (Mode.RISK, paper Fig. 11). Without a target the ego cruises toward ``v_des``
+    with ``a = cruise_gain (v_des - v)`` held to the ISO 15622 acceleration/deceleration limits
+    (and the jerk limit when ``comfort = "iso15622"``), Mode.CRUISE.
+
+    Parameters
+    ----------
+    ego_speed_mps, set_speed_mps, gap_m, leader_speed_mps, mu : array_like, shape (n,) or scalar
+        Ego speed v1, driver's set speed v_des, bumper-to-bumper gap s0 (NaN: no target),
+        leader speed v2, road adhesion coefficient.
+    params : PlannerParams
+    leader_accel_mps2 : array_like, optional
+        Measured leader acceleration, used when ``params.leader_model == "constant_accel"``.
+    prev_accel_mps2 : array_like, optional
+        Last command, for the jerk limit of the comfort profile.
+    dt_s : float, optional
+        Control step for the jerk limit; default ``params.dt_s``.
+
+    Returns
+    -------
+    PlanResult
+
+    Notes
+    -----
+    Sensor faults never yield a non-finite command or one outside ``[-mu g, a_max]``:
+
+    - gap NaN or +inf: no target (cruise); gap <= 0 or -inf: RISK (already at contact);
+    - leader speed non-finite with a finite gap: the leader is taken as standing still (the
+      worst case for an object that is there); negative speeds are clipped to 0;
+    - ego speed non-finite: RISK if a target is present (no prediction is possible, and the
+      target is real), else a = 0 (CRUISE); cost is NaN;
+    - set speed non-finite: the current ego speed is held as v_des;
+    - mu non-finite: ``MU_FALLBACK``; every mu is held to ``MU_RANGE``;
+    - leader or previous acceleration non-finite: 0, and no jerk limit, respectively.
+    """
+    v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
+    shape = np.broadcast_shapes(
+        v1.shape,
+        np.shape(set_speed_mps),
+        np.shape(gap_m),
+        np.shape(leader_speed_mps),
+        np.shape(mu),
+    )
+    v1 = _as_array(v1, shape, 0.0).ravel()
+    v_des = _as_array(set_speed_mps, shape, 0.0).ravel()
+    s0 = _as_array(gap_m, shape, np.nan).ravel()
+    v2 = _as_array(leader_speed_mps, shape, 0.0).ravel()
+    mu_a = _as_array(mu, shape, MU_FALLBACK).ravel()
+    a2 = _as_array(leader_accel_mps2, shape, 0.0).ravel()
+    prev = _as_array(prev_accel_mps2, shape, np.nan).ravel()
+    n = v1.size
+
+    ego_ok = np.isfinite(v1)
+    v1 = np.where(ego_ok, np.maximum(v1, 0.0), 0.0)
+    v_des = np.where(np.isfinite(v_des), np.maximum(v_des, 0.0), v1)
+    mu_a = np.clip(np.where(np.isfinite(mu_a), mu_a, MU_FALLBACK), *MU_RANGE)
+    mu_g = mu_a * G_MPS2
+    has_target = ~np.isnan(s0) & (s0 != np.inf)
+    contact = has_target & ~(s0 > 0)  # includes -inf
+    v2 = np.where(np.isfinite(v2), np.maximum(v2, 0.0), 0.0)
+    a2 = np.clip(
+        np.where(np.isfinite(a2), a2, 0.0), -LEADER_ACCEL_LIMIT_MPS2, LEADER_ACCEL_LIMIT_MPS2
+    )
+    prev = np.clip(prev, -mu_g, mu_g)  # NaN stays NaN: no jerk limit
+
+    # Acceleration bounds: eq. 22 and, optionally, the ISO 15622 comfort profile.
+    lim = comfort_limits(v1)
+    a_hi = mu_g.copy()
+    c_lo = -mu_g.copy()
+    if params.comfort == "iso15622":
+        step = params.dt_s if dt_s is None else float(dt_s)
+        jerk = lim.jerk_mps3 * step
+        a_hi = np.minimum(a_hi, lim.accel_mps2)
+        c_lo = np.maximum(c_lo, -lim.decel_mps2)
+        jerk_ok = np.isfinite(prev)
+        a_hi = np.where(jerk_ok, np.minimum(a_hi, prev + jerk), a_hi)
+        c_lo = np.where(jerk_ok, np.maximum(c_lo, prev - jerk), c_lo)
+        c_lo = np.minimum(c_lo, a_hi)  # the acceleration limit beats the jerk limit
+    a_max = a_hi  # the largest command any mode may give
+
+    accel = np.zeros(n)
+    cost = np.full(n, np.nan)
+    mode = np.full(n, Mode.CRUISE, dtype=np.int8)
+    active = np.zeros(n, dtype=bool)
+    d_des = np.full(n, np.nan)
+
+    # Cruise: a proportional speed controller within the comfort limits (no J2 without target).
+    cruise = ~has_target
+    a_c = np.clip(params.cruise_gain_per_s * (v_des - v1), -lim.decel_mps2, lim.accel_mps2)
+    a_c = np.clip(a_c, c_lo, a_hi)
+    accel[cruise] = np.where(ego_ok, a_c, np.clip(0.0, c_lo, a_hi))[cruise]
+
+    risk = has_target & (contact | ~ego_ok)
+    follow = has_target & ~risk
+    idx = np.flatnonzero(follow)
+    if idx.size:
+        prob, dd, a_feas = follow_problem(v1[idx], v_des[idx], s0[idx], v2[idx], params, a2[idx])
+        d_des[idx] = dd
+        mg = mu_g[idx]
+        # eq. 21: no overshoot of v_max within the first step; above it, back off comfortably
+        v_max = params.v_max_factor * v_des[idx]
+        vi = v1[idx]
+        hi_v = np.where(
+            vi <= v_max,
+            (v_max - vi) / params.dt_s,
+            np.maximum(params.cruise_gain_per_s * (v_max - vi), -lim.decel_mps2[idx]),
+        )
+        hi = np.maximum(np.minimum(a_hi[idx], hi_v), -mg)
+        top = np.minimum(hi, a_feas)
+        no_way = a_feas < -mg
+        lo = np.where(c_lo[idx] <= top, c_lo[idx], -mg)
+        ok = ~no_way
+        sol = np.full(idx.size, np.nan)
+        jsol = np.full(idx.size, np.nan)
+        if np.any(ok):
+            okk = np.flatnonzero(ok)
+            sol[okk], jsol[okk] = _minimise(prob.take(okk), lo[okk], top[okk])
+        sol = np.where(ok, sol, -mg)
+        jsol = np.where(ok, jsol, prob.cost(sol))
+        tol = 1e-9 * (1.0 + np.abs(sol))
+        at_end = (np.abs(sol - top) <= tol) | (np.abs(sol - lo) <= tol)
+        accel[idx] = sol
+        cost[idx] = jsol
+        mode[idx] = np.where(ok, Mode.FOLLOW, Mode.RISK)
+        active[idx] = ~ok | at_end
+        risk[idx] = no_way
+    accel[risk] = -mu_g[risk]
+    mode[risk] = Mode.RISK
+    active[risk] = True
+    # last line of defence: whatever happened above, the command is finite and in range
+    accel = np.clip(np.nan_to_num(accel, nan=0.0), -mu_g, a_max)
+    return PlanResult(
+        accel_mps2=accel, cost=cost, mode=mode, constraint_active=active, d_des_m=d_des
+    )
