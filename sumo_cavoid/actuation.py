@@ -1,0 +1,546 @@
+"""Acceleration compensation and actuation: PID, calibration tables, pedal switching, actuators.
+
+Paper section 4 (Table 1, Figs. 9-11) and DESIGN.md section 1.5. The planner's desired
+acceleration ``a_des`` reaches the road through one of three actuators, chosen per scenario
+(``[ego] actuation``), all behind one interface (:func:`make_actuator`)::
+
+    "plant": a_des -> PID on (a_des - a_measured) -> a_cmd = a_des + compensation
+             -> switching logic (Fig. 11) -> calibration tables (Fig. 10) -> throttle / brake
+             -> LongitudinalModel (the car, heavier and draggier than the tables believe)
+    "lag":   first-order lag of a_des, bounded by mu g
+    "ideal": a_des applied directly, bounded by mu g
+
+In every mode ``Mode.RISK`` means full braking: full brake pressure with the throttle at its
+minimum for the plant, ``-mu g`` for the lag and ideal actuators.
+
+Pure NumPy, vectorised over the ``n`` controlled vehicles: no Python loop over vehicles. The plant
+actuator runs its PID, switching and model at a substep (10 ms by default, a powertrain ECU's
+rate) inside each SUMO step: with the paper's ``kp = 4`` a loop closed only every 0.1 s SUMO step
+around a 0.2 s brake lag would be unstable (the discrete loop gain exceeds one), whereas at 10 ms
+it has a phase margin of about 40 degrees.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from importlib import resources
+from typing import Literal, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sumo_cavoid import config
+from sumo_cavoid.modes import Mode
+from sumo_cavoid.vehicle import (
+    G_MPS2,
+    NOMINAL,
+    PLANT_DRAG_FACTOR,
+    PLANT_MASS_FACTOR,
+    LongitudinalModel,
+    VehicleParams,
+    coast_accel,
+    max_engine_force_n,
+    resistance_force_n,
+)
+
+FloatArray = NDArray[np.float64]
+
+ACTUATION_PREFIXES = ("pid_", "lag_", "hysteresis_", "plant_")
+"""``[controller]`` keys starting with one of these belong to :class:`ActuationParams`."""
+
+ActuatorKind = Literal["plant", "lag", "ideal"]
+
+
+class Pedal(IntEnum):
+    """Which pedal the switching logic has engaged (paper Fig. 11)."""
+
+    THROTTLE = 0
+    BRAKE = 1
+
+
+@dataclass(frozen=True)
+class ActuationParams:
+    """The scenario's ``[controller]`` keys that belong to the actuation (section 4).
+
+    Build with ``config.build(ActuationParams, table, "controller")`` from the keys whose names
+    start with one of :data:`ACTUATION_PREFIXES`.
+    """
+
+    pid_kp: float = 4.0  # paper section 4
+    pid_ki: float = 2.0  # [1/s] paper section 4
+    pid_kd: float = 0.0  # [s] paper section 4
+    pid_output_limit_mps2: float = 5.0  # bound on the compensation added to a_des
+    lag_time_constant_s: float = 0.3  # "lag" actuator: first-order time constant
+    # Throttle -> brake only once the command is this far below the coasting acceleration
+    # (brake -> throttle at the coasting acceleration itself): wider than the command's ripple
+    # from the PID (kp + 1 = 5 times a step in a_des) on a noisy follow, narrow enough that the
+    # coasting it causes is small beside the comfort limits (ISO 15622 ~ 2-3.5 m/s^2).
+    hysteresis_mps2: float = 0.3
+    plant_mass_factor: float = PLANT_MASS_FACTOR  # simulated mass / calibration's mass
+    plant_drag_factor: float = PLANT_DRAG_FACTOR  # simulated Cd / calibration's Cd
+    plant_grade_pct: float = 0.0  # road grade seen by the simulated car (tables assume flat)
+    plant_substep_s: float = 0.01  # upper bound of the plant's integration and PID step
+
+    def problems(self) -> list[tuple[str, str]]:
+        return [
+            *config.non_negative(self, "pid_kp", "pid_ki", "pid_kd", "hysteresis_mps2"),
+            *config.positive(self, "pid_output_limit_mps2", "lag_time_constant_s"),
+            *config.within(self, "hysteresis_mps2", 0.0, 2.0),
+            *config.within(self, "plant_mass_factor", 0.5, 2.0),
+            *config.within(self, "plant_drag_factor", 0.5, 2.0),
+            *config.within(self, "plant_grade_pct", -30.0, 30.0),
+            *config.positive(self, "plant_substep_s"),
+            *config.within(self, "plant_substep_s", 0.0, 0.1),
+        ]
+
+    def plant_vehicle(self, nominal: VehicleParams = NOMINAL) -> VehicleParams:
+        """The simulated car: ``nominal`` with this model error (mass, drag) and grade."""
+        scaled = nominal.scaled(self.plant_mass_factor, self.plant_drag_factor)
+        return dataclasses.replace(scaled, grade_pct=self.plant_grade_pct)
+
+
+# ----------------------------------------------------------------------------------------------
+# Calibration tables (paper Table 1 "open-loop control of calibration scale", Fig. 10)
+
+_CALIBRATION_FILES = {"throttle_pct": "throttle_pct.csv", "brake_mpa": "brake_mpa.csv"}
+_UNITS = {"throttle_pct": "%", "brake_mpa": "MPa"}
+_CORNER = "accel_mps2 \\ speed_mps"
+
+
+@dataclass(frozen=True)
+class CalibrationTable:
+    """One surface of Fig. 10: a pedal value over (commanded acceleration, speed).
+
+    ``values[i, j]`` is the pedal value at ``accel_mps2[i]`` and ``speed_mps[j]``. Between grid
+    points it is interpolated bilinearly; outside the grid the nearest edge holds.
+    """
+
+    quantity: str  # "throttle_pct" or "brake_mpa"
+    accel_mps2: FloatArray
+    speed_mps: FloatArray
+    values: FloatArray
+
+    def lookup(self, accel_mps2: ArrayLike, speed_mps: ArrayLike) -> FloatArray:
+        """Bilinear interpolation at each (acceleration, speed) pair, vectorised."""
+        a_axis, v_axis = self.accel_mps2, self.speed_mps
+        a = np.clip(np.asarray(accel_mps2, dtype=float), a_axis[0], a_axis[-1])
+        v = np.clip(np.asarray(speed_mps, dtype=float), v_axis[0], v_axis[-1])
+        i = np.clip(np.searchsorted(a_axis, a, side="right") - 1, 0, a_axis.size - 2)
+        j = np.clip(np.searchsorted(v_axis, v, side="right") - 1, 0, v_axis.size - 2)
+        ta = (a - a_axis[i]) / (a_axis[i + 1] - a_axis[i])
+        tv = (v - v_axis[j]) / (v_axis[j + 1] - v_axis[j])
+        z = self.values
+        return (1.0 - ta) * ((1.0 - tv) * z[i, j] + tv * z[i, j + 1]) + ta * (
+            (1.0 - tv) * z[i + 1, j] + tv * z[i + 1, j + 1]
+        )
+
+    def to_csv(self) -> str:
+        """The table as CSV text: ``#`` comment lines, a header row of speeds, a row per accel."""
+        unit = _UNITS[self.quantity]
+        lines = [
+            f"# {self.quantity} [{unit}]: steady-state pedal value giving the commanded"
+            " acceleration (rows) at the speed (columns)",
+            "# rows: accel_mps2 [m/s^2]; columns: speed_mps [m/s]; bilinear between grid points,"
+            " nearest edge outside",
+            "# generated by scripts/make_calibration.py from sumo_cavoid.vehicle.NOMINAL;"
+            " do not edit by hand",
+            ",".join([_CORNER, *(f"{v:g}" for v in self.speed_mps)]),
+        ]
+        for a, row in zip(self.accel_mps2, self.values, strict=True):
+            lines.append(",".join([f"{a:.2f}", *(f"{x:.4f}" for x in row)]))
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_csv(cls, quantity: str, text: str) -> CalibrationTable:
+        rows = [line.split(",") for line in text.splitlines() if line and not line.startswith("#")]
+        header, body = rows[0], rows[1:]
+        if header[0] != _CORNER:
+            raise ValueError(f"{quantity} table: first header cell must be {_CORNER!r}")
+        data = np.array(body, dtype=float)
+        return cls(
+            quantity=quantity,
+            accel_mps2=data[:, 0].copy(),
+            speed_mps=np.array(header[1:], dtype=float),
+            values=data[:, 1:].copy(),
+        )
+
+
+@dataclass(frozen=True)
+class CalibrationTables:
+    """The throttle and brake surfaces and the car they were built from."""
+
+    throttle: CalibrationTable
+    brake: CalibrationTable
+    vehicle: VehicleParams
+
+    def csv_files(self) -> dict[str, str]:
+        """File name -> CSV text, as shipped under ``sumo_cavoid/data/calibration/``."""
+        return {
+            _CALIBRATION_FILES["throttle_pct"]: self.throttle.to_csv(),
+            _CALIBRATION_FILES["brake_mpa"]: self.brake.to_csv(),
+        }
+
+
+# Grid: speed 0..50 m/s every 1 m/s; acceleration every 0.1 m/s^2, throttle from below the
+# coasting acceleration at 50 m/s (-0.8) up to first gear's limit (+6.3 at NOMINAL), brake from
+# beyond 1 g up to 0. The 0.1 step bounds the rounding of the throttle/coast kink to 0.025 m/s^2.
+SPEED_AXIS_MPS = np.linspace(0.0, 50.0, 51)
+THROTTLE_ACCEL_AXIS_MPS2 = np.round(np.linspace(-1.0, 6.5, 76), 10)
+BRAKE_ACCEL_AXIS_MPS2 = np.round(np.linspace(-10.0, 0.0, 101), 10)
+
+
+def build_calibration(vehicle: VehicleParams = NOMINAL) -> CalibrationTables:
+    """Invert the steady-state force balance of ``vehicle`` on the grid (Fig. 10's surfaces).
+
+    At steady state ``m a = F_engine(throttle, v) - K_b p - F_resist(v)``, so the throttle that
+    gives ``a`` is ``(m a + F_resist) / F_max(v)`` and the pressure is ``-(m a + F_resist) / K_b``,
+    each clipped to its pedal's range (0 where the other pedal or coasting applies).
+    """
+
+    def needed_force(accel: FloatArray) -> FloatArray:
+        a, v = np.meshgrid(accel, SPEED_AXIS_MPS, indexing="ij")
+        return vehicle.mass_kg * a + resistance_force_n(v, vehicle)
+
+    throttle_force = needed_force(THROTTLE_ACCEL_AXIS_MPS2)
+    throttle = 100.0 * np.clip(throttle_force / max_engine_force_n(SPEED_AXIS_MPS, vehicle), 0, 1)
+    brake_force = -needed_force(BRAKE_ACCEL_AXIS_MPS2)
+    brake = np.clip(brake_force / vehicle.brake_gain_npmpa, 0.0, vehicle.brake_max_mpa)
+    return CalibrationTables(
+        throttle=CalibrationTable(
+            "throttle_pct", THROTTLE_ACCEL_AXIS_MPS2, SPEED_AXIS_MPS.copy(), throttle
+        ),
+        brake=CalibrationTable("brake_mpa", BRAKE_ACCEL_AXIS_MPS2, SPEED_AXIS_MPS.copy(), brake),
+        vehicle=vehicle,
+    )
+
+
+@functools.cache
+def load_calibration() -> CalibrationTables:
+    """The shipped tables (built from :data:`NOMINAL`), read with importlib.resources."""
+    folder = resources.files("sumo_cavoid") / "data" / "calibration"
+    tables = {
+        quantity: CalibrationTable.from_csv(quantity, (folder / name).read_text(encoding="utf-8"))
+        for quantity, name in _CALIBRATION_FILES.items()
+    }
+    return CalibrationTables(tables["throttle_pct"], tables["brake_mpa"], NOMINAL)
+
+
+# ----------------------------------------------------------------------------------------------
+# PID compensation (paper section 4, Table 1 "PID closed-loop control", Fig. 9)
+
+
+class AccelerationPID:
+    """PID on the acceleration deviation ``a_des - a_measured``; its output is added to ``a_des``.
+
+    Anti-windup by conditional integration: the integral is frozen while the output is at its
+    limit, or the actuator is saturated (``blocked_up``/``blocked_down``), in the direction the
+    error pushes. The derivative acts on the error (``kd = 0`` in the paper, so it is inert
+    unless configured).
+    """
+
+    def __init__(self, kp: float, ki: float, kd: float, output_limit_mps2: float, n: int) -> None:
+        self.kp, self.ki, self.kd = kp, ki, kd
+        self.output_limit_mps2 = output_limit_mps2
+        self.integral_mps2 = np.zeros(n)
+        self.previous_error_mps2 = np.full(n, np.nan)  # NaN: no previous error (no derivative)
+
+    def reset(self, mask: ArrayLike) -> None:
+        """Forget the integral and the previous error where ``mask`` is true (a mode change)."""
+        mask = np.asarray(mask, dtype=bool)
+        self.integral_mps2[mask] = 0.0
+        self.previous_error_mps2[mask] = np.nan
+
+    def step(
+        self,
+        error_mps2: FloatArray,
+        dt_s: float,
+        blocked_up: FloatArray | bool = False,
+        blocked_down: FloatArray | bool = False,
+    ) -> FloatArray:
+        """The compensation for this error over ``dt_s``, within ``+-output_limit_mps2``."""
+        rate = (error_mps2 - self.previous_error_mps2) / dt_s
+        derivative = self.kd * np.nan_to_num(rate, nan=0.0)
+        self.previous_error_mps2 = error_mps2.copy()
+        candidate = self.integral_mps2 + self.ki * error_mps2 * dt_s
+        unclipped = self.kp * error_mps2 + candidate + derivative
+        limit = self.output_limit_mps2
+        hold = ((error_mps2 > 0) & ((unclipped > limit) | blocked_up)) | (
+            (error_mps2 < 0) & ((unclipped < -limit) | blocked_down)
+        )
+        self.integral_mps2 = np.where(hold, self.integral_mps2, candidate)
+        output = self.kp * error_mps2 + self.integral_mps2 + derivative
+        return np.clip(output, -limit, limit)
+
+
+# ----------------------------------------------------------------------------------------------
+# Switching logic (paper Fig. 11)
+
+
+@dataclass(frozen=True)
+class PedalCommand:
+    """What the switching logic sends to the car: the engaged pedal and both pedal values."""
+
+    pedal: NDArray[np.int64]  # Pedal values
+    throttle_pct: FloatArray
+    brake_mpa: FloatArray
+
+
+def switch_pedals(
+    demand_mps2: ArrayLike,
+    accel_cmd_mps2: ArrayLike,
+    speed_mps: ArrayLike,
+    mode: ArrayLike,
+    previous_pedal: ArrayLike,
+    tables: CalibrationTables,
+    hysteresis_mps2: float,
+) -> PedalCommand:
+    """Choose throttle or brake by the demand, look the command up in its table (Fig. 11).
+
+    - ``Mode.RISK``: full brake pressure, throttle at its minimum (0 %).
+    - Otherwise the ``demand`` is compared with the coasting acceleration ``a_c(v)`` of the
+      tables' car: from the throttle, switch to the brake when ``demand < a_c - hysteresis``;
+      from the brake, switch to the throttle when ``demand > a_c``. In the band
+      ``[a_c - hysteresis, a_c]`` the throttle side coasts (throttle table = 0 below ``a_c``),
+      as a driver lifts off before braking; the brake side keeps braking lightly. The demand must
+      cross the whole band to switch twice, so ripple smaller than the band cannot chatter.
+    - The engaged pedal's value is its table at the command ``accel_cmd`` (0 where the command
+      is on the other side of ``a_c``: a short coast, never the other pedal).
+
+    The plant actuator passes ``demand = a_des + PID integral`` (the slow part of the
+    compensation, which carries the model error) and ``accel_cmd = a_des + whole PID output``:
+    the proportional term reacts to each step in ``a_des`` with ``kp + 1 = 5`` times its size,
+    which would turn small noise in ``a_des`` into pedal chatter if it chose the pedal.
+
+    Exactly one pedal is engaged, and the other one's value is 0: throttle and brake are never
+    commanded together.
+    """
+    demand = np.asarray(demand_mps2, dtype=float)
+    accel = np.asarray(accel_cmd_mps2, dtype=float)
+    speed = np.asarray(speed_mps, dtype=float)
+    previous = np.asarray(previous_pedal)
+    risk = np.asarray(mode) == Mode.RISK
+    coast = coast_accel(speed, tables.vehicle)
+    from_brake = np.where(demand > coast, Pedal.THROTTLE, Pedal.BRAKE)
+    from_throttle = np.where(demand < coast - hysteresis_mps2, Pedal.BRAKE, Pedal.THROTTLE)
+    pedal = np.where(previous == Pedal.BRAKE, from_brake, from_throttle)
+    pedal = np.where(risk, Pedal.BRAKE, pedal).astype(np.int64)
+    throttle = np.where(pedal == Pedal.THROTTLE, tables.throttle.lookup(accel, speed), 0.0)
+    brake = np.where(risk, tables.vehicle.brake_max_mpa, tables.brake.lookup(accel, speed))
+    brake = np.where(pedal == Pedal.BRAKE, brake, 0.0)
+    return PedalCommand(pedal=pedal, throttle_pct=throttle, brake_mpa=brake)
+
+
+# ----------------------------------------------------------------------------------------------
+# Actuators: one interface for "plant", "lag" and "ideal"
+
+
+@dataclass(frozen=True)
+class ActuationStep:
+    """What one SUMO step of actuation did, per vehicle (arrays of shape ``(n,)``).
+
+    ``throttle_pct`` and ``brake_mpa`` are the pedal commands at the end of the step for the
+    plant; they are NaN for the lag and ideal actuators, which have no pedals (NaN, not 0: a 0
+    would claim the pedal was released).
+    """
+
+    accel_mps2: FloatArray  # mean acceleration realised over the step: (v_end - v_start) / dt
+    speed_mps: FloatArray  # speed at the end of the step, >= 0: write this to SUMO
+    throttle_pct: FloatArray
+    brake_mpa: FloatArray
+
+
+class Actuator(Protocol):
+    """Turns the planner's ``a_des`` into motion, one SUMO step of ``dt_s`` per call."""
+
+    dt_s: float
+
+    def step(self, a_des_mps2: ArrayLike, mode: ArrayLike, mu: ArrayLike) -> ActuationStep:
+        """Advance by one step under ``a_des_mps2`` and the planner's ``mode`` (Mode values)."""
+        ...
+
+
+def _bounded_command(a_des_mps2: ArrayLike, mode: ArrayLike, limit_mps2: FloatArray) -> FloatArray:
+    """``a_des`` within ``+-mu g``, and ``-mu g`` under ``Mode.RISK`` (full braking)."""
+    a = np.clip(np.asarray(a_des_mps2, dtype=float), -limit_mps2, limit_mps2)
+    return np.where(np.asarray(mode) == Mode.RISK, -limit_mps2, a)
+
+
+class _KinematicActuator:
+    """Shared integration of the ideal and lag actuators: speed clipped at 0, accel realised."""
+
+    def __init__(self, n: int, dt_s: float, speed_mps: ArrayLike) -> None:
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        self.dt_s = float(dt_s)
+        self.speed_mps = np.maximum(np.broadcast_to(speed_mps, (n,)).astype(float), 0.0)
+        self.n = n
+
+    def _advance(self, accel_mps2: FloatArray) -> ActuationStep:
+        start = self.speed_mps
+        self.speed_mps = np.maximum(start + accel_mps2 * self.dt_s, 0.0)
+        realised = (self.speed_mps - start) / self.dt_s
+        nan = np.full(self.n, np.nan)
+        return ActuationStep(realised, self.speed_mps.copy(), nan, nan.copy())
+
+    def _limit(self, mu: ArrayLike) -> FloatArray:
+        return np.broadcast_to(np.asarray(mu, dtype=float) * G_MPS2, (self.n,))
+
+
+class IdealActuator(_KinematicActuator):
+    """The commanded acceleration applied directly, bounded by ``mu g`` (speed never below 0)."""
+
+    def step(self, a_des_mps2: ArrayLike, mode: ArrayLike, mu: ArrayLike) -> ActuationStep:
+        return self._advance(_bounded_command(a_des_mps2, mode, self._limit(mu)))
+
+
+class LagActuator(_KinematicActuator):
+    """A first-order lag of the bounded command: ``tau a' = a_cmd - a``, exact for a held command.
+
+    The realised acceleration over a step is the lag's state after it, so a step command reaches
+    ``1 - exp(-k dt / tau)`` of its size after ``k`` steps (63 % at one time constant).
+    """
+
+    def __init__(self, n: int, dt_s: float, speed_mps: ArrayLike, time_constant_s: float) -> None:
+        super().__init__(n, dt_s, speed_mps)
+        self.alpha = 1.0 - math.exp(-self.dt_s / time_constant_s)
+        self.accel_mps2 = np.zeros(n)
+
+    def step(self, a_des_mps2: ArrayLike, mode: ArrayLike, mu: ArrayLike) -> ActuationStep:
+        target = _bounded_command(a_des_mps2, mode, self._limit(mu))
+        self.accel_mps2 = self.accel_mps2 + self.alpha * (target - self.accel_mps2)
+        result = self._advance(self.accel_mps2)
+        # A car held at standstill has no acceleration: do not keep a negative lag state that
+        # would delay the next start.
+        self.accel_mps2 = np.where(result.speed_mps <= 0.0, result.accel_mps2, self.accel_mps2)
+        return result
+
+
+class PlantActuator:
+    """PID + switching + calibration tables driving the :class:`LongitudinalModel` (Table 1).
+
+    Each SUMO step of ``dt_s`` is split into ``k`` equal substeps no longer than
+    ``params.plant_substep_s``. At every substep the PID reads the acceleration the car realised
+    over the previous substep (the acceleration sensor), the compensated command is bounded by
+    ``+-mu g``, the switching logic picks the pedal and the tables give its value.
+    """
+
+    def __init__(
+        self,
+        params: ActuationParams,
+        n: int,
+        dt_s: float,
+        speed_mps: ArrayLike,
+        tables: CalibrationTables | None = None,
+    ) -> None:
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        self.dt_s = float(dt_s)
+        self.params = params
+        self.tables = load_calibration() if tables is None else tables
+        self.substeps = max(1, math.ceil(dt_s / params.plant_substep_s - 1e-9))
+        speed = np.maximum(np.broadcast_to(speed_mps, (n,)).astype(float), 0.0)
+        # Start as a car cruising at its speed: throttle held where the tables say a = 0.
+        throttle0 = self.tables.throttle.lookup(np.zeros(n), speed)
+        self.model = LongitudinalModel(
+            params.plant_vehicle(self.tables.vehicle),
+            speed,
+            substep_s=self.dt_s / self.substeps,
+            throttle_pct=throttle0,
+        )
+        self.pid = AccelerationPID(
+            params.pid_kp, params.pid_ki, params.pid_kd, params.pid_output_limit_mps2, n
+        )
+        self.pedal = np.full(n, Pedal.THROTTLE, dtype=np.int64)
+        self.previous_mode = np.full(n, -1)  # no mode yet: the first step counts as a change
+        self.measured_accel_mps2 = np.zeros(n)
+        self._blocked_up = np.zeros(n, dtype=bool)
+        self._blocked_down = np.zeros(n, dtype=bool)
+
+    @property
+    def speed_mps(self) -> FloatArray:
+        return self.model.speed_mps
+
+    def step(self, a_des_mps2: ArrayLike, mode: ArrayLike, mu: ArrayLike) -> ActuationStep:
+        n = self.model.n
+        a_des = np.broadcast_to(np.asarray(a_des_mps2, dtype=float), (n,))
+        mode = np.broadcast_to(np.asarray(mode, dtype=np.int64), (n,))
+        mu = np.broadcast_to(np.asarray(mu, dtype=float), (n,))
+        limit = mu * G_MPS2
+        risk = mode == Mode.RISK
+        # A new mode is a new control task: the integral of the old one would be a wrong bias.
+        # Under RISK the PID is not used at all, so it is held at zero (it would only wind up).
+        self.pid.reset((mode != self.previous_mode) | risk)
+        self.previous_mode = mode.copy()
+        start = self.model.speed_mps.copy()
+        h = self.model.substep_s
+        brake_full = self.tables.vehicle.brake_max_mpa
+        for _ in range(self.substeps):
+            error = a_des - self.measured_accel_mps2
+            compensation = self.pid.step(error, h, self._blocked_up, self._blocked_down)
+            accel_cmd = np.clip(a_des + compensation, -limit, limit)
+            cmd = switch_pedals(
+                a_des + self.pid.integral_mps2,
+                accel_cmd,
+                self.model.speed_mps,
+                mode,
+                self.pedal,
+                self.tables,
+                self.params.hysteresis_mps2,
+            )
+            self.pedal = cmd.pedal
+            self.measured_accel_mps2 = self.model.step(cmd.throttle_pct, cmd.brake_mpa, mu, h)
+            self.pid.reset(risk)
+            # Saturation seen by the next substep's conditional integration: more command would
+            # change nothing (tyre limit, pedal at its end stop, or a car already stopped).
+            self._blocked_up = (accel_cmd >= limit) | (cmd.throttle_pct >= 100.0)
+            self._blocked_down = (
+                (accel_cmd <= -limit) | (cmd.brake_mpa >= brake_full) | (self.model.speed_mps <= 0)
+            )
+        return ActuationStep(
+            accel_mps2=(self.model.speed_mps - start) / self.dt_s,
+            speed_mps=self.model.speed_mps.copy(),
+            throttle_pct=cmd.throttle_pct,
+            brake_mpa=cmd.brake_mpa,
+        )
+
+
+def make_actuator(
+    kind: ActuatorKind, params: ActuationParams, n: int, dt_s: float, speed_mps: ArrayLike
+) -> Actuator:
+    """The actuator of ``kind`` for ``n`` vehicles starting at ``speed_mps``, stepping ``dt_s``."""
+    if kind == "plant":
+        return PlantActuator(params, n, dt_s, speed_mps)
+    if kind == "lag":
+        return LagActuator(n, dt_s, speed_mps, params.lag_time_constant_s)
+    if kind == "ideal":
+        return IdealActuator(n, dt_s, speed_mps)
+    raise ValueError(f"unknown actuation {kind!r}; expected 'plant', 'lag' or 'ideal'")
+
+
+# ----------------------------------------------------------------------------------------------
+# Metrics for the run summary
+
+
+def pedal_switches(throttle_pct: ArrayLike, brake_mpa: ArrayLike) -> int:
+    """How often a time series changes between throttle and brake.
+
+    A step with neither pedal applied (both 0 or NaN) keeps the last pedal, so coasting between
+    two brake applications is not a switch. A step with both applied counts as brake (a brake
+    override, as production cars implement it).
+    """
+    throttle_on = np.nan_to_num(np.asarray(throttle_pct, dtype=float), nan=0.0) > 0
+    brake_on = np.nan_to_num(np.asarray(brake_mpa, dtype=float), nan=0.0) > 0
+    engaged = np.where(brake_on, Pedal.BRAKE, np.where(throttle_on, Pedal.THROTTLE, -1))
+    engaged = engaged[engaged >= 0]
+    return int(np.count_nonzero(np.diff(engaged)))
+
+
+def rms_tracking_error(a_des_mps2: ArrayLike, a_real_mps2: ArrayLike) -> float:
+    """Root mean square of ``a_des - a_real`` over the steps where both are finite (NaN if none)."""
+    diff = np.asarray(a_des_mps2, dtype=float) - np.asarray(a_real_mps2, dtype=float)
+    diff = diff[np.isfinite(diff)]
+    return float(np.sqrt(np.mean(diff**2))) if diff.size else math.nan
