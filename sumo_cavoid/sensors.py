@@ -43,11 +43,12 @@ class SensorParams:
         Standard deviation of white noise on the raw yaw-rate measurement [rad/s], before the
         sensor's low-pass filter.
     yaw_filter_time_constant_s : float
-        Time constant ``tau`` [s] of the yaw-rate sensor's first-order low-pass filter; 0 = no
-        filter. SUMO's heading is the direction from the vehicle's back to its front on a
-        polyline lane, so its step-to-step difference is ripply at shape points; 1 s keeps the
-        curvature within about 1 % on a densely sampled R = 250 m arc while letting a curve entry
-        settle in a few seconds.
+        Mean lag ``tau`` [s] of the yaw-rate sensor's low-pass filter (see
+        :class:`YawRateSensor`); 0 = no filter. 1 s settles a curve entry to 2 % in 2.9 s (order 2)
+        while keeping the curvature from SUMO's polyline headings within about 1 % at R = 250 m.
+    yaw_filter_order : int
+        1 (a first-order low-pass) or 2 (two first-order sections of ``tau / 2`` in cascade, the
+        default: it rejects SUMO's heading jitter better at a shorter settling time).
     target_hold_s : float
         How long a lost target is predicted forward before it is dropped [s].
     min_speed_for_curvature_mps : float
@@ -63,6 +64,7 @@ class SensorParams:
     dropout: float = 0.0
     yaw_rate_noise_radps: float = 0.0
     yaw_filter_time_constant_s: float = 1.0
+    yaw_filter_order: int = 2
     target_hold_s: float = 0.5
     min_speed_for_curvature_mps: float = 2.0
 
@@ -82,6 +84,7 @@ class SensorParams:
                 "min_speed_for_curvature_mps",
             ),
             *config.within(self, "dropout", 0.0, 1.0),
+            *config.within(self, "yaw_filter_order", 1, 2),
         ]
 
     @classmethod
@@ -125,6 +128,24 @@ def _wrap(angle_rad: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.pi - np.mod(np.pi - angle_rad, 2.0 * np.pi)
 
 
+def _nearest_point(
+    px: NDArray[np.float64],
+    py: NDArray[np.float64],
+    qx: NDArray[np.float64],
+    qy: NDArray[np.float64],
+    psi: NDArray[np.float64],
+    length: NDArray[np.float64],
+    half_w: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Elementwise nearest point of the body (front bumper q, heading psi) to the point p."""
+    ux, uy = np.cos(psi), np.sin(psi)  # along the object's heading
+    dx, dy = px - qx, py - qy
+    # Object frame: a = along (0 at the front bumper, -length at the rear), b = left.
+    a = np.clip(dx * ux + dy * uy, -length, 0.0)
+    b = np.clip(-dx * uy + dy * ux, -half_w, half_w)
+    return qx + a * ux - b * uy, qy + a * uy + b * ux
+
+
 def nearest_body_point(
     point_xy: ArrayLike,
     obj_xy: ArrayLike,
@@ -138,18 +159,18 @@ def nearest_body_point(
     ``[-length, 0]`` along the heading from the front bumper centre ``obj_xy`` and
     ``[-width/2, width/2]`` across. A point inside the body is its own nearest point.
     """
-    p = np.asarray(point_xy, dtype=float)[:, None, :]  # (n, 1, 2)
-    q = np.asarray(obj_xy, dtype=float)[None, :, :]  # (1, m, 2)
-    psi = np.asarray(obj_heading_rad, dtype=float)[None, :]
-    length = np.asarray(obj_length_m, dtype=float)[None, :]
-    half_w = np.asarray(obj_width_m, dtype=float)[None, :] / 2.0
-    ux, uy = np.cos(psi), np.sin(psi)  # along the object's heading
-    dx = p[..., 0] - q[..., 0]
-    dy = p[..., 1] - q[..., 1]
-    # Object frame: a = along (0 at the front bumper, -length at the rear), b = left.
-    a = np.clip(dx * ux + dy * uy, -length, 0.0)
-    b = np.clip(-dx * uy + dy * ux, -half_w, half_w)
-    return np.stack((q[..., 0] + a * ux - b * uy, q[..., 1] + a * uy + b * ux), axis=-1)
+    p = np.asarray(point_xy, dtype=float).reshape(-1, 2)
+    q = np.asarray(obj_xy, dtype=float).reshape(-1, 2)
+    x, y = _nearest_point(
+        p[:, None, 0],
+        p[:, None, 1],
+        q[None, :, 0],
+        q[None, :, 1],
+        np.asarray(obj_heading_rad, dtype=float)[None, :],
+        np.asarray(obj_length_m, dtype=float)[None, :],
+        np.asarray(obj_width_m, dtype=float)[None, :] / 2.0,
+    )
+    return np.stack((x, y), axis=-1)
 
 
 def radar(
@@ -179,9 +200,13 @@ def radar(
     for a rigid translating body the nearest point's distance changes at exactly that rate.
     Vehicles are treated as moving along their headings (no side slip; SUMO has none).
 
+    Only pairs whose front bumpers are within ``radar_range_m + length + width / 2`` (no body
+    point can be nearer than that bound allows) go through the body geometry, so a large
+    network costs little more than one ``n x m`` distance computation.
+
     Noise (Gaussian, standard deviations in ``params``) and dropouts are drawn from ``rng``
-    only for the terms that are switched on, as ``(n, m)`` arrays in a fixed order: range,
-    bearing, range rate, dropout; the same seed and inputs give the same scan. A noisy range is
+    only for the terms that are switched on, one value per such pair in row-major order: range,
+    bearing, range rate, dropout. The same seed and inputs give the same scan. A noisy range is
     clipped at 0.
 
     Parameters
@@ -201,57 +226,66 @@ def radar(
     ego_xy = np.asarray(ego_xy, dtype=float).reshape(-1, 2)
     obj_xy = np.asarray(obj_xy, dtype=float).reshape(-1, 2)
     n, m = ego_xy.shape[0], obj_xy.shape[0]
-    h = np.asarray(ego_heading_rad, dtype=float).reshape(n)[:, None]
-    v_ego = np.asarray(ego_speed_mps, dtype=float).reshape(n)[:, None]
-    psi = np.asarray(obj_heading_rad, dtype=float).reshape(m)
-    v_obj = np.asarray(obj_speed_mps, dtype=float).reshape(m)
-    length = np.asarray(obj_length_m, dtype=float).reshape(m)
-    width = np.asarray(obj_width_m, dtype=float).reshape(m)
+    h_e = np.asarray(ego_heading_rad, dtype=float).reshape(n)
+    v_e = np.asarray(ego_speed_mps, dtype=float).reshape(n)
+    psi_o = np.asarray(obj_heading_rad, dtype=float).reshape(m)
+    v_o = np.asarray(obj_speed_mps, dtype=float).reshape(m)
+    len_o = np.asarray(obj_length_m, dtype=float).reshape(m)
+    half_w_o = np.asarray(obj_width_m, dtype=float).reshape(m) / 2.0
 
-    near = nearest_body_point(ego_xy, obj_xy, psi, length, width)
-    los_x = near[..., 0] - ego_xy[:, None, 0]
-    los_y = near[..., 1] - ego_xy[:, None, 1]
-    rho = np.hypot(los_x, los_y)
-    # Inside the body (rho = 0) the line of sight is undefined: look at the body's centre.
-    inside = rho == 0.0
-    if np.any(inside):
-        cx = obj_xy[None, :, 0] - 0.5 * length * np.cos(psi) - ego_xy[:, None, 0]
-        cy = obj_xy[None, :, 1] - 0.5 * length * np.sin(psi) - ego_xy[:, None, 1]
-        los_x = np.where(inside, cx, los_x)
-        los_y = np.where(inside, cy, los_y)
-    bearing = _wrap(np.arctan2(los_y, los_x) - h)
-    los_norm = np.hypot(los_x, los_y)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ex, ey = los_x / los_norm, los_y / los_norm
-    rel_vx = v_obj * np.cos(psi) - v_ego * np.cos(h)
-    rel_vy = v_obj * np.sin(psi) - v_ego * np.sin(h)
-    range_rate = rel_vx * ex + rel_vy * ey
-    range_rate = np.where(los_norm > 0.0, range_rate, 0.0)  # coincident centres: no direction
-
-    half_fov = math.radians(params.radar_fov_deg) / 2.0
-    # NaN anywhere fails these comparisons, so a faulty input is simply not detected.
-    valid = (rho <= params.radar_range_m) & (np.abs(bearing) <= half_fov)
-    valid &= np.isfinite(range_rate)
+    # Coarse gate on the front bumpers; NaN positions fail it and are never detected.
+    reach = params.radar_range_m + len_o + half_w_o
+    d2 = (obj_xy[None, :, 0] - ego_xy[:, None, 0]) ** 2
+    d2 += (obj_xy[None, :, 1] - ego_xy[:, None, 1]) ** 2
+    gate = d2 <= reach[None, :] ** 2
     if exclude is not None:
         ex_idx = np.asarray(exclude, dtype=int).reshape(n)
         rows = np.flatnonzero((ex_idx >= 0) & (ex_idx < m))
-        valid[rows, ex_idx[rows]] = False
+        gate[rows, ex_idx[rows]] = False
+    i, j = np.nonzero(gate)
 
+    px, py, h, v_ego = ego_xy[i, 0], ego_xy[i, 1], h_e[i], v_e[i]
+    qx, qy, psi, v_obj, length = obj_xy[j, 0], obj_xy[j, 1], psi_o[j], v_o[j], len_o[j]
+    nx, ny = _nearest_point(px, py, qx, qy, psi, length, half_w_o[j])
+    los_x, los_y = nx - px, ny - py
+    rho = np.hypot(los_x, los_y)
+    # Inside the body (rho = 0) the line of sight is undefined: look at the body's centre.
+    inside = rho == 0.0
+    los_x = np.where(inside, qx - 0.5 * length * np.cos(psi) - px, los_x)
+    los_y = np.where(inside, qy - 0.5 * length * np.sin(psi) - py, los_y)
+    bearing = _wrap(np.arctan2(los_y, los_x) - h)
+    los_norm = np.hypot(los_x, los_y)
+    safe_norm = np.where(los_norm > 0.0, los_norm, 1.0)
+    rel_vx = v_obj * np.cos(psi) - v_ego * np.cos(h)
+    rel_vy = v_obj * np.sin(psi) - v_ego * np.sin(h)
+    range_rate = (rel_vx * los_x + rel_vy * los_y) / safe_norm  # 0 if the points coincide
+
+    half_fov = math.radians(params.radar_fov_deg) / 2.0
+    # NaN anywhere fails these comparisons, so a faulty input is simply not detected.
+    seen = (rho <= params.radar_range_m) & (np.abs(bearing) <= half_fov)
+    seen &= np.isfinite(range_rate)
+
+    k = i.size
     if params.range_noise_m > 0.0:
-        rho = np.maximum(rho + params.range_noise_m * rng.standard_normal((n, m)), 0.0)
+        rho = np.maximum(rho + params.range_noise_m * rng.standard_normal(k), 0.0)
     if params.bearing_noise_deg > 0.0:
-        bearing = bearing + math.radians(params.bearing_noise_deg) * rng.standard_normal((n, m))
+        bearing = bearing + math.radians(params.bearing_noise_deg) * rng.standard_normal(k)
     if params.range_rate_noise_mps > 0.0:
-        range_rate = range_rate + params.range_rate_noise_mps * rng.standard_normal((n, m))
+        range_rate = range_rate + params.range_rate_noise_mps * rng.standard_normal(k)
     if params.dropout > 0.0:
-        valid &= rng.random((n, m)) >= params.dropout
+        seen &= rng.random(k) >= params.dropout
 
-    nan = np.float64(np.nan)
+    valid = np.zeros((n, m), dtype=bool)
+    out_range = np.full((n, m), np.nan)
+    out_bearing = np.full((n, m), np.nan)
+    out_rate = np.full((n, m), np.nan)
+    i, j = i[seen], j[seen]
+    valid[i, j] = True
+    out_range[i, j] = rho[seen]
+    out_bearing[i, j] = bearing[seen]
+    out_rate[i, j] = range_rate[seen]
     return Detections(
-        valid=valid,
-        range_m=np.where(valid, rho, nan),
-        bearing_rad=np.where(valid, bearing, nan),
-        range_rate_mps=np.where(valid, range_rate, nan),
+        valid=valid, range_m=out_range, bearing_rad=out_bearing, range_rate_mps=out_rate
     )
 
 
@@ -260,12 +294,17 @@ class YawRateSensor:
 
     Each step the raw rate is the wrapped heading difference over the step,
     ``omega_raw = wrap(h_k - h_{k-1}) / dt`` (so crossing +-pi does not spike), plus optional
-    white noise of standard deviation ``yaw_rate_noise_radps``. It then passes a first-order
-    low-pass ``tau d(omega)/dt = omega_raw - omega``, discretised exactly for a raw rate held over
-    the step: ``omega_k = omega_{k-1} + (1 - exp(-dt/tau)) (omega_raw - omega_{k-1})``
-    (``tau = yaw_filter_time_constant_s``; ``tau = 0`` passes the raw rate through). Its DC gain
-    is 1, so on a steady curve the output settles to the true rate; the settling time to 2 % is
-    about ``4 tau``.
+    white noise of standard deviation ``yaw_rate_noise_radps``. It then passes a low-pass of
+    ``yaw_filter_order`` identical first-order sections in cascade, each
+    ``tau_s d(y)/dt = u - y`` with ``tau_s = tau / order`` (``tau = yaw_filter_time_constant_s``;
+    ``tau = 0`` passes the raw rate through), discretised exactly for an input held over the
+    step: ``y_k = y_{k-1} + (1 - exp(-dt / tau_s)) (u_k - y_{k-1})``. Either order has DC gain 1
+    (a steady curve reads its true rate) and mean lag ``tau``. Order 1 is the classic
+    first-order sensor filter, settling to 2 % in ``3.9 tau``; order 2 (the default) settles in
+    ``2.9 tau`` and rolls off the step-to-step heading jitter that SUMO produces (its heading is
+    the back-to-front direction on a polyline lane whose vertices netconvert writes to 1 cm),
+    which a first-order filter passes at about ``2 e / tau`` for a heading error ``e``: on an
+    R = 250 m arc at 30 m/s with 1 cm vertices, 1.7 % (order 1) against 0.8 % (order 2).
 
     The first :meth:`update` only records the heading and returns 0; the second seeds the
     filter with its raw rate (a sensor that was running before the simulation started), so a
@@ -286,23 +325,24 @@ class YawRateSensor:
         self.params = params
         self.dt_s = float(dt_s)
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        tau = params.yaw_filter_time_constant_s
-        self.alpha = 1.0 if tau == 0.0 else 1.0 - math.exp(-self.dt_s / tau)
+        order = params.yaw_filter_order
+        tau_section = params.yaw_filter_time_constant_s / order
+        self.alpha = 1.0 if tau_section == 0.0 else 1.0 - math.exp(-self.dt_s / tau_section)
         self._heading = np.full(self.n, np.nan)
-        self._rate = np.zeros(self.n)
+        self._stages = np.zeros((order, self.n))  # the last stage is the output
         self._seeded = np.zeros(self.n, dtype=bool)
 
     def reset(self, mask: ArrayLike | None = None) -> None:
         """Forget the history of the vehicles in ``mask`` (all if None), e.g. a reused slot."""
         sel = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         self._heading[sel] = np.nan
-        self._rate[sel] = 0.0
+        self._stages[:, sel] = 0.0
         self._seeded[sel] = False
 
     @property
     def yaw_rate_radps(self) -> NDArray[np.float64]:
         """The last filtered output (a copy)."""
-        return self._rate.copy()
+        return self._stages[-1].copy()
 
     def update(self, heading_rad: ArrayLike) -> NDArray[np.float64]:
         """Take this step's headings ``(n,)`` [rad]; return the filtered yaw rate [rad/s]."""
@@ -314,11 +354,15 @@ class YawRateSensor:
         if self.params.yaw_rate_noise_radps > 0.0:
             raw = raw + self.params.yaw_rate_noise_radps * self.rng.standard_normal(self.n)
         seed_now = have_prev & ~self._seeded
-        filtered = self._rate + self.alpha * (raw - self._rate)
-        self._rate = np.where(seed_now, raw, np.where(have_prev, filtered, self._rate))
+        u = raw
+        for k in range(self._stages.shape[0]):  # over filter sections (1 or 2), not vehicles
+            y = self._stages[k]
+            filtered = y + self.alpha * (u - y)
+            self._stages[k] = np.where(seed_now, raw, np.where(have_prev, filtered, y))
+            u = self._stages[k]
         self._seeded |= have_prev
         self._heading = np.where(ok, h, self._heading)
-        return self._rate.copy()
+        return self._stages[-1].copy()
 
 
 def curvature(

@@ -131,7 +131,9 @@ class TargetTracker:
         self.params = params
         self.dt_s = float(dt_s)
         self._index = np.full(self.n, -1, dtype=np.int64)
-        self._id: NDArray[Any] = np.full(self.n, None, dtype=object)
+        self._id: NDArray[np.str_] = np.full(
+            self.n, ""
+        )  # "" = no target (SUMO ids are never empty)
         self._gap = np.full(self.n, np.nan)
         self._rate = np.full(self.n, np.nan)
         self._lateral = np.full(self.n, np.nan)
@@ -142,17 +144,22 @@ class TargetTracker:
         """Forget the targets of the egos in ``mask`` (all if None)."""
         sel = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         self._index[sel] = -1
-        self._id[sel] = None
+        self._id[sel] = ""
         for arr in (self._gap, self._rate, self._lateral, self._target_speed):
             arr[sel] = np.nan
         self._unseen_s[sel] = 0.0
 
-    def _previous_column(self, m: int, object_ids: NDArray[Any] | None) -> NDArray[np.int64]:
+    def _previous_column(self, m: int, ids: NDArray[np.str_] | None) -> NDArray[np.int64]:
         """This step's column of each ego's previous target (-1: none or no longer present)."""
-        if object_ids is None:
+        if ids is None:
             return np.where(self._index < m, self._index, -1)
-        col = {oid: j for j, oid in enumerate(object_ids.tolist())}
-        return np.array([col.get(oid, -1) if oid is not None else -1 for oid in self._id])
+        if m == 0:
+            return np.full(self.n, -1, dtype=np.int64)
+        # Look the previous ids up in this step's ids: a sorted search, no loop over vehicles.
+        order = np.argsort(ids, kind="stable")
+        pos = np.minimum(np.searchsorted(ids[order], self._id), m - 1)
+        present = (ids[order][pos] == self._id) & (self._id != "")
+        return np.where(present, order[pos], -1).astype(np.int64)
 
     def update(
         self,
@@ -186,7 +193,7 @@ class TargetTracker:
         n, m = detections.valid.shape
         if n != self.n:
             raise ValueError(f"detections have {n} egos, tracker has {self.n}")
-        ids = None if object_ids is None else np.asarray(list(object_ids), dtype=object)
+        ids = None if object_ids is None else np.asarray(list(object_ids), dtype=str)
         if ids is not None and ids.shape != (m,):
             raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
 
@@ -236,13 +243,17 @@ class TargetTracker:
 
         # Remember for the next step.
         self._index = col
-        if ids is not None:
-            self._id = np.array([ids[j] if j >= 0 else None for j in col.tolist()], dtype=object)
+        if ids is not None and m > 0:
+            self._id = np.where(col >= 0, ids[np.maximum(col, 0)], "")
+        else:
+            self._id = np.full(n, "")
         self._gap, self._rate, self._lateral = gap.copy(), rate.copy(), lat.copy()
         if v_ego is not None:
-            speed = np.maximum(v_ego + rate, 0.0)
+            speed = np.maximum(v_ego + rate, 0.0)  # vehicles do not reverse
             measured = found & ~held
             self._target_speed = np.where(measured, speed, np.where(held, self._target_speed, nan))
+        else:
+            self._target_speed = np.full(n, nan)
         self._unseen_s = np.where(held, unseen_s, 0.0)
 
         return Selection(index=col, gap_m=gap, range_rate_mps=rate, lateral_m=lat, held=held)

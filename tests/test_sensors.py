@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sumo_cavoid import config
-from sumo_cavoid.sensors import SensorParams, YawRateSensor, curvature, radar
+from sumo_cavoid.sensors import SensorParams, YawRateSensor, curvature, nearest_body_point, radar
 
 IDEAL = SensorParams()
 
@@ -113,6 +113,28 @@ def test_measurements_do_not_depend_on_the_network_frame():
     np.testing.assert_allclose(other.range_m, base.range_m, rtol=1e-9)
     np.testing.assert_allclose(other.bearing_rad, base.bearing_rad, atol=1e-9)
     np.testing.assert_allclose(other.range_rate_mps, base.range_rate_mps, atol=1e-9)
+
+
+def test_the_distance_gate_loses_no_detection():
+    # Brute force over all pairs, with long vehicles whose fronts lie beyond the range.
+    rng = np.random.default_rng(8)
+    n, m = 30, 60
+    ego = np.column_stack([rng.uniform(0, 400, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    obj_xy = rng.uniform(-200, 600, (m, 2))
+    psi = rng.uniform(-np.pi, np.pi, m)
+    length = rng.uniform(3, 25, m)
+    width = rng.uniform(1.5, 2.6, m)
+    p = SensorParams(radar_range_m=120.0, radar_fov_deg=90.0)
+    d = radar(ego[:, :2], ego[:, 2], np.full(n, 10.0), obj_xy, psi, np.full(m, 5.0), length,
+              width, p, rng)  # fmt: skip
+    near = nearest_body_point(ego[:, :2], obj_xy, psi, length, width)
+    rel = near - ego[:, None, :2]
+    rho = np.hypot(rel[..., 0], rel[..., 1])
+    bearing = np.angle(np.exp(1j * (np.arctan2(rel[..., 1], rel[..., 0]) - ego[:, 2:3])))
+    expected = (rho <= 120.0) & (np.abs(bearing) <= math.radians(45.0))
+    assert expected.sum() > 20
+    np.testing.assert_array_equal(d.valid, expected)
+    np.testing.assert_allclose(d.range_m[expected], rho[expected], rtol=1e-12)
 
 
 def test_range_rate_is_negative_closing_and_positive_opening():
@@ -226,12 +248,15 @@ def test_noise_has_the_configured_spread_and_is_reproducible():
 # --- yaw rate and curvature ---------------------------------------------------------------------
 
 
-def sumo_like_headings(radius_m, speed_mps, dt_s, duration_s, spacing_m, length_m, start_rad):
+def sumo_like_headings(
+    radius_m, speed_mps, dt_s, duration_s, spacing_m, length_m, start_rad, quantum_m=0.0
+):
     """Headings of a vehicle driving a polyline of a circle, as SUMO reports them.
 
-    The lane is a polyline with a vertex every ``spacing_m`` on the circle. SUMO's angle is the
-    direction from the vehicle's back position to its front position on that polyline
-    (``MSVehicle::computeAngle``), both at their offsets along the lane.
+    The lane is a polyline with a vertex every ``spacing_m`` on the circle, rounded to
+    ``quantum_m`` (netconvert writes coordinates with 2 decimals by default: 0.01). SUMO's
+    angle is the direction from the vehicle's back position to its front position on that
+    polyline (``MSVehicle::computeAngle``), both at their offsets along the lane.
     """
     sign = 1.0 if radius_m > 0 else -1.0
     r = abs(radius_m)
@@ -241,6 +266,8 @@ def sumo_like_headings(radius_m, speed_mps, dt_s, duration_s, spacing_m, length_
     centre = -r * np.array([math.cos(start_rad - sign * np.pi / 2),
                             math.sin(start_rad - sign * np.pi / 2)])  # fmt: skip
     pts = centre + r * np.column_stack([np.cos(phi), np.sin(phi)])
+    if quantum_m > 0.0:
+        pts = np.round(pts / quantum_m) * quantum_m
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
 
     def at(s):
@@ -253,37 +280,58 @@ def sumo_like_headings(radius_m, speed_mps, dt_s, duration_s, spacing_m, length_
     return np.arctan2(front[:, 1] - back[:, 1], front[:, 0] - back[:, 0])
 
 
-@pytest.mark.parametrize("radius_m", [250.0, -250.0])
-@pytest.mark.parametrize("spacing_m", [1.0, 2.0, 3.0])
-def test_filtered_curvature_is_within_2_percent_on_a_sampled_circle(radius_m, spacing_m):
-    p = SensorParams()  # tau = 1 s
+def settled_curvature_error(params, radius_m, spacing_m, quantum_m):
+    """Worst relative curvature error after 5 tau, 30 m/s for 40 s on a SUMO-like polyline."""
     dt, v = 0.1, 30.0
-    # Start heading near pi so the run crosses the +-pi wrap (and, on 1200 m of a 1571 m
-    # circle, nearly every heading).
+    # Start heading near +-pi so the run crosses the wrap (and, on 1200 m of a 1571 m circle,
+    # nearly every heading).
     h = sumo_like_headings(
-        radius_m, v, dt, 40.0, spacing_m, 5.0, start_rad=math.copysign(3.0, radius_m)
+        radius_m, v, dt, 40.0, spacing_m, 5.0, math.copysign(3.0, radius_m), quantum_m
     )
     assert np.any(np.abs(np.diff(h)) > math.pi)  # the reported heading does wrap
-    sensor = YawRateSensor(1, p, dt, np.random.default_rng(0))
-    c = np.array([curvature(sensor.update(hk[None]), v, p)[0] for hk in h])
-    settled = c[int(5 * p.yaw_filter_time_constant_s / dt) :]
-    assert np.max(np.abs(settled * radius_m - 1.0)) < 0.02
+    sensor = YawRateSensor(1, params, dt, np.random.default_rng(0))
+    c = np.array([curvature(sensor.update(hk[None]), v, params)[0] for hk in h])
+    settled = c[int(5 * params.yaw_filter_time_constant_s / dt) :]
+    return float(np.max(np.abs(settled * radius_m - 1.0)))
 
 
-def test_curve_entry_settles_within_four_time_constants():
-    p = SensorParams(yaw_filter_time_constant_s=0.8)
-    dt, omega = 0.1, 0.12
+@pytest.mark.parametrize("radius_m", [250.0, -250.0])
+@pytest.mark.parametrize("spacing_m", [1.0, 2.0, 3.0])
+@pytest.mark.parametrize("quantum_m", [0.0, 0.01])
+def test_filtered_curvature_is_within_2_percent_on_a_sampled_circle(radius_m, spacing_m, quantum_m):
+    # Default sensor (tau = 1 s, order 2); measured worst cases: 0.4 % exact vertices, 0.8 %
+    # with 1 cm vertices.
+    assert settled_curvature_error(SensorParams(), radius_m, spacing_m, quantum_m) < 0.02
+
+
+def test_two_sections_reject_sumo_heading_jitter_better_than_one():
+    one = settled_curvature_error(SensorParams(yaw_filter_order=1), 250.0, 1.0, 0.01)
+    two = settled_curvature_error(SensorParams(yaw_filter_order=2), 250.0, 1.0, 0.01)
+    assert two < 0.6 * one
+    assert two < 0.01
+
+
+@pytest.mark.parametrize(("order", "settle_tau"), [(1, 3.9), (2, 2.9)])
+def test_curve_entry_settles_without_overshoot(order, settle_tau):
+    """A step in yaw rate reaches 98 % in 3.9 tau (one section) or 2.9 tau (two of tau / 2)."""
+    tau, dt, omega = 0.8, 0.02, 0.12
+    p = SensorParams(yaw_filter_time_constant_s=tau, yaw_filter_order=order)
     sensor = YawRateSensor(1, p, dt)
     sensor.update([0.0])
     sensor.update([0.0])  # seeded on a straight road: 0
     h, out = 0.0, []
-    for _ in range(60):
+    for _ in range(400):
         h += omega * dt
         out.append(sensor.update([h])[0])
     out = np.array(out)
-    assert np.all(np.diff(out) >= 0) and np.all(out <= omega + 1e-12)  # first order: no overshoot
-    k = round(4 * 0.8 / dt)
-    assert out[k - 1] == pytest.approx(omega, rel=0.02)
+    assert np.all(np.diff(out) >= 0) and np.all(out <= omega + 1e-12)  # no overshoot
+    t_settle = dt * (1 + np.argmax(out >= 0.98 * omega))
+    assert t_settle == pytest.approx(settle_tau * tau, rel=0.03)
+
+
+def test_filter_order_is_checked():
+    with pytest.raises(config.ConfigError, match="yaw_filter_order"):
+        config.build(SensorParams, {"yaw_filter_order": 3}, "sensors")
 
 
 def test_heading_wrap_around_does_not_spike():
@@ -299,7 +347,7 @@ def test_heading_wrap_around_does_not_spike():
 
 
 def test_first_update_returns_zero_and_nan_heading_holds_the_last_output():
-    sensor = YawRateSensor(1, SensorParams(yaw_filter_time_constant_s=0.5), 0.1)
+    sensor = YawRateSensor(1, SensorParams(yaw_filter_time_constant_s=0.5, yaw_filter_order=1), 0.1)
     assert sensor.update([1.0])[0] == 0.0
     assert sensor.update([1.01])[0] == pytest.approx(0.1)  # seeded with the raw rate
     assert sensor.update([np.nan])[0] == pytest.approx(0.1)
@@ -309,7 +357,7 @@ def test_first_update_returns_zero_and_nan_heading_holds_the_last_output():
 
 
 def test_yaw_noise_is_filtered_and_reproducible():
-    p = SensorParams(yaw_rate_noise_radps=0.05, yaw_filter_time_constant_s=1.0)
+    p = SensorParams(yaw_rate_noise_radps=0.05, yaw_filter_time_constant_s=1.0, yaw_filter_order=1)
     out = []
     for _ in range(2):
         sensor = YawRateSensor(500, p, 0.1, np.random.default_rng(4))
