@@ -1,0 +1,92 @@
+"""The cavoid controller: the paper's method, step by step, for every controlled vehicle at once.
+
+radar and yaw-rate sensor (``sensors``) -> target selection with the curved-road distance
+compensation (``targeting``, ``geometry``) -> safety distance, 10 s prediction and the global
+optimum of the objective (``planner``) -> PID, calibration tables and switching onto the
+longitudinal vehicle model (``actuation``, ``vehicle``) -> the acceleration SUMO is told.
+
+It sees the world only as its sensors do: SUMO's ground truth goes in, detections come out, and
+SUMO's own lane leader is never consulted (the loop reads it only to score the selection).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sumo_cavoid.actuation import make_actuator
+from sumo_cavoid.controllers import Command, Observation
+from sumo_cavoid.modes import Mode
+from sumo_cavoid.planner import plan
+from sumo_cavoid.scenario import Scenario
+from sumo_cavoid.sensors import YawRateSensor, curvature, radar
+from sumo_cavoid.targeting import TargetTracker
+
+MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
+LEADER_ACCEL_TIME_CONSTANT_S = 0.5  # smoothing of the range-rate derivative (constant_accel leader)
+
+
+class CavoidController:
+    """Plug-in controller (``controller = "cavoid"``) built from a scenario's parameters."""
+
+    def __init__(self, scenario: Scenario, ids: tuple[str, ...]) -> None:
+        self.scenario = scenario
+        self.ids = ids
+        n = len(ids)
+        self.n = n
+        dt = scenario.step_s
+        self.rng = np.random.default_rng(scenario.seed)
+        self.yaw = YawRateSensor(n, scenario.sensors, dt, self.rng)
+        self.tracker = TargetTracker(n, scenario.sensors, dt)
+        self.actuator = None  # built at the first step, from the speed SUMO reports
+        self.prev_a_des = np.zeros(n)
+        self.prev_rate = np.full(n, np.nan)
+        self.leader_accel = np.zeros(n)
+
+    def step(self, obs: Observation) -> Command:
+        sc, world, i = self.scenario, obs.world, obs.index
+        speed = world.speed_mps[i]
+        if self.actuator is None:
+            self.actuator = make_actuator(sc.ego.actuation, sc.actuation, self.n, sc.step_s, speed)
+        heading = world.heading_rad[i]
+        detections = radar(
+            np.column_stack((world.x_m[i], world.y_m[i])), heading, speed,
+            np.column_stack((world.x_m, world.y_m)), world.heading_rad, world.speed_mps,
+            world.length_m, world.width_m, sc.sensors, self.rng, exclude=i,
+        )  # fmt: skip
+        c = curvature(self.yaw.update(heading), speed, sc.sensors)
+        sel = self.tracker.update(
+            detections, c, sc.ego.compensation, sc.road.lane_width_m, speed, world.ids
+        )
+        leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
+        leader_accel = self._leader_accel(sel.range_rate_mps, world.accel_mps2[i], obs.step_s)
+        result = plan(
+            speed, obs.set_speed_mps, sel.gap_m, leader_speed, np.full(self.n, obs.mu),
+            sc.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
+            dt_s=obs.step_s,
+        )  # fmt: skip
+        self.prev_a_des = result.accel_mps2
+        act = self.actuator.step(result.accel_mps2, result.mode, np.full(self.n, obs.mu))
+        target = np.array([world.ids[j] if j >= 0 else None for j in sel.index], dtype=object)
+        return Command(
+            accel_mps2=act.accel_mps2,
+            log={
+                "target": target,
+                "gap_m": sel.gap_m,
+                "range_rate_mps": sel.range_rate_mps,
+                "d_des_m": result.d_des_m,
+                "a_des_mps2": result.accel_mps2,
+                "throttle_pct": act.throttle_pct,
+                "brake_mpa": act.brake_mpa,
+                "mode": MODE_NAMES[result.mode],
+                "target_lateral_m": sel.lateral_m,
+            },
+        )
+
+    def _leader_accel(self, rate: np.ndarray, ego_accel: np.ndarray, dt: float) -> np.ndarray:
+        """Leader acceleration = ego acceleration + d(range rate)/dt, low-pass filtered."""
+        raw = ego_accel + (rate - self.prev_rate) / dt
+        alpha = dt / (LEADER_ACCEL_TIME_CONSTANT_S + dt)
+        fresh = np.isfinite(raw)
+        self.leader_accel = np.where(fresh, self.leader_accel + alpha * (raw - self.leader_accel), 0.0)
+        self.prev_rate = rate
+        return self.leader_accel

@@ -1,0 +1,18 @@
+"""Test-only controllers, loaded by scenarios as ``tests.plugins:NAME`` (the plug-in interface)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sumo_cavoid.controllers import Command, Observation
+
+
+class Sine:
+    """Commands a(t) = 2 sin(t) + 0.5 m/s^2 and logs it, to check what SUMO delivers."""
+
+    def __init__(self, scenario, ids) -> None:
+        self.n = len(ids)
+
+    def step(self, obs: Observation) -> Command:
+        a = np.full(self.n, 2.0 * np.sin(obs.time_s) + 0.5)
+        return Command(a, {"a_des_mps2": a})

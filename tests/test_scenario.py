@@ -1,0 +1,96 @@
+"""Scenario files: valid ones load into frozen dataclasses, bad ones give one clear line and exit 2."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from sumo_cavoid import cli, scenario
+from tests.conftest import BASE, straight_scenario
+
+VALID = BASE.format(duration_s=40.0, step_s=0.1, mu=0.9, ego_kmh=72.0, controller="cavoid",
+                    actuation="ideal", gap_m=65.0, lead_kmh=36.0)
+
+
+def test_valid_file_loads_with_defaults(tmp_path):
+    sc = scenario.load(straight_scenario(tmp_path, "s"))
+    assert sc.name == "s"
+    assert sc.steps == 400
+    assert sc.ego.set_speed_mps == pytest.approx(20.0)  # defaults to the initial speed
+    assert sc.vehicles[0].speed_mps_at(3.0) == pytest.approx(10.0)
+    assert sc.planner.t_h_s == 1.6
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sc.ego.lane = 1  # type: ignore[misc]
+
+
+def test_speed_profile_is_linear_between_breakpoints(tmp_path):
+    text = VALID + "speed_profile = [[0, 36], [10, 36], [14, 20]]\n"
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    lead = scenario.load(path).vehicles[0]
+    assert lead.speed_mps_at(12.0) * 3.6 == pytest.approx(28.0)  # halfway from 36 to 20
+    assert lead.speed_mps_at(30.0) * 3.6 == pytest.approx(20.0)  # held after the last point
+
+
+def _replace(old: str, new: str) -> str:
+    assert old in VALID
+    return VALID.replace(old, new, 1)
+
+
+# (case, file text, the "FIELD: message" part of the one-line error)
+BAD = [
+    ("syntax", VALID + "[road\n", "toml: not valid TOML"),
+    ("unknown_top", "durashun_s = 3\n" + VALID, "durashun_s: unknown key; did you mean 'duration_s'?"),
+    ("unknown_table", VALID + "[vehicles]\n", "vehicles: unknown key; did you mean 'vehicle'?"),
+    ("unknown_ego_key", _replace("lane = 0\ncontroller", "lame = 0\ncontroller"), "ego.lame: unknown key; did you mean 'lane'?"),
+    ("negative_step", _replace("step_s = 0.1", "step_s = -0.1"), "step_s: must be between 0.001 and 1"),
+    ("fractional_steps", _replace("duration_s = 40.0", "duration_s = 40.05"), "duration_s: must be a whole number of steps"),
+    ("mu_string", _replace("mu = 0.9", 'mu = "high"'), "mu: must be a number, got 'high'"),
+    ("mu_range", _replace("mu = 0.9", "mu = 3.0"), "mu: must be between 0.05 and 1.2"),
+    ("road_kind", _replace('kind = "straight"', 'kind = "spiral"'), "road.kind: must be one of 'straight', 'curved', 'net'"),
+    ("lanes_zero", _replace("lanes = 2", "lanes = 0"), "road.lanes: must be > 0"),
+    ("lanes_float", _replace("lanes = 2", "lanes = 2.5"), "road.lanes: must be an integer"),
+    ("ego_lane", _replace("lane = 0\ncontroller", "lane = 5\ncontroller"), "ego.lane: must be below the road's 2 lanes"),
+    ("controller", _replace('controller = "cavoid"', 'controller = "cavoit"'), "ego.controller: unknown controller 'cavoit'"),
+    ("actuation", _replace('actuation = "ideal"', 'actuation = "magic"'), "ego.actuation: must be one of 'plant', 'lag', 'ideal'"),
+    ("gap_beyond_road", _replace("gap_m = 65.0", "gap_m = 5000.0"), "vehicle[0].gap_m: places the vehicle beyond the end"),
+    ("missing_id", _replace('id = "lead"\n', ""), "vehicle[0].id: is required"),
+    ("duplicate_id", VALID + '\n[[vehicle]]\nid = "lead"\ngap_m = 30.0\n', "vehicle[1].id: duplicate id 'lead'"),
+    ("profile_order", VALID + "speed_profile = [[0, 36], [10, 36], [5, 20]]\n", "vehicle[0].speed_profile[2]: times must increase strictly"),
+    ("profile_shape", VALID + "speed_profile = [[0, 36, 1]]\n", "vehicle[0].speed_profile[0]: must be a pair"),
+    ("lane_change_lane", VALID + "lane_changes = [[6.0, 4]]\n", "vehicle[0].lane_changes[0]: lane 4 does not exist"),
+    ("controller_key", VALID + "[controller]\nt_h = 1.6\n", "controller.t_h: unknown key; did you mean 't_h_s'?"),
+    ("controller_range", VALID + "[controller]\nt_h_s = -1.0\n", "controller.t_h_s: must be"),
+    ("sensors_key", VALID + "[sensors]\nradar_rang_m = 100.0\n", "sensors.radar_rang_m: unknown key; did you mean 'radar_range_m'?"),
+    ("dropout_range", VALID + "[sensors]\ndropout = 1.5\n", "sensors.dropout: must be"),
+    ("net_missing", _replace('kind = "straight"', 'kind = "net"\nnet_file = "nope.net.xml"\nroute = ["a"]'), "road.net_file: no such file: nope.net.xml"),
+]
+
+
+@pytest.mark.parametrize(("case", "text", "expected"), BAD, ids=[b[0] for b in BAD])
+def test_bad_file_gives_one_line_exit_2_and_no_output(tmp_path, capsys, case, text, expected):
+    path = tmp_path / f"{case}.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    status = cli.main(["run", str(path), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert err.count("\n") == 1, err
+    assert err.startswith(f"error: {path}: {expected}"), err
+    assert not out.exists()
+
+
+def test_one_bad_file_stops_the_whole_run_before_sumo(tmp_path, capsys):
+    good = straight_scenario(tmp_path, "good")
+    bad = tmp_path / "bad.toml"
+    bad.write_text(_replace("mu = 0.9", "mu = -1.0"))
+    out = tmp_path / "out"
+    assert cli.main(["run", str(good), str(bad), "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_missing_file(tmp_path, capsys):
+    missing = tmp_path / "nope.toml"
+    assert cli.main(["run", str(missing), "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == f"error: {missing}: file: not found\n"
