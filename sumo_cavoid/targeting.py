@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -197,13 +196,21 @@ class TargetTracker:
         if ids is not None and ids.shape != (m,):
             raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
 
-        x, y = ego_frame(detections.range_m, detections.bearing_rad)
+        # Path coordinates of the detected entries only (a scan is mostly empty), then dense.
+        i, j = np.nonzero(detections.valid)
+        x, y = ego_frame(detections.range_m[i, j], detections.bearing_rad[i, j])
         c = np.broadcast_to(np.asarray(curvature_1pm, dtype=float), (n,))
         c = np.where(np.isfinite(c), c, 0.0)  # a bad curvature reads as a straight road
-        along, lateral = path_coordinates(x, y, c[:, None], mode)
-        valid = detections.valid & np.isfinite(along) & np.isfinite(lateral)
-        cand = candidate_mask(along, lateral, valid, lane_width_m)
-        rate_all = detections.range_rate_mps
+        along_f, lat_f = path_coordinates(x, y, c[i], mode)
+        ok = np.isfinite(along_f) & np.isfinite(lat_f)
+        w = np.broadcast_to(np.asarray(lane_width_m, dtype=float), (n,))
+        cand = ok & (np.abs(lat_f) <= w[i] / 2.0) & (along_f > 0.0)
+        valid = np.zeros((n, m), dtype=bool)
+        valid[i[ok], j[ok]] = True
+        score = np.full((n, m), np.inf)  # along-path distance of the candidates
+        score[i[cand], j[cand]] = along_f[cand]
+        lateral = np.full((n, m), np.nan)
+        lateral[i[ok], j[ok]] = lat_f[ok]
 
         # The held target's predicted gap: a candidate only if it is not seen this step.
         prev = self._previous_column(m, ids)
@@ -216,9 +223,8 @@ class TargetTracker:
         can_hold = has_prev & ~prev_seen & (unseen_s <= self.params.target_hold_s + 1e-9)
         if ego_speed_mps is not None:
             v_ego = np.broadcast_to(np.asarray(ego_speed_mps, dtype=float), (n,))
-            pred_rate = np.where(
-                np.isfinite(self._target_speed), self._target_speed - v_ego, np.nan
-            )
+            # The target keeps its last measured speed; the ego's speed is known now.
+            pred_rate = self._target_speed - v_ego
             pred_rate = np.where(np.isfinite(pred_rate), pred_rate, self._rate)
         else:
             v_ego = None
@@ -227,19 +233,20 @@ class TargetTracker:
         pred_gap = np.maximum(self._gap + pred_rate * self.dt_s, 0.0)
         can_hold &= np.isfinite(pred_gap)
 
-        # Stack: m measured candidates and one held column; argmin picks the nearest.
-        def stacked(measured_part: NDArray[Any], held_part: NDArray[Any]) -> NDArray[Any]:
-            return np.concatenate((measured_part, held_part[:, None]), axis=1)
-
-        score = stacked(np.where(cand, along, np.inf), np.where(can_hold, pred_gap, np.inf))
-        best = np.argmin(score, axis=1)
-        found = np.isfinite(score[rows, best])
-        held = found & (best == m)
-        col = np.where(held, prev, np.where(found, best, -1)).astype(np.int64)
+        # The nearest of the measured candidates and the held prediction (a measured candidate
+        # wins a tie): the argmin over the stacked candidates, without copying them.
+        best = np.argmin(score, axis=1) if m else np.zeros(n, dtype=np.int64)
+        meas_gap = score[rows, best] if m else np.full(n, np.inf)
+        held = can_hold & (pred_gap < meas_gap)
+        measured = ~held & np.isfinite(meas_gap)
+        col = np.where(held, prev, np.where(measured, best, -1)).astype(np.int64)
         nan = np.float64(np.nan)
-        gap = np.where(found, score[rows, best], nan)
-        rate = np.where(found, stacked(rate_all, pred_rate)[rows, best], nan)
-        lat = np.where(found, stacked(lateral, self._lateral)[rows, best], nan)
+        safe = np.where(measured, best, 0)
+        gap = np.where(held, pred_gap, np.where(measured, meas_gap, nan))
+        rate_meas = detections.range_rate_mps[rows, safe] if m else np.full(n, nan)
+        lat_meas = lateral[rows, safe] if m else np.full(n, nan)
+        rate = np.where(held, pred_rate, np.where(measured, rate_meas, nan))
+        lat = np.where(held, self._lateral, np.where(measured, lat_meas, nan))
 
         # Remember for the next step.
         self._index = col
@@ -250,7 +257,6 @@ class TargetTracker:
         self._gap, self._rate, self._lateral = gap.copy(), rate.copy(), lat.copy()
         if v_ego is not None:
             speed = np.maximum(v_ego + rate, 0.0)  # vehicles do not reverse
-            measured = found & ~held
             self._target_speed = np.where(measured, speed, np.where(held, self._target_speed, nan))
         else:
             self._target_speed = np.full(n, nan)
