@@ -134,9 +134,11 @@ class CalibrationTable:
         ta = (a - a_axis[i]) / (a_axis[i + 1] - a_axis[i])
         tv = (v - v_axis[j]) / (v_axis[j + 1] - v_axis[j])
         z = self.values
-        return (1.0 - ta) * ((1.0 - tv) * z[i, j] + tv * z[i, j + 1]) + ta * (
+        value = (1.0 - ta) * ((1.0 - tv) * z[i, j] + tv * z[i, j + 1]) + ta * (
             (1.0 - tv) * z[i + 1, j] + tv * z[i + 1, j + 1]
         )
+        # Pedal values are >= 0, and rounding can step a hair past the end stop (100.00000000001).
+        return np.clip(value, 0.0, z.max())
 
     def to_csv(self) -> str:
         """The table as CSV text: ``#`` comment lines, a header row of speeds, a row per accel."""
@@ -185,12 +187,20 @@ class CalibrationTables:
         }
 
 
-# Grid: speed 0..50 m/s every 1 m/s; acceleration every 0.1 m/s^2, throttle from below the
-# coasting acceleration at 50 m/s (-0.8) up to first gear's limit (+6.3 at NOMINAL), brake from
-# beyond 1 g up to 0. The 0.1 step bounds the rounding of the throttle/coast kink to 0.025 m/s^2.
-SPEED_AXIS_MPS = np.linspace(0.0, 50.0, 51)
+# Grid: speed 0..50 m/s every 1 m/s plus the corner of the engine envelope (where the torque
+# limit hands over to the power limit: a kink that interpolation would smear by ~2 % of the
+# force); acceleration every 0.1 m/s^2, throttle from below the coasting acceleration at 50 m/s
+# (-0.8) up to first gear's limit (+6.3 at NOMINAL), brake from beyond 1 g up to 0. The 0.1
+# step bounds the rounding of the throttle/coast kink to 0.025 m/s^2.
+SPEED_GRID_MPS = np.linspace(0.0, 50.0, 51)
 THROTTLE_ACCEL_AXIS_MPS2 = np.round(np.linspace(-1.0, 6.5, 76), 10)
 BRAKE_ACCEL_AXIS_MPS2 = np.round(np.linspace(-10.0, 0.0, 101), 10)
+
+
+def calibration_speed_axis(vehicle: VehicleParams) -> FloatArray:
+    """The speed grid with the envelope's corner speed added (rounded as the CSV writes it)."""
+    corner = vehicle.engine_max_power_w * vehicle.driveline_efficiency / vehicle.traction_limit_n
+    return np.unique(np.round(np.append(SPEED_GRID_MPS, corner), 4))
 
 
 def build_calibration(vehicle: VehicleParams = NOMINAL) -> CalibrationTables:
@@ -201,19 +211,19 @@ def build_calibration(vehicle: VehicleParams = NOMINAL) -> CalibrationTables:
     each clipped to its pedal's range (0 where the other pedal or coasting applies).
     """
 
+    speed = calibration_speed_axis(vehicle)
+
     def needed_force(accel: FloatArray) -> FloatArray:
-        a, v = np.meshgrid(accel, SPEED_AXIS_MPS, indexing="ij")
+        a, v = np.meshgrid(accel, speed, indexing="ij")
         return vehicle.mass_kg * a + resistance_force_n(v, vehicle)
 
     throttle_force = needed_force(THROTTLE_ACCEL_AXIS_MPS2)
-    throttle = 100.0 * np.clip(throttle_force / max_engine_force_n(SPEED_AXIS_MPS, vehicle), 0, 1)
+    throttle = 100.0 * np.clip(throttle_force / max_engine_force_n(speed, vehicle), 0.0, 1.0)
     brake_force = -needed_force(BRAKE_ACCEL_AXIS_MPS2)
     brake = np.clip(brake_force / vehicle.brake_gain_npmpa, 0.0, vehicle.brake_max_mpa)
     return CalibrationTables(
-        throttle=CalibrationTable(
-            "throttle_pct", THROTTLE_ACCEL_AXIS_MPS2, SPEED_AXIS_MPS.copy(), throttle
-        ),
-        brake=CalibrationTable("brake_mpa", BRAKE_ACCEL_AXIS_MPS2, SPEED_AXIS_MPS.copy(), brake),
+        throttle=CalibrationTable("throttle_pct", THROTTLE_ACCEL_AXIS_MPS2, speed, throttle),
+        brake=CalibrationTable("brake_mpa", BRAKE_ACCEL_AXIS_MPS2, speed, brake),
         vehicle=vehicle,
     )
 
