@@ -15,9 +15,11 @@ minimum for the plant, ``-mu g`` for the lag and ideal actuators.
 
 Pure NumPy, vectorised over the ``n`` controlled vehicles: no Python loop over vehicles. The plant
 actuator runs its PID, switching and model at a substep (10 ms by default, a powertrain ECU's
-rate) inside each SUMO step: with the paper's ``kp = 4`` a loop closed only every 0.1 s SUMO step
-around a 0.2 s brake lag would be unstable (the discrete loop gain exceeds one), whereas at 10 ms
-it has a phase margin of about 40 degrees.
+rate) inside each SUMO step, for two reasons: the actuators' dead times (30-50 ms) are shorter
+than a 0.1 s SUMO step and would round away; and with the paper's ``kp = 4`` a loop closed only
+every 0.1 s around the 0.2 s brake lag has its discrete pole near -0.8 (each step overshoots the
+last, slowly damped), whereas at 10 ms it is a continuous-like loop with a phase margin of about
+55 degrees (crossover ~19 rad/s against the brake lag, dead time and one substep of measurement).
 """
 
 from __future__ import annotations
@@ -482,8 +484,7 @@ class PlantActuator:
         limit = mu * G_MPS2
         risk = mode == Mode.RISK
         # A new mode is a new control task: the integral of the old one would be a wrong bias.
-        # Under RISK the PID is not used at all, so it is held at zero (it would only wind up).
-        self.pid.reset((mode != self.previous_mode) | risk)
+        self.pid.reset(mode != self.previous_mode)
         self.previous_mode = mode.copy()
         start = self.model.speed_mps.copy()
         h = self.model.substep_s
@@ -503,6 +504,7 @@ class PlantActuator:
             )
             self.pedal = cmd.pedal
             self.measured_accel_mps2 = self.model.step(cmd.throttle_pct, cmd.brake_mpa, mu, h)
+            # Under RISK the PID's output is not used: hold it at zero (it would only wind up).
             self.pid.reset(risk)
             # Saturation seen by the next substep's conditional integration: more command would
             # change nothing (tyre limit, pedal at its end stop, or a car already stopped).

@@ -157,6 +157,17 @@ def test_pid_cuts_the_tracking_error_of_the_tables_alone_by_more_than_three():
     assert rms_open > 3.0 * rms_pid
 
 
+def test_pid_integral_resets_when_the_mode_changes():
+    actuator = make_actuator("plant", ActuationParams(), 2, DT_S, 25.0)
+    for _ in range(50):  # the heavier car needs extra braking: the integral carries it
+        actuator.step([-3.0, -3.0], [FOLLOW, FOLLOW], 0.9)
+    before = actuator.pid.integral_mps2.copy()
+    assert np.all(before < -0.1)
+    actuator.step([-3.0, -3.0], [FOLLOW, Mode.CRUISE], 0.9)
+    assert actuator.pid.integral_mps2[0] == pytest.approx(before[0], abs=0.01)
+    assert abs(actuator.pid.integral_mps2[1]) < 0.05  # one step's worth since the reset
+
+
 def test_pid_does_not_wind_up_while_the_car_stands_still():
     a_des = np.r_[np.full(100, -2.0), np.full(50, 1.0)]
     out = run_plant(a_des, speed_mps=5.0)
@@ -203,10 +214,12 @@ def test_switching_never_commands_both_pedals(demand, offset, speed, hysteresis,
         mode = [Mode.RISK if risk[k] else Mode.FOLLOW]
         cmd = switch_pedals([a], [a + offset[k]], [speed], mode, pedal, TABLES, hysteresis)
         assert not (cmd.throttle_pct[0] > 0 and cmd.brake_mpa[0] > 0)
-        if not risk[k] and a > coast:
-            assert cmd.pedal[0] == Pedal.THROTTLE or pedal[0] == Pedal.THROTTLE or a <= coast
-        if not risk[k] and a < coast - hysteresis:
+        if risk[k] or a < coast - hysteresis:
             assert cmd.pedal[0] == Pedal.BRAKE
+        elif a > coast:
+            assert cmd.pedal[0] == Pedal.THROTTLE
+        else:  # inside the band: the previous pedal holds
+            assert cmd.pedal[0] == pedal[0]
         pedal = cmd.pedal
 
 
