@@ -33,7 +33,7 @@ LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond 
 
 # Solver (see _minimise): coarse points per cell, refinement levels, tolerances.
 _GRID_POINTS = 17
-_MAX_LEVELS = 10
+_MAX_LEVELS = 40
 _NEWTON_ITERS = 80
 _X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
 _CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
@@ -322,21 +322,61 @@ def _refine(
     return x, f
 
 
+def _kink_range(
+    prob: FollowProblem, lo: FloatArray, hi: FloatArray
+) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:
+    """Whether some predicted speed crosses v_eps for an a in ``[lo, hi]`` (cells, shape (m, K)).
+
+    ``v_i = v_eps`` at ``a_i = (v_eps - v1) / t_i``; there ``1 / max(v, v_eps)^2`` has a concave
+    kink, and between two of them J is smooth. ``lo t <= c <= hi t`` (``c = v_eps - v1``)
+    bounds the t_i in closed form; the interval is widened by a step so rounding never hides
+    a kink.
+    """
+    c = (prob.v_eps_mps - prob.v1_mps)[:, None]
+    dt = prob.t_s[0]
+    n_steps = prob.t_s.size
+    with np.errstate(divide="ignore", invalid="ignore"):
+        by_lo, by_hi = c / lo, c / hi
+    t_lo = np.maximum(np.where(lo < 0, by_lo, 0.0), np.where(hi > 0, by_hi, 0.0))
+    t_hi = np.minimum(np.where(lo > 0, by_lo, np.inf), np.where(hi < 0, by_hi, np.inf))
+    empty = ((lo == 0) & (c < 0)) | ((hi == 0) & (c > 0))
+    i_lo = np.maximum(np.ceil(t_lo / dt) - 1, 1)
+    i_hi = np.minimum(np.floor(np.minimum(t_hi, 1e9) / dt) + 1, n_steps)
+    return ~empty & (i_lo <= i_hi), i_lo, i_hi
+
+
+def _update_best(
+    owner: NDArray[np.intp], a: FloatArray, j: FloatArray, best_a: FloatArray, best_j: FloatArray
+) -> None:
+    """Keep, per vehicle, the lowest J among the items it owns (in place)."""
+    order = np.lexsort((j, owner))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = owner[order][1:] != owner[order][:-1]
+    win = order[first]
+    better = j[win] < best_j[owner[win]]
+    best_j[owner[win[better]]] = j[win[better]]
+    best_a[owner[win[better]]] = a[win[better]]
+
+
 def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Global minimum of J over ``[lo, hi]`` for every vehicle at once (branch and bound).
 
     J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
-    and never widens a predicted gap), so on a cell ``[a_j, a_j+1]``
-    ``J >= J1(a_j+1) + J2(a_j)``: a monotone lower bound from two grid values.
+    and never widens a predicted gap), so on a cell ``[a_l, a_r]`` ``J >= J1(a_r) + J2(a_l)``:
+    a monotone lower bound from two evaluations. J is smooth except at kinks; the concave
+    ones, where a predicted speed crosses v_eps (``a_i = (v_eps - v1) / t_i``), make J rippled
+    when the ego stops inside the horizon, with a local minimum between many pairs of them.
 
-    1. Evaluate J on a uniform grid over each cell (plus a = 0 on the first level, so flat
-       stretches such as a stopped ego resolve to 0), take the best grid point (ties toward
-       the smallest |a|) and refine it with :func:`_refine` inside its two neighbouring cells.
-    2. Every other cell whose lower bound is below the best J found (less a relative 1e-11)
-       may still hold a better minimum: it becomes a new item and goes back to 1.
+    1. Evaluate J on a uniform grid (plus a = 0, so flat stretches such as a stopped ego
+       resolve to 0), take the best grid point (ties toward the smallest |a|) and refine it
+       with :func:`_refine` inside its two neighbouring cells.
+    2. Every other cell whose lower bound is below the best J found (less a relative 1e-11),
+       and each of the two refined cells that contains a v_eps kink, is split at its kinks into
+       smooth pieces; each piece whose own bound is still below the best J is refined from its
+       better end.
 
-    The result is the global minimum provided the two cells around the best grid point hold
-    one local minimum; every other cell is excluded by its bound, not by assumption.
+    The result is the global minimum provided each smooth piece (between kinks, at most one
+    coarse cell wide) holds at most one local minimum; everything else is excluded by bounds.
 
     Returns
     -------
@@ -345,46 +385,65 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     n = lo.size
     best_a = hi.copy()
     best_j = np.full(n, np.inf)
-    owner = np.arange(n)
-    cell_lo, cell_hi = lo, hi
     frac = np.linspace(0.0, 1.0, _GRID_POINTS)
-    for level in range(_MAX_LEVELS):
-        if owner.size == 0:
-            break
-        sub = prob.take(owner) if level else prob
-        grid = cell_lo[:, None] + (cell_hi - cell_lo)[:, None] * frac
-        grid[:, -1] = cell_hi
-        if level == 0:
-            zero = np.clip(0.0, cell_lo, cell_hi)[:, None]
-            grid = np.sort(np.concatenate([grid, zero], axis=1), axis=1)
-        j1, j2 = sub.terms(grid)
-        jg = j1 + j2
-        jmin = jg.min(axis=1)
-        tie = jg <= jmin[:, None] + _TIE_RTOL * np.abs(jmin)[:, None]
-        k = np.argmin(np.where(tie, np.abs(grid), np.inf), axis=1)
-        last = grid.shape[1] - 1
-        kl = np.maximum(k - 1, 0)
-        kr = np.minimum(k + 1, last)
-        rows = np.arange(owner.size)
-        xr, jr = _refine(sub, grid[rows, k], grid[rows, kl], grid[rows, kr])
-        # keep the best item per vehicle (items of one vehicle may compete on later levels)
-        order = np.lexsort((jr, owner))
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = owner[order][1:] != owner[order][:-1]
-        win = order[first]
-        better = jr[win] < best_j[owner[win]]
-        best_j[owner[win[better]]] = jr[win[better]]
-        best_a[owner[win[better]]] = xr[win[better]]
-        # cells the refinement did not cover and whose bound does not exclude them
-        bound = j1[:, 1:] + j2[:, :-1]
-        j_star = best_j[owner]
-        cell = np.arange(last)
-        covered = (cell[None, :] >= kl[:, None]) & (cell[None, :] < kr[:, None])
-        wide = grid[:, 1:] > grid[:, :-1]
-        open_ = ~covered & wide & (bound < (j_star - _CERT_RTOL * np.abs(j_star))[:, None])
-        item, c = np.nonzero(open_)
-        owner = owner[item]
-        cell_lo, cell_hi = grid[item, c], grid[item, c + 1]
+    grid = lo[:, None] + (hi - lo)[:, None] * frac
+    grid[:, -1] = hi
+    zero = np.clip(0.0, lo, hi)[:, None]
+    grid = np.sort(np.concatenate([grid, zero], axis=1), axis=1)
+    j1, j2 = prob.terms(grid)
+    jg = j1 + j2
+    jmin = jg.min(axis=1)
+    tie = jg <= jmin[:, None] + _TIE_RTOL * np.abs(jmin)[:, None]
+    k = np.argmin(np.where(tie, np.abs(grid), np.inf), axis=1)
+    last = grid.shape[1] - 1
+    kl = np.maximum(k - 1, 0)
+    kr = np.minimum(k + 1, last)
+    rows = np.arange(n)
+    best_a, best_j = _refine(prob, grid[rows, k], grid[rows, kl], grid[rows, kr])
+    # cells to split: not excluded by their bound, or refined under a kink
+    bound = j1[:, 1:] + j2[:, :-1]
+    cell = np.arange(last)
+    covered = (cell[None, :] >= kl[:, None]) & (cell[None, :] < kr[:, None])
+    a_l, a_r = grid[:, :-1], grid[:, 1:]
+    kinked, i_lo, i_hi = _kink_range(prob, a_l, a_r)
+    wide = a_r - a_l > _X_TOL * (1.0 + np.abs(a_r))
+    thr = (best_j - _CERT_RTOL * np.abs(best_j))[:, None]
+    split = wide & ((~covered & (bound < thr)) | (covered & kinked))
+    item, c = np.nonzero(split)
+    if item.size == 0:
+        return best_a, best_j
+    # pieces: the cell's ends and the kinks inside it (the kink range is one step wide on each
+    # side, so points are clipped into the cell)
+    A, B = a_l[item, c], a_r[item, c]
+    first = np.where(kinked[item, c], i_lo[item, c], 1).astype(np.intp)
+    count = np.where(kinked[item, c], i_hi[item, c] - i_lo[item, c] + 1, 0).astype(np.intp)
+    cid = np.repeat(np.arange(item.size), count)
+    offset = np.repeat(np.cumsum(count) - count, count)
+    idx = first[cid] + (np.arange(cid.size) - offset)
+    kv = (prob.v_eps_mps - prob.v1_mps[item[cid]]) / prob.t_s[idx - 1]
+    pts = np.concatenate([A, B, np.clip(kv, A[cid], B[cid])])
+    pcell = np.concatenate([np.arange(item.size), np.arange(item.size), cid])
+    order = np.lexsort((pts, pcell))
+    pts, pcell = pts[order], pcell[order]
+    pown = item[pcell]
+    sub = prob.take(pown)
+    q1, q2 = sub.terms(pts)
+    _update_best(pown, pts, q1 + q2, best_a, best_j)
+    same = pcell[1:] == pcell[:-1]
+    lb = q1[1:] + q2[:-1]
+    thr = best_j[pown[1:]] - _CERT_RTOL * np.abs(best_j[pown[1:]])
+    width_ok = pts[1:] - pts[:-1] > _X_TOL * (1.0 + np.abs(pts[1:]))
+    piece = np.flatnonzero(same & width_ok & (lb < thr))
+    if piece.size == 0:
+        return best_a, best_j
+    pl, pr = pts[piece], pts[piece + 1]
+    jl, jr = q1[piece] + q2[piece], q1[piece + 1] + q2[piece + 1]
+    # start just inside the piece: at a kink the one-sided derivative belongs to the neighbour
+    nudge = 1e-6 * (pr - pl)
+    x0 = np.where(jl <= jr, pl + nudge, pr - nudge)
+    owners = pown[piece]
+    xr, fr = _refine(prob.take(owners), x0, pl, pr)
+    _update_best(owners, xr, fr, best_a, best_j)
     return best_a, best_j
 
 
