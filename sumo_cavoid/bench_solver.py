@@ -1,0 +1,128 @@
+"""Solver benchmark: plan() per vehicle vs SciPy SLSQP per solve vs a dense-grid reference."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from sumo_cavoid.planner import G_MPS2, FollowProblem, PlannerParams, follow_problem, plan
+
+
+def random_following_states(n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Realistic following states: ego 5-35 m/s, leader within ~3 m/s of it, gap 10-120 m."""
+    v1 = rng.uniform(5.0, 35.0, n)
+    v2 = np.clip(v1 + rng.normal(0.0, 3.0, n), 0.0, None)
+    return {
+        "ego_speed_mps": v1,
+        "set_speed_mps": np.clip(v1 * rng.uniform(0.95, 1.2, n), 1.0, None),
+        "gap_m": rng.uniform(10.0, 120.0, n),
+        "leader_speed_mps": v2,
+        "mu": rng.uniform(0.5, 1.0, n),
+    }
+
+
+def search_interval(
+    st: dict[str, np.ndarray], params: PlannerParams
+) -> tuple[FollowProblem, np.ndarray, np.ndarray]:
+    """The objective and plan()'s search interval ``[lo, hi]`` for ``comfort = "none"``."""
+    prob, _, a_feas = follow_problem(
+        st["ego_speed_mps"], st["set_speed_mps"], st["gap_m"], st["leader_speed_mps"], params
+    )
+    mg = np.asarray(st["mu"]) * G_MPS2
+    v1 = np.asarray(st["ego_speed_mps"])
+    v_max = params.v_max_factor * np.asarray(st["set_speed_mps"])
+    hi_v = np.where(
+        v1 <= v_max,
+        (v_max - v1) / params.dt_s,
+        np.maximum(params.cruise_gain_per_s * (v_max - v1), -5.0),
+    )
+    hi = np.minimum(np.maximum(np.minimum(mg, hi_v), -mg), a_feas)
+    return prob, -mg, hi
+
+
+def grid_minimum(prob: FollowProblem, lo: float, hi: float, step: float) -> float:
+    """min J over ``lo, lo + step, ..., hi`` (one vehicle), in chunks to bound memory."""
+    g = np.append(np.arange(lo, hi, step), hi)
+    return min(float(prob.cost(c[None, :]).min()) for c in np.array_split(g, 1 + g.size // 20000))
+
+
+def solver_benchmark(
+    sizes: tuple[int, ...] = (1, 100, 1000),
+    seed: int = 0,
+    repeats: int = 5,
+    slsqp_states: int = 50,
+    grid_step_mps2: float = 1e-3,
+) -> dict[str, Any]:
+    """Time plan() per vehicle, SciPy SLSQP per solve, and compare the J they reach.
+
+    SLSQP starts from a = 0 with the same objective, the bounds ``[lo, hi]`` and the gap
+    constraint of eq. 20 as ``min_i s_i - d_s >= 0``; an SLSQP answer violating it by more than
+    1e-6 m counts as J = inf. The dense-grid reference evaluates J every ``grid_step_mps2``
+    over the feasible interval. SciPy is imported here only.
+
+    Returns
+    -------
+    dict
+        ``plan_us_per_vehicle`` (size -> best of ``repeats``, µs), ``slsqp_us_per_solve``,
+        ``speedup`` (SLSQP per solve / plan per vehicle at the largest size), ``j_plan``,
+        ``j_slsqp``, ``j_grid`` (per FOLLOW state), ``slsqp_worse_share`` (SLSQP's J above ours
+        by more than 1e-9 relative), ``plan_worse_than_grid_share``, ``grid_step_mps2``.
+    """
+    from scipy.optimize import minimize
+
+    params = PlannerParams()
+    rng = np.random.default_rng(seed)
+    per_vehicle: dict[int, float] = {}
+    for n in sizes:
+        st = random_following_states(n, rng)
+        plan(params=params, **st)
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            plan(params=params, **st)
+            best = min(best, time.perf_counter() - t0)
+        per_vehicle[n] = best / n * 1e6
+
+    st = random_following_states(slsqp_states, rng)
+    res = plan(params=params, **st)
+    prob, lo, hi = search_interval(st, params)
+    follow = np.flatnonzero(res.mode == 1)
+    j_slsqp, j_grid = [], []
+    t_total = 0.0
+    for i in follow:
+        sub = prob.take(np.array([i]))
+
+        def fun(x: np.ndarray, sub: FollowProblem = sub) -> float:
+            return float(sub.cost(x)[0])
+
+        def gap(x: np.ndarray, sub: FollowProblem = sub) -> float:
+            return float(sub.min_gap(x, params.s_min_m)[0] - params.d_s_m)
+
+        t0 = time.perf_counter()
+        out = minimize(
+            fun,
+            np.array([np.clip(0.0, lo[i], hi[i])]),
+            method="SLSQP",
+            bounds=[(lo[i], hi[i])],
+            constraints=[{"type": "ineq", "fun": gap}],
+        )
+        t_total += time.perf_counter() - t0
+        a = np.array([float(np.clip(out.x[0], lo[i], hi[i]))])
+        j_slsqp.append(fun(a) if gap(a) >= -1e-6 else np.inf)
+        j_grid.append(grid_minimum(sub, lo[i], hi[i], grid_step_mps2))
+    j_plan = res.cost[follow]
+    js, jg = np.array(j_slsqp), np.array(j_grid)
+    slsqp_us = t_total / max(follow.size, 1) * 1e6
+    return {
+        "plan_us_per_vehicle": per_vehicle,
+        "slsqp_us_per_solve": slsqp_us,
+        "speedup": slsqp_us / per_vehicle[max(sizes)],
+        "j_plan": j_plan.tolist(),
+        "j_slsqp": js.tolist(),
+        "j_grid": jg.tolist(),
+        "slsqp_worse_share": float(np.mean(js > j_plan * (1 + 1e-9))) if js.size else 0.0,
+        "plan_worse_than_grid_share": float(np.mean(j_plan > jg * (1 + 1e-9))) if jg.size else 0.0,
+        "grid_step_mps2": grid_step_mps2,
+    }
