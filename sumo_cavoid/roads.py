@@ -26,6 +26,13 @@ from sumo_cavoid import config
 
 EDGE_ID = "road"
 ARC_STEP_M = 1.0  # shape-point spacing on arcs: the heading changes by ARC_STEP_M / R per point
+NETCONVERT_OPTIONS = (
+    "--offset.disable-normalization", "true",  # keep the coordinates the geometry was written in
+    "--no-turnarounds", "true",
+    "--geometry.min-dist", "0.1",
+    "--precision", "4",  # 0.1 mm shape points: the default 1 cm rounding makes the heading jitter
+    "--no-warnings", "true",
+)  # fmt: skip
 SPEED_LIMIT_MPS = 50.0  # high enough that no lane limit caps a vehicle of the paper's scenarios
 
 
@@ -147,7 +154,7 @@ def cache_dir() -> Path:
 def build_network(road: Road, out_dir: Path | None = None, name: str | None = None) -> Path:
     """Return the path of the built ``.net.xml`` for ``road``, building it once if needed."""
     nodes, edges = plain_xml(road)
-    key = hashlib.sha256((nodes + edges).encode()).hexdigest()[:16]
+    key = hashlib.sha256("\n".join([nodes, edges, *NETCONVERT_OPTIONS]).encode()).hexdigest()[:16]
     out_dir = cache_dir() if out_dir is None else out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = name or f"{road.kind}-{key}"
@@ -164,10 +171,7 @@ def build_network(road: Road, out_dir: Path | None = None, name: str | None = No
             "--node-files", str(tmp_nod),
             "--edge-files", str(tmp_edg),
             "--output-file", str(tmp_net),
-            "--offset.disable-normalization", "true",
-            "--no-turnarounds", "true",
-            "--geometry.min-dist", "0.1",
-            "--no-warnings", "true",
+            *NETCONVERT_OPTIONS,
         ]  # fmt: skip
         done = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env(), check=False)
         if done.returncode != 0:

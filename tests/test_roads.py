@@ -33,7 +33,7 @@ def test_build_is_cached_by_parameters(tmp_path, monkeypatch):
     b = roads.build_network(roads.Road(length_m=600.0))
     assert b != a and b.exists()
     net = a.read_text()
-    assert 'id="road_0"' in net and 'id="road_1"' in net and 'length="500.00"' in net
+    assert 'id="road_0"' in net and 'id="road_1"' in net and 'length="500.0000"' in net
 
 
 @pytest.mark.sumo
