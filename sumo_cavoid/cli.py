@@ -81,6 +81,60 @@ def cmd_run(args: argparse.Namespace) -> int:
     return status
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    from sumo_cavoid import batch
+
+    try:
+        jobs = batch.expand(Path(args.grid))
+    except ScenarioError as e:
+        return _fail(str(e))
+    out = Path(args.out)
+    done = 0
+
+    def on_row(row: dict) -> None:
+        nonlocal done
+        done += 1
+        state = row["status"] if row["status"] != "ok" else f"collisions {row['collisions']}"
+        print(f"[{done}/{len(jobs)}] {row['scenario']}: {state} {row.get('error', '')}".rstrip())
+
+    try:
+        table = batch.run_batch(
+            jobs, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+            on_row=on_row,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        print("interrupted: finished runs are kept; --resume runs the rest", file=sys.stderr)
+        return 130
+    failed = int((~table["status"].str.startswith("ok")).sum())
+    print(f"{len(table)} runs, {failed} failed: {out / 'summary.csv'}")
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from sumo_cavoid import reproduce
+
+    result = reproduce.run_all(Path(args.out), workers=args.workers)
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from sumo_cavoid import report
+
+    out = Path(args.dir)
+    if not out.is_dir():
+        return _fail(f"{out}: not a directory of run outputs")
+    claims = report.write_report(out)
+    print(f"{out / 'report.html'}: {sum(c.passed for c in claims)}/{len(claims)} claims hold")
+    return EXIT_OK
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from sumo_cavoid import bench
+
+    bench.run_bench(Path(args.out) if args.out else None, quick=args.quick)
+    return EXIT_OK
+
+
 def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.1f}"
 
@@ -98,6 +152,28 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--gui", action="store_true", help="watch the run in sumo-gui (TraCI)")
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.set_defaults(func=cmd_run)
+
+    rep = sub.add_parser("reproduce", help="run the paper's scenarios; write figures and claims")
+    rep.add_argument("--out", default="results", metavar="DIR", help="output (default: results)")
+    rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPUs)")
+    rep.set_defaults(func=cmd_reproduce)
+
+    bat = sub.add_parser("batch", help="run a grid of scenario variants (local processes or Dask)")
+    bat.add_argument("grid", metavar="GRID.toml")
+    bat.add_argument("--out", required=True, metavar="DIR")
+    bat.add_argument("--workers", type=int, default=None, help="local processes (default: CPUs)")
+    bat.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler, e.g. tcp://h:8786")
+    bat.add_argument("--resume", action="store_true", help="skip runs that finished before")
+    bat.set_defaults(func=cmd_batch)
+
+    ben = sub.add_parser("bench", help="measure speed against SUMO's models and SciPy")
+    ben.add_argument("--out", metavar="DIR", help="also write bench.json and bench.md here")
+    ben.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
+    ben.set_defaults(func=cmd_bench)
+
+    rpt = sub.add_parser("report", help="rebuild figures, claims and report from a DIR")
+    rpt.add_argument("dir", metavar="DIR")
+    rpt.set_defaults(func=cmd_report)
     return parser
 
 

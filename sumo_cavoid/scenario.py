@@ -153,8 +153,11 @@ TOP_KEYS = ("name", "duration_s", "step_s", "mu", "seed")
 TABLES = ("road", "ego", "controller", "sensors", "vehicle", "traffic")
 
 
-def load(path: str | Path) -> Scenario:
-    """Read and validate a scenario file.
+def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario file, with optional ``overrides`` of its fields.
+
+    ``overrides`` maps dotted field paths (``"ego.speed_kmh"``, ``"controller.t_h_s"``,
+    ``"vehicle[0].gap_m"``, ``"name"``) to values, as a batch grid sweeps them.
 
     Raises
     ------
@@ -172,9 +175,34 @@ def load(path: str | Path) -> Scenario:
     except OSError as e:
         raise ScenarioError(str(path), "file", f"cannot be read ({e.strerror})") from None
     try:
+        for key, value in (overrides or {}).items():
+            _override(data, key, value)
         return from_mapping(data, path)
     except ConfigError as e:
         raise ScenarioError(str(path), e.field, e.message) from None
+
+
+def _override(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``data[a][b]...`` from ``"a.b"``; ``"vehicle[1].x"`` indexes the array of tables."""
+    node: Any = data
+    parts = dotted.split(".")
+    for depth, part in enumerate(parts):
+        name, _, index = part.partition("[")
+        last = depth == len(parts) - 1
+        if index:
+            items = node.get(name)
+            i = int(index.rstrip("]"))
+            if not isinstance(items, list) or not 0 <= i < len(items):
+                raise ConfigError(dotted, f"the scenario has no {name}[{i}] to override")
+            if last:
+                items[i] = value
+            node = items[i]
+        elif last:
+            node[name] = value
+        else:
+            node = node.setdefault(name, {})
+            if not isinstance(node, dict):
+                raise ConfigError(dotted, f"{name} is not a table")
 
 
 def _number(data: Mapping[str, Any], key: str, default: float, lo: float, hi: float) -> float:

@@ -16,3 +16,13 @@ class Sine:
     def step(self, obs: Observation) -> Command:
         a = np.full(self.n, 2.0 * np.sin(obs.time_s) + 0.5)
         return Command(a, {"a_des_mps2": a})
+
+
+class Exploding:
+    """Raises in its first step: a run that fails inside a batch."""
+
+    def __init__(self, scenario, ids) -> None:
+        pass
+
+    def step(self, obs: Observation) -> Command:
+        raise RuntimeError("boom")

@@ -1,0 +1,204 @@
+"""Scenario batches: a grid of scenario variants, run on local processes (default) or a Dask cluster.
+
+A grid file (TOML) names base scenarios and the fields to sweep; every combination is one run::
+
+    scenarios = ["../sumo_cavoid/data/scenarios/s51_straight_const_ego72.toml"]  # relative to this file
+    seeds = [0, 1]                       # optional: each run once per seed
+
+    [grid]                               # optional: dotted field -> values (cartesian product)
+    "ego.speed_kmh" = [72.0, 108.0]
+    "ego.controller" = ["cavoid", "sumo:ACC"]
+    "controller.t_h_s" = [1.2, 1.6]
+
+Every variant is validated before the first run starts (a bad one: exit 2, nothing written). Each
+run writes ``DIR/NAME/`` atomically; ``DIR/summary.csv`` has one row per run, failed runs included
+with their error. ``--resume`` skips runs whose ``summary.json`` exists, so a batch cut short by an
+interrupt or a killed worker finishes where it stopped.
+
+libsumo runs one simulation per process: local runs use a process pool (spawned, one run at a
+time per process); on Dask, a per-process lock keeps a worker with several threads to one
+simulation at a time.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import itertools
+import multiprocessing
+import os
+import re
+import threading
+import tomllib
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from sumo_cavoid import config
+from sumo_cavoid.config import ConfigError
+from sumo_cavoid.scenario import ScenarioError, load
+
+GRID_KEYS = ("scenarios", "seeds", "grid")
+_LIBSUMO_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of a batch: a scenario file and the overrides that make this variant."""
+
+    name: str
+    path: Path
+    overrides: tuple[tuple[str, Any], ...]
+
+
+def _slug(value: Any) -> str:
+    return re.sub(r"[^A-Za-z0-9._+-]+", "-", str(value))
+
+
+def expand(grid_file: Path) -> list[Job]:
+    """The jobs of a grid file, each validated (raises :class:`ScenarioError`)."""
+    where = str(grid_file)
+    try:
+        data = tomllib.loads(grid_file.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(where, "file", "not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(where, "toml", f"not valid TOML ({e})") from None
+    try:
+        config.check_keys(data, GRID_KEYS, "")
+        files = data.get("scenarios")
+        if not isinstance(files, list) or not files or not all(isinstance(f, str) for f in files):
+            raise ConfigError("scenarios", "must be a non-empty list of scenario file paths")
+        seeds = data.get("seeds", [None])
+        if not isinstance(seeds, list) or not seeds:
+            raise ConfigError("seeds", "must be a non-empty list of integers")
+        for i, seed in enumerate(seeds):
+            if seed is not None:
+                config.coerce(seed, int, f"seeds[{i}]")
+        grid = data.get("grid", {})
+        if not isinstance(grid, Mapping):
+            raise ConfigError("grid", "must be a table of field = [values]")
+        for key, values in grid.items():
+            if not isinstance(values, list) or not values:
+                raise ConfigError(f"grid.{key}", "must be a non-empty list of values")
+    except ConfigError as e:
+        raise ScenarioError(where, e.field, e.message) from None
+
+    jobs = []
+    keys = list(grid)
+    for file in files:
+        path = (grid_file.parent / file).resolve()
+        for combo in itertools.product(*(grid[k] for k in keys)):
+            for seed in seeds:
+                overrides = list(zip(keys, combo, strict=True))
+                if seed is not None:
+                    overrides.append(("seed", seed))
+                base = load(path).name  # validates the base file on its own first
+                parts = [base, *(f"{k.split('.')[-1]}={_slug(v)}" for k, v in overrides)]
+                name = "__".join(parts)
+                try:
+                    load(path, {**dict(overrides), "name": name})
+                except ScenarioError as e:
+                    # The override came from the grid file: name it, and the variant it made.
+                    raise ScenarioError(where, f"grid: {name}: {e.field}", e.message) from None
+                jobs.append(Job(name, path, (*overrides, ("name", name))))
+    names = [j.name for j in jobs]
+    if len(set(names)) != len(names):
+        raise ScenarioError(where, "scenarios", "two variants would write the same output name")
+    return jobs
+
+
+def run_job(job: Job, out_dir: str) -> dict[str, Any]:
+    """Run one job and write its outputs (in a worker process); returns its summary row."""
+    from sumo_cavoid import loop, results
+
+    with _LIBSUMO_LOCK:
+        try:
+            result = loop.run(load(job.path, dict(job.overrides)))
+            summary = results.write_run(result, Path(out_dir), figures=False)
+        except Exception as e:  # noqa: BLE001 - a failed run is a row, not the end of the batch
+            return {"scenario": job.name, "status": "failed",
+                    "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}  # fmt: skip
+    return {"scenario": job.name, "status": "ok", "error": "", **summary}
+
+
+def _done(out_dir: Path, job: Job) -> dict[str, Any] | None:
+    path = out_dir / job.name / "summary.json"
+    if not path.exists():
+        return None
+    import json
+
+    return {"scenario": job.name, "status": "ok", "error": "", **json.loads(path.read_text())}
+
+
+def run_batch(
+    jobs: list[Job],
+    out_dir: Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> pd.DataFrame:
+    """Run ``jobs`` and write ``out_dir/summary.csv``; rows in the order of ``jobs``."""
+    from sumo_cavoid.results import write_csv
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows: dict[str, dict[str, Any]] = {}
+    todo = []
+    for job in jobs:
+        row = _done(out_dir, job) if resume else None
+        if row is not None:
+            rows[job.name] = {**row, "status": "ok (resumed)"}
+        else:
+            todo.append(job)
+
+    def take(row: dict[str, Any]) -> None:
+        row.pop("traceback", None)
+        rows[row["scenario"]] = row
+        if on_row is not None:
+            on_row(row)
+
+    try:
+        if scheduler:
+            _run_dask(todo, out_dir, scheduler, take)
+        else:
+            _run_local(todo, out_dir, workers or os.cpu_count() or 1, take)
+    finally:
+        # Written also after an interrupt: what finished is kept and listed, the rest is missing.
+        ordered = [rows[j.name] for j in jobs if j.name in rows]
+        if ordered:
+            write_csv(out_dir / "summary.csv", pd.DataFrame(ordered))
+    return pd.DataFrame([rows[j.name] for j in jobs if j.name in rows])
+
+
+def _run_local(jobs: list[Job], out_dir: Path, workers: int, take) -> None:
+    ctx = multiprocessing.get_context("spawn")  # libsumo state must never be forked
+    # One run per worker process: a run that kills its process takes no other run with it.
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
+        futures = {pool.submit(run_job, job, str(out_dir)): job for job in jobs}
+        for fut in cf.as_completed(futures):
+            job = futures[fut]
+            try:
+                take(fut.result())
+            except cf.process.BrokenProcessPool as e:
+                take({"scenario": job.name, "status": "failed", "error": f"worker died: {e}"})
+
+
+def _run_dask(jobs: list[Job], out_dir: Path, scheduler: str, take) -> None:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise RuntimeError("--scheduler needs Dask: pip install 'sumo-cavoid[dask]'") from None
+    with Client(scheduler) as client:
+        futures = [client.submit(run_job, job, str(out_dir), key=f"run-{job.name}", pure=False)
+                   for job in jobs]  # fmt: skip
+        by_key = {f.key: j for f, j in zip(futures, jobs, strict=True)}
+        for fut in as_completed(futures):
+            try:
+                take(fut.result())
+            except Exception as e:  # noqa: BLE001 - a lost worker fails that run only
+                take({"scenario": by_key[fut.key].name, "status": "failed",
+                      "error": f"{type(e).__name__}: {e}"})  # fmt: skip
