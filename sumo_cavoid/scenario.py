@@ -120,9 +120,13 @@ class Traffic:
     cavoid_share: float = 0.0
 
     def problems(self) -> list[tuple[str, str]]:
-        return config.within(self, "flow_veh_h", 0.0, 10000.0) + config.within(
-            self, "cavoid_share", 0.0, 1.0
-        )
+        out = config.within(self, "flow_veh_h", 0.0, 10000.0)
+        out += config.within(self, "cavoid_share", 0.0, 1.0)
+        if self.flow_veh_h > 0:
+            # Controllers keep per-vehicle state for a fixed set of vehicles; vehicles entering
+            # mid-run need that state re-indexed, which this version does not do yet.
+            out.append(("flow_veh_h", "background traffic is not supported yet (use [[vehicle]])"))
+        return out
 
 
 @dataclass(frozen=True)

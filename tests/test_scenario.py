@@ -64,6 +64,7 @@ BAD = [
     ("controller_range", VALID + "[controller]\nt_h_s = -1.0\n", "controller.t_h_s: must be"),
     ("sensors_key", VALID + "[sensors]\nradar_rang_m = 100.0\n", "sensors.radar_rang_m: unknown key; did you mean 'radar_range_m'?"),
     ("dropout_range", VALID + "[sensors]\ndropout = 1.5\n", "sensors.dropout: must be"),
+    ("traffic_unsupported", VALID.replace("[[vehicle]]", "[traffic]\nflow_veh_h = 1800.0\n\n[[vehicle]]"), "traffic.flow_veh_h: background traffic is not supported yet"),
     ("net_missing", _replace('kind = "straight"', 'kind = "net"\nnet_file = "nope.net.xml"\nroute = ["a"]'), "road.net_file: no such file: nope.net.xml"),
 ]
 
