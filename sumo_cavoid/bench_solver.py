@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from sumo_cavoid.comfort import comfort_limits
 from sumo_cavoid.planner import G_MPS2, FollowProblem, PlannerParams, follow_problem, plan
 
 
@@ -36,7 +37,7 @@ def search_interval(
     hi_v = np.where(
         v1 <= v_max,
         (v_max - v1) / params.dt_s,
-        np.maximum(params.cruise_gain_per_s * (v_max - v1), -5.0),
+        np.maximum(params.cruise_gain_per_s * (v_max - v1), -comfort_limits(v1).decel_mps2),
     )
     hi = np.minimum(np.maximum(np.minimum(mg, hi_v), -mg), a_feas)
     return prob, -mg, hi

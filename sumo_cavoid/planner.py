@@ -323,7 +323,7 @@ def _refine(
 
 
 def _kink_range(
-    prob: FollowProblem, lo: FloatArray, hi: FloatArray
+    prob: FollowProblem, c: FloatArray, lo: FloatArray, hi: FloatArray
 ) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:
     """Whether some predicted speed crosses v_eps for an a in ``[lo, hi]`` (cells, shape (m, K)).
 
@@ -332,7 +332,7 @@ def _kink_range(
     bounds the t_i in closed form; the interval is widened by a step so rounding never hides
     a kink.
     """
-    c = (prob.v_eps_mps - prob.v1_mps)[:, None]
+    c = c[:, None]
     dt = prob.t_s[0]
     n_steps = prob.t_s.size
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -363,15 +363,16 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
 
     J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
     and never widens a predicted gap), so on a cell ``[a_l, a_r]`` ``J >= J1(a_r) + J2(a_l)``:
-    a monotone lower bound from two evaluations. J is smooth except at kinks; the concave
-    ones, where a predicted speed crosses v_eps (``a_i = (v_eps - v1) / t_i``), make J rippled
-    when the ego stops inside the horizon, with a local minimum between many pairs of them.
+    a monotone lower bound from two evaluations. J is smooth except at kinks where a predicted
+    speed crosses v_eps (``a_i = (v_eps - v1) / t_i``, concave) or reaches the cap
+    (``a_i = (v_c - v1) / t_i``, convex); when the ego stops or caps inside the horizon they
+    make J rippled, with local minima between or at many of them.
 
     1. Evaluate J on a uniform grid (plus a = 0, so flat stretches such as a stopped ego
        resolve to 0), take the best grid point (ties toward the smallest |a|) and refine it
        with :func:`_refine` inside its two neighbouring cells.
     2. Every other cell whose lower bound is below the best J found (less a relative 1e-11),
-       and each of the two refined cells that contains a v_eps kink, is split at its kinks into
+       and each of the two refined cells that contains a kink, is split at its kinks into
        smooth pieces; each piece whose own bound is still below the best J is refined from its
        better end.
 
@@ -405,24 +406,30 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     cell = np.arange(last)
     covered = (cell[None, :] >= kl[:, None]) & (cell[None, :] < kr[:, None])
     a_l, a_r = grid[:, :-1], grid[:, 1:]
-    kinked, i_lo, i_hi = _kink_range(prob, a_l, a_r)
+    kink_c = (prob.v_eps_mps - prob.v1_mps, prob.v_cap_mps - prob.v1_mps)
+    ranges = [_kink_range(prob, c, a_l, a_r) for c in kink_c]
+    kinked = ranges[0][0] | ranges[1][0]
     wide = a_r - a_l > _X_TOL * (1.0 + np.abs(a_r))
     thr = (best_j - _CERT_RTOL * np.abs(best_j))[:, None]
     split = wide & ((~covered & (bound < thr)) | (covered & kinked))
     item, c = np.nonzero(split)
     if item.size == 0:
         return best_a, best_j
-    # pieces: the cell's ends and the kinks inside it (the kink range is one step wide on each
-    # side, so points are clipped into the cell)
+    # pieces: the cell's ends and the kinks inside it (the kink ranges are one step wide on
+    # each side, so points are clipped into the cell)
     A, B = a_l[item, c], a_r[item, c]
-    first = np.where(kinked[item, c], i_lo[item, c], 1).astype(np.intp)
-    count = np.where(kinked[item, c], i_hi[item, c] - i_lo[item, c] + 1, 0).astype(np.intp)
-    cid = np.repeat(np.arange(item.size), count)
-    offset = np.repeat(np.cumsum(count) - count, count)
-    idx = first[cid] + (np.arange(cid.size) - offset)
-    kv = (prob.v_eps_mps - prob.v1_mps[item[cid]]) / prob.t_s[idx - 1]
-    pts = np.concatenate([A, B, np.clip(kv, A[cid], B[cid])])
-    pcell = np.concatenate([np.arange(item.size), np.arange(item.size), cid])
+    pts_list, cell_list = [A, B], [np.arange(item.size), np.arange(item.size)]
+    for kc, (has, i_lo, i_hi) in zip(kink_c, ranges, strict=True):
+        first = np.where(has[item, c], i_lo[item, c], 1).astype(np.intp)
+        count = np.where(has[item, c], i_hi[item, c] - i_lo[item, c] + 1, 0).astype(np.intp)
+        cid = np.repeat(np.arange(item.size), count)
+        offset = np.repeat(np.cumsum(count) - count, count)
+        idx = first[cid] + (np.arange(cid.size) - offset)
+        kv = kc[item[cid]] / prob.t_s[idx - 1]
+        pts_list.append(np.clip(kv, A[cid], B[cid]))
+        cell_list.append(cid)
+    pts = np.concatenate(pts_list)
+    pcell = np.concatenate(cell_list)
     order = np.lexsort((pts, pcell))
     pts, pcell = pts[order], pcell[order]
     pown = item[pcell]

@@ -1,0 +1,180 @@
+"""Planner: J at hand-computed points, modes, fallbacks, global optimality, closed loop."""
+
+import numpy as np
+import pytest
+
+from sumo_cavoid.bench_solver import grid_minimum, search_interval
+from sumo_cavoid.config import ConfigError, build
+from sumo_cavoid.modes import Mode
+from sumo_cavoid.planner import G_MPS2, PlannerParams, follow_problem, plan
+
+P = PlannerParams()
+
+
+def test_cost_at_hand_computed_points():
+    prob, d_des, _ = follow_problem([10.0], [10.0], [15.0], [10.0], P)
+    # d_des = 1.6*10 + 5 = 21; a = 0: gap stays 15 = s_min so S_j = 1/(1+e^0) = 0.5
+    # J1 = 100 * 1/10^2 = 1, J2 = 21 * 100 * 0.5 = 1050
+    j1, j2 = prob.terms(np.array([0.0]))
+    assert d_des[0] == pytest.approx(21.0)
+    assert j1[0] == pytest.approx(1.0) and j2[0] == pytest.approx(1050.0)
+    # a slow ego: all 100 speeds below v_eps = 0.5 -> J1 = 100 / 0.25 = 400
+    prob, _, _ = follow_problem([0.3], [10.0], [1000.0], [10.0], P)
+    assert prob.terms(np.array([0.0]))[0][0] == pytest.approx(400.0)
+
+
+def test_derivatives_match_finite_differences():
+    prob, _, _ = follow_problem([20.0, 8.0], [20.0, 10.0], [40.0, 30.0], [15.0, 9.0], P)
+    a = np.array([-0.37, 0.21])
+    _, d, h = prob.derivatives(a)
+    e = 1e-6
+    np.testing.assert_allclose(d, (prob.cost(a + e) - prob.cost(a - e)) / (2 * e), rtol=1e-5)
+    _, dp, _ = prob.derivatives(a + e)
+    _, dm, _ = prob.derivatives(a - e)
+    np.testing.assert_allclose(h, (dp - dm) / (2 * e), rtol=1e-4)
+
+
+def test_modes():
+    r = plan([20.0, 20.0, 20.0], [20.0, 25.0, 20.0], [np.nan, 60.0, 3.0], [0.0, 20.0, 0.0], 0.9, P)
+    assert list(r.mode) == [Mode.CRUISE, Mode.FOLLOW, Mode.RISK]
+    assert r.accel_mps2[2] == pytest.approx(-0.9 * G_MPS2)
+    assert r.constraint_active[2]
+    assert np.isnan(r.d_des_m[0]) and r.d_des_m[1] == pytest.approx(37.0)
+    assert r.accel_mps2[0] == 0.0  # at the set speed
+
+
+def test_cruise_toward_set_speed_within_comfort():
+    r = plan([10.0, 30.0], [30.0, 10.0], np.nan, 0.0, 0.9, P)
+    # 0.5 * (30 - 10) = 10 m/s^2, held to the ISO limit at 10 m/s: 4 - 2 * (10 - 5) / 15
+    assert r.accel_mps2[0] == pytest.approx(4 - 2 * 5 / 15)
+    assert r.accel_mps2[1] == pytest.approx(-3.5)  # ISO decel limit above 20 m/s
+
+
+@pytest.mark.parametrize(
+    "state",
+    [
+        (np.nan, 20.0, 50.0, 10.0, 0.9),  # ego speed fault with a target -> brake
+        (np.inf, 20.0, np.nan, 10.0, 0.9),  # ego speed fault, no target -> hold
+        (20.0, np.nan, 50.0, np.nan, 0.9),  # set speed and leader speed faults
+        (20.0, 20.0, -np.inf, 10.0, 0.9),  # contact
+        (20.0, 20.0, np.inf, 10.0, np.nan),  # no target, mu fault
+        (-5.0, -3.0, 1e-300, -np.inf, 50.0),
+    ],
+)
+def test_faults_give_finite_in_range_commands(state):
+    r = plan(*state, P, leader_accel_mps2=np.nan, prev_accel_mps2=np.inf)
+    mu = state[4] if np.isfinite(state[4]) else 0.5
+    mu = min(max(mu, 0.05), 1.5)
+    assert np.all(np.isfinite(r.accel_mps2))
+    assert -mu * G_MPS2 - 1e-12 <= r.accel_mps2[0] <= mu * G_MPS2 + 1e-12
+
+
+def test_params_build_and_problems():
+    assert build(PlannerParams, {"t_h_s": 2.0}, "controller").t_h_s == 2.0
+    with pytest.raises(ConfigError, match="t_h_s"):
+        build(PlannerParams, {"t_h_s": 5.0}, "controller")
+    with pytest.raises(ConfigError, match="did you mean"):
+        build(PlannerParams, {"k_buffer": 0.3}, "controller")
+    with pytest.raises(ConfigError):
+        build(PlannerParams, {"leader_model": "psychic"}, "controller")
+
+
+def _states(n, seed):
+    rng = np.random.default_rng(seed)
+    v1 = rng.uniform(0, 40, n)
+    return {
+        "ego_speed_mps": v1,
+        "set_speed_mps": np.clip(v1 * rng.uniform(0.8, 1.3, n), 1, None),
+        "gap_m": rng.uniform(2, 150, n),
+        "leader_speed_mps": np.clip(v1 + rng.normal(0, 6, n), 0, None),
+        "mu": rng.uniform(0.3, 1.0, n),
+    }
+
+
+@pytest.mark.parametrize(
+    ("count", "step", "seed"), [(10_000, None, 1), (400, 1e-3, 2), (25, 1e-4, 3)]
+)
+def test_global_minimum_against_dense_grid(count, step, seed):
+    """J_solver <= J_grid (1 + 1e-9) against a brute-force dense grid over the feasible interval.
+
+    A brute-force 1e-4 grid is ~1e5 points x 100 horizon steps per state (~0.1 s), so it runs on
+    25 states; a 1e-3 grid on 400; the 10,000-state run checks the solver's answer is feasible,
+    in the interval and no worse than J at 200 evenly spaced points and at both ends.
+    """
+    st = _states(count, seed)
+    r = plan(params=P, **st)
+    prob, lo, hi = search_interval(st, P)
+    f = np.flatnonzero(r.mode == Mode.FOLLOW)
+    assert f.size > 0.8 * count
+    a = r.accel_mps2[f]
+    assert np.all((a >= lo[f] - 1e-12) & (a <= hi[f] + 1e-12))
+    sub = prob.take(f)
+    assert np.all(sub.min_gap(a, P.s_min_m) >= P.d_s_m - 1e-7)
+    np.testing.assert_allclose(r.cost[f], sub.cost(a), rtol=1e-12)
+    if step is None:
+        frac = np.linspace(0, 1, 200)
+        worst = np.inf
+        for chunk in np.array_split(np.arange(f.size), 40):
+            g = lo[f][chunk, None] + (hi[f] - lo[f])[chunk, None] * frac
+            jg = prob.take(f[chunk]).cost(g).min(axis=1)
+            worst = min(worst, float(np.min(jg * (1 + 1e-9) - r.cost[f][chunk])))
+        assert worst >= 0
+    else:
+        for i in f:
+            jg = grid_minimum(prob.take(np.array([i])), lo[i], hi[i], step)
+            assert r.cost[i] <= jg * (1 + 1e-9), (i, {k: v[i] for k, v in st.items()})
+
+
+def test_never_worse_than_slsqp():
+    scipy = pytest.importorskip("scipy.optimize")
+    st = _states(300, 4)
+    r = plan(params=P, **st)
+    prob, lo, hi = search_interval(st, P)
+    worse = 0
+    for i in np.flatnonzero(r.mode == Mode.FOLLOW):
+        sub = prob.take(np.array([i]))
+        out = scipy.minimize(
+            lambda x, s=sub: float(s.cost(x)[0]),
+            np.array([np.clip(0.0, lo[i], hi[i])]),
+            method="SLSQP",
+            bounds=[(lo[i], hi[i])],
+            constraints=[
+                {"type": "ineq", "fun": lambda x, s=sub: float(s.min_gap(x, 15.0)[0] - 5.0)}
+            ],
+        )
+        x = np.clip(out.x, lo[i], hi[i])
+        if sub.min_gap(x, 15.0)[0] >= 5.0 - 1e-9:
+            assert r.cost[i] <= float(sub.cost(x)[0]) * (1 + 1e-9)
+            worse += float(sub.cost(x)[0]) > r.cost[i] * (1 + 1e-9)
+    assert worse > 0  # SLSQP from a = 0 does get stuck on this objective
+
+
+def closed_loop(v0_kmh, leader_kmh=36.0, gap_m=65.0, mu=0.9, duration_s=40.0, dt=0.1):
+    """Ideal actuation: v += a dt, x += v dt (ego) behind a constant-speed leader."""
+    v, vl, gap = v0_kmh / 3.6, leader_kmh / 3.6, gap_m
+    out = []
+    for k in range(round(duration_s / dt)):
+        r = plan(v, v0_kmh / 3.6, gap, vl, mu, P)
+        a = float(r.accel_mps2[0])
+        v_new = max(v + a * dt, 0.0)
+        gap -= 0.5 * (v + v_new) * dt - vl * dt
+        v = v_new
+        out.append((k * dt + dt, v, gap, a))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("v0_kmh", [72.0, 108.0])
+def test_closed_loop_paper_5_1(v0_kmh):
+    run = closed_loop(v0_kmh)
+    _, v, gap, a = run.T
+    assert np.all(gap > 0)  # no collision
+    assert np.all(np.abs(a) <= 0.9 * G_MPS2 + 1e-12)
+    assert abs(v[-1] - 10.0) < 0.05  # settles at the leader's speed
+    assert 23.0 < gap[-1] < 28.0  # the paper reports ~25 m
+
+
+def test_closed_loop_faster_ego_reaches_leader_speed_sooner():
+    def reach(run):
+        return run[np.argmax(run[:, 1] <= 10.0 + 0.1), 0]
+
+    assert reach(closed_loop(108.0)) < reach(closed_loop(72.0))
