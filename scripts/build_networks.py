@@ -11,8 +11,9 @@ from sumo_cavoid.roads import EDGE_ID, Road, build_network
 ROOT = Path(__file__).resolve().parent.parent
 ROADS = {
     "straight": Road(kind="straight", lanes=2, lane_width_m=4.0, length_m=3000.0),
-    "curved_r500_left": Road(kind="curved", radius_m=500.0, arc_deg=180.0, lead_in_m=0.0,
-                             run_out_m=200.0),
+    "curved_r500_left": Road(
+        kind="curved", radius_m=500.0, arc_deg=180.0, lead_in_m=0.0, run_out_m=200.0
+    ),
     "curved_r250_left": Road(kind="curved", radius_m=250.0, arc_deg=180.0),
     "curved_r250_right": Road(kind="curved", radius_m=-250.0, arc_deg=180.0),
 }

@@ -1,8 +1,8 @@
-"""Scenario batches: a grid of scenario variants, run on local processes (default) or a Dask cluster.
+"""Scenario batches: grids of scenario variants, on local processes (default) or a Dask cluster.
 
 A grid file (TOML) names base scenarios and the fields to sweep; every combination is one run::
 
-    scenarios = ["../sumo_cavoid/data/scenarios/s51_straight_const_ego72.toml"]  # relative to this file
+    scenarios = ["base.toml"]            # relative to the grid file
     seeds = [0, 1]                       # optional: each run once per seed
 
     [grid]                               # optional: dotted field -> values (cartesian product)
@@ -119,9 +119,10 @@ def run_job(job: Job, out_dir: str) -> dict[str, Any]:
         try:
             result = loop.run(load(job.path, dict(job.overrides)))
             summary = results.write_run(result, Path(out_dir), figures=False)
-        except Exception as e:  # noqa: BLE001 - a failed run is a row, not the end of the batch
-            return {"scenario": job.name, "status": "failed",
-                    "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}  # fmt: skip
+        except Exception as e:  # a failed run is a row of the summary, not the end of the batch
+            error = f"{type(e).__name__}: {e}"
+            return {"scenario": job.name, "status": "failed", "error": error,
+                    "traceback": traceback.format_exc()}  # fmt: skip
     return {"scenario": job.name, "status": "ok", "error": "", **summary}
 
 
@@ -199,6 +200,6 @@ def _run_dask(jobs: list[Job], out_dir: Path, scheduler: str, take) -> None:
         for fut in as_completed(futures):
             try:
                 take(fut.result())
-            except Exception as e:  # noqa: BLE001 - a lost worker fails that run only
+            except Exception as e:  # a lost worker fails that run only
                 take({"scenario": by_key[fut.key].name, "status": "failed",
                       "error": f"{type(e).__name__}: {e}"})  # fmt: skip

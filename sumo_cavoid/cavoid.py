@@ -87,6 +87,8 @@ class CavoidController:
         raw = ego_accel + (rate - self.prev_rate) / dt
         alpha = dt / (LEADER_ACCEL_TIME_CONSTANT_S + dt)
         fresh = np.isfinite(raw)
-        self.leader_accel = np.where(fresh, self.leader_accel + alpha * (raw - self.leader_accel), 0.0)
+        self.leader_accel = np.where(
+            fresh, self.leader_accel + alpha * (raw - self.leader_accel), 0.0
+        )
         self.prev_rate = rate
         return self.leader_accel

@@ -67,16 +67,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         try:
             result = loop.run(sc, backend=backend, gui=args.gui, progress=progress)
             summary = results.write_run(result, Path(args.out), figures=not args.no_figures)
-        except Exception as e:  # noqa: BLE001 - one failed run must not stop the others
+        except Exception as e:  # one failed run must not stop the others
             progress.done()
             print(f"{sc.name}: failed: {type(e).__name__}: {e}", file=sys.stderr)
             status = EXIT_FAILED
             continue
         progress.done()
+        s = summary
         print(
-            f"{sc.name}: collisions {summary['collisions']}, min gap {_fmt(summary['min_gap_m'])} m, "
-            f"final gap {_fmt(summary['final_gap_m'])} m, max decel {summary['max_decel_mps2']:.2f} "
-            f"m/s², target switches {summary['target_switches']} ({result.wall_s:.1f} s)"
+            f"{sc.name}: collisions {s['collisions']}, min gap {_fmt(s['min_gap_m'])} m, "
+            f"final gap {_fmt(s['final_gap_m'])} m, max decel {s['max_decel_mps2']:.2f} m/s², "
+            f"target switches {s['target_switches']} ({result.wall_s:.1f} s)"
         )
     return status
 

@@ -127,7 +127,9 @@ def positive(obj: Any, *names: str) -> list[tuple[str, str]]:
 
 def non_negative(obj: Any, *names: str) -> list[tuple[str, str]]:
     """Range-check helper: each named field must be >= 0."""
-    return [(n, f"must be >= 0, got {getattr(obj, n)!r}") for n in names if not getattr(obj, n) >= 0]
+    return [
+        (n, f"must be >= 0, got {getattr(obj, n)!r}") for n in names if not getattr(obj, n) >= 0
+    ]
 
 
 def within(obj: Any, name: str, lo: float, hi: float) -> list[tuple[str, str]]:

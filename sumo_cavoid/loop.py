@@ -100,9 +100,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
             ended_early = True
             break
         leader, leader_gap = simulation.lane_leader(EGO_ID, TRUTH_RANGE_M)
-        leader_speed = (
-            world.speed_mps[world.index([leader])[0]] if leader is not None else np.nan
-        )
+        leader_speed = world.speed_mps[world.index([leader])[0]] if leader is not None else np.nan
         obs = Observation(
             time_s=t, step_s=dt, mu=scenario.mu, ids=ids, index=index, world=world,
             set_speed_mps=set_speed, leader_gap_m=np.array([leader_gap]),
@@ -132,7 +130,9 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
         for c in simulation.collisions():
             key = (c.collider, c.victim)
             if key not in collisions:
-                collisions[key] = sim.Collision(simulation.time_s - t0, c.collider, c.victim, c.kind)
+                collisions[key] = sim.Collision(
+                    simulation.time_s - t0, c.collider, c.victim, c.kind
+                )
     return rows, list(collisions.values()), ended_early
 
 

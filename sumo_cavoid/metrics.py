@@ -1,4 +1,4 @@
-"""Run summaries (DESIGN section 4): safety, comfort and target-selection figures from a time series.
+"""Run summaries (DESIGN section 4): safety, comfort and target-selection figures of a run.
 
 Safety figures use SUMO's ground truth (its lane leader), not what the controller perceived, so a
 controller that misjudges the gap is scored on what really happened.
@@ -65,7 +65,9 @@ def summary(result: RunResult) -> dict[str, Any]:
         "compensation": sc.ego.compensation if sc.ego.controller == "cavoid" else None,
         "actuation": sc.ego.actuation if sc.ego.controller == "cavoid" else None,
         "collisions": len(result.collisions),
-        "min_gap_m": _finite_or_none(np.nanmin(truth_gap)) if np.isfinite(truth_gap).any() else None,
+        "min_gap_m": _finite_or_none(np.nanmin(truth_gap))
+        if np.isfinite(truth_gap).any()
+        else None,
         "min_ttc_s": _finite_or_none(ttc.min()) if ttc.size else None,
         "max_decel_mps2": float(max(0.0, -accel.min())) if accel.size else 0.0,
         "max_accel_mps2": float(max(0.0, accel.max())) if accel.size else 0.0,

@@ -57,7 +57,9 @@ class Road:
         out += config.non_negative(self, "lead_in_m", "run_out_m")
         if self.kind == "curved":
             if abs(self.radius_m) < 20.0:
-                out.append(("radius_m", f"must be at least 20 m in magnitude, got {self.radius_m!r}"))
+                out.append(
+                    ("radius_m", f"must be at least 20 m in magnitude, got {self.radius_m!r}")
+                )
             elif abs(self.radius_m) <= self.lanes * self.lane_width_m:
                 out.append(("radius_m", "must exceed the road's total width"))
             out += config.within(self, "arc_deg", 0.0, 350.0)
@@ -100,7 +102,9 @@ def centreline(road: Road) -> list[tuple[float, float]]:
     if road.run_out_m > 0:
         ex, ey = points[-1]
         heading = side * arc
-        points.append((ex + road.run_out_m * math.cos(heading), ey + road.run_out_m * math.sin(heading)))
+        points.append(
+            (ex + road.run_out_m * math.cos(heading), ey + road.run_out_m * math.sin(heading))
+        )
     return points
 
 

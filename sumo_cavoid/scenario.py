@@ -1,4 +1,4 @@
-"""Scenario files (TOML, DESIGN section 3): parsed once into frozen dataclasses, checked field by field.
+"""Scenario files (TOML, DESIGN section 3): parsed once into frozen dataclasses, checked per field.
 
 A bad file raises :class:`ScenarioError` naming the file and the dotted field, before SUMO starts;
 the command line prints it as one line ``error: FILE: FIELD: what is wrong`` and exits with 2.
@@ -280,23 +280,31 @@ def _check_placement(road: Road, ego: Ego, vehicles: tuple[Vehicle, ...]) -> Non
     """Lanes exist, ids are unique, and every vehicle fits on the road without overlapping."""
     lanes = road.lanes if road.kind != "net" else 64
     if ego.lane >= lanes:
-        raise ConfigError("ego.lane", f"must be below the road's {road.lanes} lanes, got {ego.lane}")
+        raise ConfigError(
+            "ego.lane", f"must be below the road's {road.lanes} lanes, got {ego.lane}"
+        )
     seen = {"ego"}
     length = road.route_length_m
     if not ego.length_m <= ego.start_m <= length:
-        raise ConfigError("ego.start_m", f"must be between the ego's length and the {length:g} m road's end")
+        raise ConfigError(
+            "ego.start_m", f"must be between the ego's length and the {length:g} m road's end"
+        )
     for i, v in enumerate(vehicles):
         where = f"vehicle[{i}]"
         if v.id in seen:
             raise ConfigError(f"{where}.id", f"duplicate id {v.id!r}")
         seen.add(v.id)
         if v.lane >= lanes:
-            raise ConfigError(f"{where}.lane", f"must be below the road's {road.lanes} lanes, got {v.lane}")
+            raise ConfigError(
+                f"{where}.lane", f"must be below the road's {road.lanes} lanes, got {v.lane}"
+            )
         for j, (_, lane) in enumerate(v.lane_changes):
             if lane >= lanes:
                 raise ConfigError(f"{where}.lane_changes[{j}]", f"lane {int(lane)} does not exist")
         front = front_position_m(ego, v)
         if front > length:
-            raise ConfigError(f"{where}.gap_m", f"places the vehicle beyond the end of the {length:g} m road")
+            raise ConfigError(
+                f"{where}.gap_m", f"places the vehicle beyond the end of the {length:g} m road"
+            )
         if front - v.length_m < 0:
             raise ConfigError(f"{where}.gap_m", "places the vehicle before the start of the road")

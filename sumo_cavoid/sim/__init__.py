@@ -50,7 +50,9 @@ class World:
     ids: tuple[str, ...]
     x_m: np.ndarray  # front bumper centre, network frame
     y_m: np.ndarray
-    heading_rad: np.ndarray  # counter-clockwise from +x (SUMO's angle: degrees clockwise from north)
+    heading_rad: (
+        np.ndarray
+    )  # counter-clockwise from +x (SUMO's angle: degrees clockwise from north)
     speed_mps: np.ndarray
     accel_mps2: np.ndarray
     lane: np.ndarray
@@ -74,7 +76,9 @@ class Collision:
 class Simulation:
     """A running SUMO simulation of one scenario."""
 
-    def __init__(self, api: ModuleType, step_s: float, ssm_file: Path, tmp: tempfile.TemporaryDirectory):
+    def __init__(
+        self, api: ModuleType, step_s: float, ssm_file: Path, tmp: tempfile.TemporaryDirectory
+    ):
         self.api = api
         self.step_s = step_s
         self.ssm_file = ssm_file
@@ -150,7 +154,7 @@ class Simulation:
         """End SUMO (which writes the SSM output) and remove the temporary files later."""
         try:
             self.api.close()
-        except Exception:  # noqa: BLE001 - closing a connection that is already gone
+        except Exception:  # the connection is already gone (SUMO ended or crashed)
             pass
 
     def cleanup(self) -> None:

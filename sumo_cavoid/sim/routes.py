@@ -6,7 +6,7 @@ from xml.sax.saxutils import quoteattr
 
 from sumo_cavoid.scenario import SUMO_MODELS, Scenario, front_position_m
 
-# SUMO's own models as baselines: deterministic (sigma 0, speed factor 1), the set speed as maxSpeed,
+# SUMO's own models as baselines: deterministic (sigma 0, speed factor 1), v_des as maxSpeed,
 # and comfortable limits of a passenger car (SUMO's defaults) so the baselines behave as shipped.
 _MODEL_ATTRS = {
     "sumo:ACC": 'carFollowModel="ACC"',
@@ -58,7 +58,7 @@ def route_xml(scenario: Scenario, ssm_file: str) -> str:
     ]  # fmt: skip
     for front_m, vid, vtype, lane, speed, is_ego in placed:
         lines.append(
-            f"    <vehicle id={quoteattr(vid)} type=\"{vtype}\" route=\"main\" depart=\"0\" "
+            f'    <vehicle id={quoteattr(vid)} type="{vtype}" route="main" depart="0" '
             f'departLane="{lane}" departPos="{front_m:.6f}" departSpeed="{speed:.6f}" '
             'insertionChecks="none">'
         )
