@@ -66,7 +66,8 @@ class CavoidController:
         )  # fmt: skip
         self.prev_a_des = result.accel_mps2
         act = self.actuator.step(result.accel_mps2, result.mode, np.full(self.n, obs.mu))
-        target = np.array([world.ids[j] if j >= 0 else None for j in sel.index], dtype=object)
+        # index -1 (no target) picks the trailing None
+        target = np.array((*world.ids, None), dtype=object)[sel.index]
         return Command(
             accel_mps2=act.accel_mps2,
             log={
