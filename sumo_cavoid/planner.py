@@ -514,6 +514,33 @@ def plan(
     - mu non-finite: ``MU_FALLBACK``; every mu is held to ``MU_RANGE``;
     - leader or previous acceleration non-finite: 0, and no jerk limit, respectively.
     """
+    # absurd but finite readings (1e308) overflow intermediate products to inf; the fallbacks
+    # and the final clip below handle them, so the warnings would only be noise
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return _plan(
+            ego_speed_mps,
+            set_speed_mps,
+            gap_m,
+            leader_speed_mps,
+            mu,
+            params,
+            leader_accel_mps2,
+            prev_accel_mps2,
+            dt_s,
+        )
+
+
+def _plan(
+    ego_speed_mps: ArrayLike,
+    set_speed_mps: ArrayLike,
+    gap_m: ArrayLike,
+    leader_speed_mps: ArrayLike,
+    mu: ArrayLike,
+    params: PlannerParams,
+    leader_accel_mps2: ArrayLike | None,
+    prev_accel_mps2: ArrayLike | None,
+    dt_s: float | None,
+) -> PlanResult:
     v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
     shape = np.broadcast_shapes(
         v1.shape,

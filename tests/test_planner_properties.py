@@ -1,0 +1,80 @@
+"""Hypothesis properties of plan(): range, monotonicity in gap and leader speed, cruise."""
+
+import numpy as np
+import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+from sumo_cavoid.modes import Mode
+from sumo_cavoid.planner import G_MPS2, PlannerParams, plan
+
+P = PlannerParams()
+speed = st.floats(0.0, 45.0)
+gap = st.floats(0.5, 200.0)
+mu = st.floats(0.1, 1.2)
+anything = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=300, deadline=None)
+@given(anything, anything, anything, anything, st.floats(0.05, 1.5), anything, anything)
+def test_command_finite_and_in_range(v1, vd, s0, v2, m, a2, prev):
+    for params in (P, PlannerParams(comfort="iso15622", leader_model="constant_accel")):
+        r = plan(v1, vd, s0, v2, m, params, leader_accel_mps2=a2, prev_accel_mps2=prev)
+        a = r.accel_mps2[0]
+        assert np.isfinite(a)
+        assert -m * G_MPS2 - 1e-12 <= a <= m * G_MPS2 + 1e-12
+
+
+@settings(max_examples=200, deadline=None)
+@given(speed, speed, gap, gap, speed, mu)
+def test_smaller_gap_never_larger_accel(v1, vd, g1, g2, v2, m):
+    lo, hi = sorted((g1, g2))
+    r = plan([v1, v1], [vd, vd], [lo, hi], [v2, v2], m, P)
+    assert r.accel_mps2[0] <= r.accel_mps2[1] + 1e-9
+
+
+# Known false, because of the objective's shape (see test_faster_leader_counterexample): the
+# explicit example makes this fail on every run, so it cannot pass by luck of the draw.
+@pytest.mark.xfail(strict=True, reason="the objective switches basins: stop hard to reopen the gap")
+@settings(max_examples=200, deadline=None)
+@example(
+    5.492390337007544,
+    25.057621146957867,
+    11.27883568856091,
+    0.0929484495,
+    0.7398580848,
+    0.7191693675996028,
+)
+@given(speed, speed, gap, speed, speed, mu)
+def test_faster_leader_never_smaller_accel(v1, vd, g, va, vb, m):
+    lo, hi = sorted((va, vb))
+    r = plan([v1, v1], [vd, vd], [g, g], [lo, hi], m, P)
+    assert r.accel_mps2[1] >= r.accel_mps2[0] - 1e-9
+
+
+@settings(max_examples=100, deadline=None)
+@given(speed, speed, speed, mu, st.sampled_from([np.nan, np.inf]))
+def test_no_target_is_cruise(v1, vd, v2, m, g):
+    assert plan(v1, vd, g, v2, m, P).mode[0] == Mode.CRUISE
+
+
+def test_faster_leader_counterexample():
+    """A faster leader can yield harder braking, and it is the objective, not the solver.
+
+    Ego 5.49 m/s, 11.28 m behind a leader creeping at 0.09 m/s: every a in the feasible
+    interval [-7.06, -2.32] leaves the gap below s_min = 15 m at the horizon's end, so S_j ~ 1
+    throughout and J1 (which punishes stopping) wins: a = -2.32 (the gap bound). With the
+    leader at 0.74 m/s the leader gains 7.4 m in 10 s, and braking at -mu g (stop within
+    2.1 m) lets the gap end at ~16.6 m, above s_min: J2 drops by more than J1 rises, and
+    a = -7.06 is the global minimum (J 1562.4 vs 1836.9 at a = -1.5; dense-grid confirmed).
+    """
+    r = plan(
+        [5.492390337007544] * 2,
+        25.057621146957867,
+        11.27883568856091,
+        [0.0929484495, 0.7398580848],
+        0.7191693675996028,
+        P,
+    )
+    assert r.accel_mps2[0] > -2.33 and r.accel_mps2[1] < -7.0
+    assert list(r.mode) == [Mode.FOLLOW, Mode.FOLLOW]
