@@ -1,0 +1,94 @@
+"""The cavoid controller in real SUMO on the straight road (issue 3; paper section 5.1, Fig. 12).
+
+Leader at a constant 36 km/h 65 m ahead, mu = 0.9, ego from 72 and 108 km/h. Ideal actuation
+throughout: these tests are about prediction, optimisation and target selection, not the
+powertrain (``tests/test_actuation_sumo.py`` runs the plant), and ideal keeps them fast.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sumo_cavoid import loop, metrics, scenario
+from sumo_cavoid.vehicle import G_MPS2
+from tests.conftest import straight_scenario
+
+pytestmark = pytest.mark.sumo
+
+MU = 0.9
+LEADER_MPS = 36.0 / 3.6
+D_S_M = 5.0  # the planner's smallest predicted gap (DESIGN 1.4, eq. 20; PlannerParams.d_s_m)
+NOISY_SENSORS = "\n[sensors]\ndropout = 0.2\nrange_noise_m = 0.5\n"
+
+
+@pytest.fixture(scope="module")
+def straight_run(tmp_path_factory):
+    """``straight_run(ego_kmh, controller, sensors)``: one SUMO run per case, shared by tests."""
+    folder = tmp_path_factory.mktemp("straight")
+    cache = {}
+
+    def run(ego_kmh: float, controller: str = "cavoid", sensors: str = "") -> loop.RunResult:
+        key = (ego_kmh, controller, sensors)
+        if key not in cache:
+            name = f"ego{ego_kmh:g}_{controller}_{len(cache)}"
+            path = straight_scenario(
+                folder, name, ego_kmh=ego_kmh, controller=controller, actuation="ideal", mu=MU
+            )
+            path.write_text(path.read_text() + sensors)
+            cache[key] = loop.run(scenario.load(path))
+        return cache[key]
+
+    return run
+
+
+@pytest.mark.parametrize("ego_kmh", [72.0, 108.0])
+def test_cavoid_settles_behind_a_36_kmh_leader_without_collision(straight_run, ego_kmh):
+    result = straight_run(ego_kmh)
+    s = metrics.summary(result)
+    ego = metrics.ego_series(result.timeseries)
+    assert not result.ended_early
+    assert s["collisions"] == 0
+    assert abs(s["final_speed_diff_mps"]) < 0.5
+    # |a| <= mu g as SUMO reports the ego's acceleration (not what the controller intended)
+    assert np.abs(ego["accel_mps2"].to_numpy()).max() <= MU * G_MPS2 + 1e-9
+    # the predicted-gap constraint (eq. 20) held in the real closed loop too
+    assert s["min_gap_m"] > D_S_M
+    assert (ego["target"] == "lead").all()
+
+
+def test_cavoid_reaches_the_leader_speed_sooner_from_108_than_from_72(straight_run):
+    # Paper Fig. 12: the faster ego closes the 65 m sooner, so its optimum brakes harder and
+    # earlier (4.4 against 1.3 m/s^2 peak) and it is down to 36 km/h first.
+    t72 = metrics.time_to_speed(metrics.ego_series(straight_run(72.0).timeseries), LEADER_MPS)
+    t108 = metrics.time_to_speed(metrics.ego_series(straight_run(108.0).timeseries), LEADER_MPS)
+    assert math.isfinite(t72) and math.isfinite(t108)
+    assert t108 < t72
+
+
+def test_a_controller_that_never_brakes_collides_from_108(straight_run):
+    # The contrast that makes "no collision" above meaningful: SUMO's guard is really off.
+    result = straight_run(108.0, controller="never_brake")
+    s = metrics.summary(result)
+    assert s["collisions"] >= 1
+    first = result.collisions[0]
+    assert (first.collider, first.victim) == ("ego", "lead")
+    # 65 m closed at 30 - 10 = 20 m/s: contact 3.25 s in
+    assert first.time_s == pytest.approx(65.0 / 20.0, abs=0.15)
+
+
+@pytest.mark.parametrize("ego_kmh", [72.0, 108.0])
+def test_cavoid_avoids_collision_with_dropouts_and_range_noise(straight_run, ego_kmh):
+    result = straight_run(ego_kmh, sensors=NOISY_SENSORS)
+    s = metrics.summary(result)
+    ego = metrics.ego_series(result.timeseries)
+    assert s["collisions"] == 0
+    assert s["min_gap_m"] > D_S_M
+    assert abs(s["final_speed_diff_mps"]) < 0.5
+    # The faults reached the controller: its perceived gap scatters about SUMO's true gap
+    # (0.5 m noise on measured steps, predictions on the 20 % held ones).
+    error = (ego["gap_m"] - ego["leader_gap_m"]).to_numpy(dtype=float)
+    assert np.isfinite(error).all()  # the tracker held the leader through every dropout
+    assert 0.25 < np.std(error) < 1.0
