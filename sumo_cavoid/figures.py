@@ -47,8 +47,15 @@ def _ego(ts: pd.DataFrame) -> pd.DataFrame:
 
 
 def _missing(ax: plt.Axes, label: str) -> None:
-    ax.text(0.5, 0.5, f"{label}: no run (failed or missing)", ha="center", va="center",
-            transform=ax.transAxes, color="tab:red")  # fmt: skip
+    ax.text(
+        0.5,
+        0.5,
+        f"{label}: no run (failed or missing)",
+        ha="center",
+        va="center",
+        transform=ax.transAxes,
+        color="tab:red",
+    )
 
 
 def run_figure(ts: pd.DataFrame, title: str, path: Path) -> None:
@@ -250,8 +257,10 @@ def curve_compensation_figure(
         for vid, style in ((lead1, "k--"), (lead2, "k:")):
             g = base[base["vehicle"] == vid]
             vel.plot(g["time_s"], g["speed_mps"] * KMH_PER_MPS, style, label=f"{vid}")
-        for ts, name in ((with_c, "ego 1 (with compensation)"),
-                         (without_c, "ego 2 (without compensation)")):  # fmt: skip
+        for ts, name in (
+            (with_c, "ego 1 (with compensation)"),
+            (without_c, "ego 2 (without compensation)"),
+        ):
             if ts is None:
                 vel.plot([], [], label=f"{name}: no run")
                 continue
@@ -265,15 +274,28 @@ def curve_compensation_figure(
             on2 = (ego["target"].astype(str) == lead2).to_numpy()
             if on2.any():
                 t = ego["time_s"].to_numpy()
-                dist.fill_between(t, 0, 1, where=on2, step="post", color="tab:orange", alpha=0.12,
-                                  transform=dist.get_xaxis_transform(),
-                                  label=f"target = {lead2} (no compensation)")  # fmt: skip
+                dist.fill_between(
+                    t,
+                    0,
+                    1,
+                    where=on2,
+                    step="post",
+                    color="tab:orange",
+                    alpha=0.12,
+                    transform=dist.get_xaxis_transform(),
+                    label=f"target = {lead2} (no compensation)",
+                )
         else:
             _missing(dist, f"{label} without compensation")
         if with_c is not None:
             ego = _ego(with_c)
-            dist.plot(ego["time_s"], ego["leader_gap_m"], color="0.5", lw=0.8,
-                      label=f"with compensation: gap to {lead1}")  # fmt: skip
+            dist.plot(
+                ego["time_s"],
+                ego["leader_gap_m"],
+                color="0.5",
+                lw=0.8,
+                label=f"with compensation: gap to {lead1}",
+            )
         vel.set_title(f"velocity (ego {label})", fontsize=10)
         vel.set_ylabel("velocity [km/h]")
         dist.set_title(f"relative distance (ego {label})", fontsize=10)

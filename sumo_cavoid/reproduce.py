@@ -1,0 +1,183 @@
+"""Reproduce the paper: run all shipped paper scenarios in parallel, then write figures and report.
+
+libsumo holds one simulation per process, so runs go to separate worker processes
+(``ProcessPoolExecutor`` with the ``spawn`` context: a forked child would inherit whatever
+libsumo or matplotlib state the parent had). A worker runs its scenarios one after another,
+each a fresh ``libsumo.start`` closed by ``loop.run`` (as ``sumo-cavoid run`` does in one
+process); a fresh process per run would cost about 1.5 s of imports each. A worker writes its
+run's outputs itself (``results.write_run``: ``NAME/timeseries.csv``, ``summary.json``,
+``run.png``) and sends back only the summary.
+
+A run that raises is reported with its error and the others still finish. A worker that dies
+outright (libsumo aborting the process) breaks the whole pool in ``concurrent.futures``; the runs
+caught in that are tried once more, each alone in its own pool, so one crashing scenario cannot
+take its neighbours with it.
+
+``run_all`` = the runs + ``report.write_report`` on the directory, so ``sumo-cavoid report DIR``
+rebuilds the same report from the files.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from sumo_cavoid import report, results
+
+SCENARIO_PACKAGE = "sumo_cavoid"
+SCENARIO_DIR = ("data", "scenarios")
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """One finished run: its summary, or the error that stopped it."""
+
+    name: str
+    summary: dict[str, Any] | None
+    error: str | None
+    wall_s: float
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+@dataclass(frozen=True)
+class ReproduceResult:
+    """What ``run_all`` did: every run's outcome, the claims, where it all went, and how long."""
+
+    out_dir: Path
+    outcomes: dict[str, RunOutcome]
+    claims: list[report.Claim]
+    wall_s: float  # the whole set: runs, figures and report
+    runs_wall_s: float  # the runs alone (in parallel)
+    workers: int
+
+    @property
+    def failed(self) -> dict[str, str]:
+        return {n: o.error for n, o in self.outcomes.items() if o.error is not None}
+
+    @property
+    def exit_status(self) -> int:
+        """DESIGN section 4: 1 when a run failed, else 0 (a failed claim is a finding, not an
+        error of the tool: it is in the report)."""
+        return 1 if self.failed else 0
+
+
+@contextmanager
+def scenario_files() -> Iterator[list[Path]]:
+    """The shipped paper scenarios as real file paths, sorted by name.
+
+    Found through ``importlib.resources`` so an installed copy (even a zipped one, which
+    ``as_file`` unpacks for the duration) works as well as a source checkout.
+    """
+    root = resources.files(SCENARIO_PACKAGE).joinpath(*SCENARIO_DIR)
+    with resources.as_file(root) as folder:
+        yield sorted(Path(folder).glob("*.toml"))
+
+
+def _run_one(path: str, out_dir: str) -> RunOutcome:
+    """Worker: load, run and write one scenario; never raises (errors come back as text)."""
+    t0 = time.perf_counter()
+    name = Path(path).stem
+    try:
+        from sumo_cavoid import loop, scenario
+
+        sc = scenario.load(path)
+        name = sc.name
+        summary = results.write_run(loop.run(sc), Path(out_dir))
+    except Exception as e:  # a failed run is reported, the others go on
+        return RunOutcome(name, None, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
+    return RunOutcome(name, summary, None, time.perf_counter() - t0)
+
+
+def _pool(workers: int) -> cf.ProcessPoolExecutor:
+    return cf.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+    )
+
+
+def _run_in_pool(
+    paths: list[Path], out_dir: Path, workers: int, done: Callable[[RunOutcome], None]
+) -> list[Path]:
+    """Run ``paths`` in one pool; returns those lost to a broken pool (a worker died)."""
+    lost: list[Path] = []
+    with _pool(workers) as pool:
+        futures = {pool.submit(_run_one, str(p), str(out_dir)): p for p in paths}
+        for fut in cf.as_completed(futures):
+            try:
+                outcome = fut.result()
+            except cf.process.BrokenProcessPool:
+                lost.append(futures[fut])
+                continue
+            done(outcome)
+    return lost
+
+
+def run_all(
+    out_dir: Path,
+    workers: int | None = None,
+    progress: Callable[[RunOutcome, int, int], None] | None = None,
+) -> ReproduceResult:
+    """Run every shipped paper scenario, then write the figures, claims and report.
+
+    Parameters
+    ----------
+    out_dir : Path
+        Output directory: ``NAME/`` per run, ``figures/``, ``claims.json``, ``summary.csv``,
+        ``report.md``, ``report.html`` and ``reproduce.json`` (wall time, workers, failures).
+    workers : int, optional
+        Worker processes; default: the CPU count, at most the number of scenarios.
+    progress : callable, optional
+        Called in the parent as ``progress(outcome, done, total)`` when each run finishes.
+
+    Returns
+    -------
+    ReproduceResult
+        Its ``exit_status`` is 1 when any run failed, else 0.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    outcomes: dict[str, RunOutcome] = {}
+    with scenario_files() as paths:
+        total = len(paths)
+        n_workers = max(1, min(workers or os.cpu_count() or 1, total))
+
+        def done(outcome: RunOutcome) -> None:
+            outcomes[outcome.name] = outcome
+            if progress is not None:
+                progress(outcome, len(outcomes), total)
+
+        lost = _run_in_pool(paths, out_dir, n_workers, done)
+        for path in lost:  # alone this time: if it dies again, only it is lost
+            if _run_in_pool([path], out_dir, 1, done):
+                done(RunOutcome(path.stem, None, "worker process died", math.nan))
+    runs_wall = time.perf_counter() - t0
+    failed = {n: o.error for n, o in outcomes.items() if o.error is not None}
+    meta = {
+        "runs": sorted(outcomes),
+        "workers": n_workers,
+        "wall_s": round(runs_wall, 3),
+        "failed": failed,
+    }
+    results.write_json(out_dir / report.META_FILE, meta)
+    claims = report.write_report(out_dir)
+    return ReproduceResult(
+        out_dir=out_dir,
+        outcomes=dict(sorted(outcomes.items())),
+        claims=claims,
+        wall_s=time.perf_counter() - t0,
+        runs_wall_s=runs_wall,
+        workers=n_workers,
+    )
