@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sumo_cavoid import cli, loop, metrics, scenario
-from tests.conftest import straight_scenario
+from tests.conftest import straight_scenario, write
 
 pytestmark = pytest.mark.sumo
 
@@ -36,8 +38,9 @@ def test_a_controller_that_never_brakes_really_crashes(tmp_path):
 
 @pytest.mark.parametrize("step_s", [0.1, 0.05])
 def test_commanded_acceleration_is_what_sumo_delivers(tmp_path, step_s):
-    path = straight_scenario(tmp_path, controller="tests.plugins:Sine", step_s=step_s,
-                             duration_s=10.0, gap_m=500.0)
+    path = straight_scenario(
+        tmp_path, controller="tests.plugins:Sine", step_s=step_s, duration_s=10.0, gap_m=500.0
+    )
     ego = metrics.ego_series(run(path).timeseries)
     commanded = ego["a_des_mps2"].to_numpy()[:-1]  # chosen at step k, realised over step k
     delivered = ego["accel_mps2"].to_numpy()[1:]  # SUMO reports it at step k + 1
@@ -68,3 +71,103 @@ def test_cli_run_writes_timeseries_and_summary(tmp_path, capsys):
     assert (out / "cli_case" / "run.png").stat().st_size > 0
     assert not list(out.glob(".*"))  # no temporary leftovers
     assert "cli_case: collisions 0" in capsys.readouterr().out
+
+
+def test_speed_profile_stopped_vehicle_and_lane_change_happen_in_sumo(tmp_path):
+    path = write(
+        tmp_path,
+        "traffic",
+        """
+        duration_s = 12.0
+        [road]
+        kind = "straight"
+        lanes = 3
+        [ego]
+        speed_kmh = 0.0
+        controller = "never_brake"
+        [[vehicle]]
+        id = "profiled"
+        lane = 0
+        gap_m = 30.0
+        speed_kmh = 36.0
+        speed_profile = [[0, 36], [4, 36], [8, 72]]
+        [[vehicle]]
+        id = "parked"
+        lane = 1
+        gap_m = 10.0
+        speed_kmh = 0.0
+        [[vehicle]]
+        id = "changer"
+        lane = 2
+        gap_m = 60.0
+        speed_kmh = 50.0
+        lane_changes = [[5.0, 0]]
+        """,
+    )
+    ts = run(path).timeseries.set_index(["vehicle", "time_s"])
+    profiled = ts.loc["profiled"]["speed_mps"]
+    assert profiled.loc[2.0] == pytest.approx(10.0)
+    assert profiled.loc[6.0] == pytest.approx(15.0)  # halfway from 36 to 72 km/h
+    assert profiled.loc[10.0] == pytest.approx(20.0)
+    parked = ts.loc["parked"]
+    assert (parked["speed_mps"] == 0.0).all() and parked["x_m"].nunique() == 1
+    lanes = ts.loc["changer"]["lane"]
+    assert (lanes.loc[:5.0] == 2).all() and (lanes.loc[5.2:] == 0).all()
+    assert (ts.loc["ego"]["speed_mps"] == 0.0).all()  # speed_kmh = 0 stays stopped
+
+
+def test_vehicles_are_placed_by_gap_on_a_curve(tmp_path):
+    path = write(
+        tmp_path,
+        "curve",
+        """
+        duration_s = 1.0
+        [road]
+        kind = "curved"
+        radius_m = 250.0
+        lead_in_m = 0.0
+        [ego]
+        speed_kmh = 36.0
+        lane = 1
+        controller = "sumo:ACC"
+        [[vehicle]]
+        id = "lead"
+        lane = 1
+        gap_m = 65.0
+        speed_kmh = 36.0
+        """,
+    )
+    ego = metrics.ego_series(run(path).timeseries)
+    assert ego["leader"].iloc[0] == "lead"
+    assert ego["leader_gap_m"].iloc[0] == pytest.approx(65.0, abs=1e-6)
+
+
+def test_existing_network_and_route(tmp_path):
+    net = Path(__file__).resolve().parents[1] / "networks" / "straight.net.xml"
+    shutil.copy(net, tmp_path / "my.net.xml")
+    path = write(
+        tmp_path,
+        "net",
+        """
+        duration_s = 5.0
+        [road]
+        kind = "net"
+        net_file = "my.net.xml"
+        route = ["road"]
+        [ego]
+        controller = "sumo:ACC"
+        [[vehicle]]
+        id = "lead"
+        gap_m = 40.0
+        """,
+    )
+    s = metrics.summary(run(path))
+    assert s["collisions"] == 0 and s["final_gap_m"] is not None
+
+
+def test_ssm_device_reports_the_conflict_of_a_crash(tmp_path):
+    s = metrics.summary(run(straight_scenario(tmp_path, controller="never_brake", duration_s=10.0)))
+    # closing at 10 m/s: SUMO's SSM device sees TTC fall below its 3 s threshold before contact
+    assert s["ssm_conflicts"] >= 1
+    assert s["ssm_min_ttc_s"] is not None and s["ssm_min_ttc_s"] < 1.0
+    assert s["ssm_max_drac_mps2"] > 0.0
