@@ -20,6 +20,12 @@ than a 0.1 s SUMO step and would round away; and with the paper's ``kp = 4`` a l
 every 0.1 s around the 0.2 s brake lag has its discrete pole near -0.8 (each step overshoots the
 last, slowly damped), whereas at 10 ms it is a continuous-like loop with a phase margin of about
 55 degrees (crossover ~19 rad/s against the brake lag, dead time and one substep of measurement).
+
+The substep loop is the hot path of a closed-loop run (10 passes per SUMO step), so its arrays
+are small and its cost is the number of NumPy calls, not arithmetic: the tables' cells and corner
+values are precomputed, both tables share one speed location, a pedal nobody uses is not looked
+up, and ``np.minimum``/``np.maximum`` replace ``np.clip``. Each of these gives bit-identical
+results to the direct formulas.
 """
 
 from __future__ import annotations
@@ -62,6 +68,12 @@ class Pedal(IntEnum):
 
     THROTTLE = 0
     BRAKE = 1
+
+
+# Plain ints for the per-substep comparisons (an enum member's attribute lookup costs more than
+# the comparison on a small array).
+_BRAKE = int(Pedal.BRAKE)
+_RISK = int(Mode.RISK)
 
 
 @dataclass(frozen=True)
@@ -113,12 +125,48 @@ _UNITS = {"throttle_pct": "%", "brake_mpa": "MPa"}
 _CORNER = "accel_mps2 \\ speed_mps"
 
 
+_Located = tuple[NDArray[np.intp], FloatArray]
+"""Where values lie on an axis: the cell index ``i`` and the fraction ``t`` in ``[0, 1]``."""
+
+
+@dataclass(frozen=True)
+class _Cells:
+    """The cells of one ascending table axis, precomputed for the plant's per-substep lookups."""
+
+    first: float
+    last: float
+    cells: int  # points - 1
+    points: FloatArray
+    lower: FloatArray  # points[:-1]
+    width: FloatArray  # points[1:] - points[:-1]
+
+    @classmethod
+    def of(cls, points: FloatArray) -> _Cells:
+        return cls(
+            first=float(points[0]),
+            last=float(points[-1]),
+            cells=points.size - 1,
+            points=points,
+            lower=points[:-1].copy(),
+            width=np.diff(points),
+        )
+
+    def locate(self, x: ArrayLike) -> _Located:
+        """Cell and fraction of each ``x``; outside the axis the nearest edge holds (t = 0 or 1)."""
+        x = np.minimum(np.maximum(np.asarray(x, dtype=float), self.first), self.last)
+        # x >= points[0], so searchsorted(side="right") >= 1: only the top needs a bound (x at
+        # the last point belongs to the last cell, with t = 1).
+        i = np.minimum(self.points.searchsorted(x, side="right") - 1, self.cells - 1)
+        return i, (x - self.lower[i]) / self.width[i]
+
+
 @dataclass(frozen=True)
 class CalibrationTable:
     """One surface of Fig. 10: a pedal value over (commanded acceleration, speed).
 
     ``values[i, j]`` is the pedal value at ``accel_mps2[i]`` and ``speed_mps[j]``. Between grid
-    points it is interpolated bilinearly; outside the grid the nearest edge holds.
+    points it is interpolated bilinearly; outside the grid the nearest edge holds. The arrays are
+    treated as immutable: the first lookup caches the cells and corner values derived from them.
     """
 
     quantity: str  # "throttle_pct" or "brake_mpa"
@@ -128,19 +176,41 @@ class CalibrationTable:
 
     def lookup(self, accel_mps2: ArrayLike, speed_mps: ArrayLike) -> FloatArray:
         """Bilinear interpolation at each (acceleration, speed) pair, vectorised."""
-        a_axis, v_axis = self.accel_mps2, self.speed_mps
-        a = np.clip(np.asarray(accel_mps2, dtype=float), a_axis[0], a_axis[-1])
-        v = np.clip(np.asarray(speed_mps, dtype=float), v_axis[0], v_axis[-1])
-        i = np.clip(np.searchsorted(a_axis, a, side="right") - 1, 0, a_axis.size - 2)
-        j = np.clip(np.searchsorted(v_axis, v, side="right") - 1, 0, v_axis.size - 2)
-        ta = (a - a_axis[i]) / (a_axis[i + 1] - a_axis[i])
-        tv = (v - v_axis[j]) / (v_axis[j + 1] - v_axis[j])
+        return self.interpolate(accel_mps2, self.speed_cells.locate(speed_mps))
+
+    @functools.cached_property
+    def accel_cells(self) -> _Cells:
+        return _Cells.of(self.accel_mps2)
+
+    @functools.cached_property
+    def speed_cells(self) -> _Cells:
+        return _Cells.of(self.speed_mps)
+
+    @functools.cached_property
+    def _corners(self) -> FloatArray:
+        """``(cells, 4)``: each cell's corner values ``z[i, j], z[i, j+1], z[i+1, j], z[i+1, j+1]``.
+
+        Cell ``(i, j)`` is row ``i * (speeds - 1) + j``: one gather fetches all four corners.
+        """
         z = self.values
-        value = (1.0 - ta) * ((1.0 - tv) * z[i, j] + tv * z[i, j + 1]) + ta * (
-            (1.0 - tv) * z[i + 1, j] + tv * z[i + 1, j + 1]
+        corners = np.stack((z[:-1, :-1], z[:-1, 1:], z[1:, :-1], z[1:, 1:]), axis=-1)
+        return np.ascontiguousarray(corners.reshape(-1, 4))
+
+    @functools.cached_property
+    def _max_value(self) -> float:
+        return float(self.values.max())
+
+    def interpolate(self, accel_mps2: ArrayLike, speed: _Located) -> FloatArray:
+        """:meth:`lookup` with the speed already located (tables sharing a speed axis share it)."""
+        i, ta = self.accel_cells.locate(accel_mps2)
+        j, tv = speed
+        c = self._corners[i * (self.speed_mps.size - 1) + j]
+        sv = 1.0 - tv
+        value = (1.0 - ta) * (sv * c[..., 0] + tv * c[..., 1]) + ta * (
+            sv * c[..., 2] + tv * c[..., 3]
         )
         # Pedal values are >= 0, and rounding can step a hair past the end stop (100.00000000001).
-        return np.clip(value, 0.0, z.max())
+        return np.minimum(np.maximum(value, 0.0), self._max_value)
 
     def to_csv(self) -> str:
         """The table as CSV text: ``#`` comment lines, a header row of speeds, a row per accel."""
@@ -180,6 +250,31 @@ class CalibrationTables:
     throttle: CalibrationTable
     brake: CalibrationTable
     vehicle: VehicleParams
+
+    def lookup(
+        self, accel_mps2: ArrayLike, speed_mps: ArrayLike, throttle: bool = True, brake: bool = True
+    ) -> tuple[FloatArray | float, FloatArray | float]:
+        """``(throttle_pct, brake_mpa)`` at each (acceleration, speed) pair, from both tables.
+
+        Equal to the two tables' own :meth:`CalibrationTable.lookup`; when they share a speed axis
+        (the shipped ones do), the speed is located once. A table switched off (``throttle`` or
+        ``brake`` false) is not evaluated and gives 0.0.
+        """
+        throttle_value: FloatArray | float = 0.0
+        brake_value: FloatArray | float = 0.0
+        located = None
+        if throttle:
+            located = self.throttle.speed_cells.locate(speed_mps)
+            throttle_value = self.throttle.interpolate(accel_mps2, located)
+        if brake:
+            if located is None or not self._shared_speed_axis:
+                located = self.brake.speed_cells.locate(speed_mps)
+            brake_value = self.brake.interpolate(accel_mps2, located)
+        return throttle_value, brake_value
+
+    @functools.cached_property
+    def _shared_speed_axis(self) -> bool:
+        return np.array_equal(self.throttle.speed_mps, self.brake.speed_mps)
 
     def csv_files(self) -> dict[str, str]:
         """File name -> CSV text, as shipped under ``sumo_cavoid/data/calibration/``."""
@@ -274,18 +369,23 @@ class AccelerationPID:
         blocked_down: FloatArray | bool = False,
     ) -> FloatArray:
         """The compensation for this error over ``dt_s``, within ``+-output_limit_mps2``."""
-        rate = (error_mps2 - self.previous_error_mps2) / dt_s
-        derivative = self.kd * np.nan_to_num(rate, nan=0.0)
-        self.previous_error_mps2 = error_mps2.copy()
+        proportional = self.kp * error_mps2
         candidate = self.integral_mps2 + self.ki * error_mps2 * dt_s
-        unclipped = self.kp * error_mps2 + candidate + derivative
+        unclipped = proportional + candidate
+        if self.kd != 0.0:  # the paper's kd = 0 needs no derivative (it runs every substep)
+            rate = (error_mps2 - self.previous_error_mps2) / dt_s
+            derivative = self.kd * np.nan_to_num(rate, nan=0.0)
+            unclipped = unclipped + derivative
+        self.previous_error_mps2 = error_mps2.copy()
         limit = self.output_limit_mps2
         hold = ((error_mps2 > 0) & ((unclipped > limit) | blocked_up)) | (
             (error_mps2 < 0) & ((unclipped < -limit) | blocked_down)
         )
         self.integral_mps2 = np.where(hold, self.integral_mps2, candidate)
-        output = self.kp * error_mps2 + self.integral_mps2 + derivative
-        return np.clip(output, -limit, limit)
+        output = proportional + self.integral_mps2
+        if self.kd != 0.0:
+            output = output + derivative
+        return np.minimum(np.maximum(output, -limit), limit)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -331,19 +431,26 @@ def switch_pedals(
     commanded together.
     """
     demand = np.asarray(demand_mps2, dtype=float)
-    accel = np.asarray(accel_cmd_mps2, dtype=float)
     speed = np.asarray(speed_mps, dtype=float)
-    previous = np.asarray(previous_pedal)
-    risk = np.asarray(mode) == Mode.RISK
+    risk = np.asarray(mode) == _RISK
     coast = coast_accel(speed, tables.vehicle)
-    from_brake = np.where(demand > coast, Pedal.THROTTLE, Pedal.BRAKE)
-    from_throttle = np.where(demand < coast - hysteresis_mps2, Pedal.BRAKE, Pedal.THROTTLE)
-    pedal = np.where(previous == Pedal.BRAKE, from_brake, from_throttle)
-    pedal = np.where(risk, Pedal.BRAKE, pedal).astype(np.int64)
-    throttle = np.where(pedal == Pedal.THROTTLE, tables.throttle.lookup(accel, speed), 0.0)
-    brake = np.where(risk, tables.vehicle.brake_max_mpa, tables.brake.lookup(accel, speed))
-    brake = np.where(pedal == Pedal.BRAKE, brake, 0.0)
-    return PedalCommand(pedal=pedal, throttle_pct=throttle, brake_mpa=brake)
+    # From the brake, only a demand above a_c releases it ("not above", so a NaN demand brakes);
+    # from the throttle, only one below the band engages it.
+    braking = np.where(
+        np.asarray(previous_pedal) == _BRAKE, ~(demand > coast), demand < coast - hysteresis_mps2
+    )
+    braking = braking | risk
+    accel = np.asarray(accel_cmd_mps2, dtype=float)
+    # A table no vehicle uses is not looked up: its values would all be replaced by 0 (the
+    # usual case with one vehicle, and half the work). Only when that cannot change the shape.
+    skip = accel.shape == braking.shape == speed.shape
+    throttle_table, brake_table = tables.lookup(
+        accel, speed, throttle=not (skip and braking.all()), brake=not (skip and not braking.any())
+    )
+    throttle = np.where(braking, 0.0, throttle_table)
+    brake = np.where(braking, np.where(risk, tables.vehicle.brake_max_mpa, brake_table), 0.0)
+    # Pedal.THROTTLE is 0 and Pedal.BRAKE is 1: the flag is the pedal.
+    return PedalCommand(pedal=braking.astype(np.int64), throttle_pct=throttle, brake_mpa=brake)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -486,13 +593,15 @@ class PlantActuator:
         # A new mode is a new control task: the integral of the old one would be a wrong bias.
         self.pid.reset(mode != self.previous_mode)
         self.previous_mode = mode.copy()
+        any_risk = bool(risk.any())
         start = self.model.speed_mps.copy()
         h = self.model.substep_s
         brake_full = self.tables.vehicle.brake_max_mpa
+        lower = -limit
         for _ in range(self.substeps):
             error = a_des - self.measured_accel_mps2
             compensation = self.pid.step(error, h, self._blocked_up, self._blocked_down)
-            accel_cmd = np.clip(a_des + compensation, -limit, limit)
+            accel_cmd = np.minimum(np.maximum(a_des + compensation, lower), limit)
             cmd = switch_pedals(
                 a_des + self.pid.integral_mps2,
                 accel_cmd,
@@ -503,14 +612,15 @@ class PlantActuator:
                 self.params.hysteresis_mps2,
             )
             self.pedal = cmd.pedal
-            self.measured_accel_mps2 = self.model.step(cmd.throttle_pct, cmd.brake_mpa, mu, h)
+            self.measured_accel_mps2 = self.model.substep(cmd.throttle_pct, cmd.brake_mpa, mu)
             # Under RISK the PID's output is not used: hold it at zero (it would only wind up).
-            self.pid.reset(risk)
+            if any_risk:
+                self.pid.reset(risk)
             # Saturation seen by the next substep's conditional integration: more command would
             # change nothing (tyre limit, pedal at its end stop, or a car already stopped).
             self._blocked_up = (accel_cmd >= limit) | (cmd.throttle_pct >= 100.0)
             self._blocked_down = (
-                (accel_cmd <= -limit) | (cmd.brake_mpa >= brake_full) | (self.model.speed_mps <= 0)
+                (accel_cmd <= lower) | (cmd.brake_mpa >= brake_full) | (self.model.speed_mps <= 0)
             )
         return ActuationStep(
             accel_mps2=(self.model.speed_mps - start) / self.dt_s,

@@ -21,6 +21,7 @@ its drive force stays stopped instead of rolling backwards.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -84,6 +85,37 @@ class VehicleParams:
     def grade_rad(self) -> float:
         return math.atan(self.grade_pct / 100.0)
 
+    @functools.cached_property
+    def forces(self) -> ForceConstants:
+        """The force model's scalar constants, computed once (the plant uses them every 10 ms)."""
+        weight = self.mass_kg * G_MPS2
+        theta = self.grade_rad
+        return ForceConstants(
+            drag_n_per_mps2=0.5
+            * self.air_density_kgpm3
+            * self.drag_coefficient
+            * self.frontal_area_m2,
+            rolling_n=self.rolling_resistance * weight * math.cos(theta),
+            grade_n=weight * math.sin(theta),
+            traction_limit_n=self.traction_limit_n,
+            wheel_power_w=self.engine_max_power_w * self.driveline_efficiency,
+        )
+
+
+@dataclass(frozen=True)
+class ForceConstants:
+    """Scalars of the force model, each evaluated as the formulas in the module docstring write it.
+
+    Kept in the same operation order as a direct evaluation, so a cached constant gives bit for
+    bit the force a fresh evaluation would.
+    """
+
+    drag_n_per_mps2: float  # rho Cd A / 2: drag force per (m/s)^2
+    rolling_n: float  # f_r m g cos(theta)
+    grade_n: float  # m g sin(theta)
+    traction_limit_n: float  # T_max i_1 eta / r_w
+    wheel_power_w: float  # P_max eta
+
 
 NOMINAL = VehicleParams()
 """The car the calibration tables are built from (what the controller believes)."""
@@ -102,22 +134,16 @@ def max_engine_force_n(speed_mps: ArrayLike, params: VehicleParams) -> FloatArra
     gear's torque limit is passed. It keeps the calibration surface smooth, like Fig. 10's.
     """
     speed = np.asarray(speed_mps, dtype=float)
+    k = params.forces
     # Below ~0.1 m/s the power limit is infinite; the torque limit applies there anyway.
-    power_limited = params.engine_max_power_w * params.driveline_efficiency / np.maximum(speed, 0.1)
-    return np.minimum(params.traction_limit_n, power_limited)
+    return np.minimum(k.traction_limit_n, k.wheel_power_w / np.maximum(speed, 0.1))
 
 
 def resistance_force_n(speed_mps: ArrayLike, params: VehicleParams) -> FloatArray:
     """Drag, rolling resistance and grade at this speed [N] (positive: slows the car)."""
     speed = np.asarray(speed_mps, dtype=float)
-    drag = 0.5 * params.air_density_kgpm3 * params.drag_coefficient * params.frontal_area_m2
-    theta = params.grade_rad
-    weight = params.mass_kg * G_MPS2
-    return (
-        drag * speed**2
-        + params.rolling_resistance * weight * math.cos(theta)
-        + weight * math.sin(theta)
-    )
+    k = params.forces
+    return k.drag_n_per_mps2 * speed**2 + k.rolling_n + k.grade_n
 
 
 def steady_accel(
@@ -133,15 +159,18 @@ def steady_accel(
     At standstill the value may be negative: :class:`LongitudinalModel` keeps the car stopped.
     """
     speed = np.asarray(speed_mps, dtype=float)
-    engine = np.clip(throttle_pct, 0.0, 100.0) / 100.0 * max_engine_force_n(speed, params)
-    brake = params.brake_gain_npmpa * np.clip(brake_mpa, 0.0, params.brake_max_mpa)
+    # np.minimum/np.maximum rather than np.clip: the same values without np.clip's Python-level
+    # dispatch, which cost more than the arithmetic on the plant's small per-substep arrays.
+    throttle = np.minimum(np.maximum(throttle_pct, 0.0), 100.0)
+    engine = throttle / 100.0 * max_engine_force_n(speed, params)
+    brake = params.brake_gain_npmpa * np.minimum(np.maximum(brake_mpa, 0.0), params.brake_max_mpa)
     accel = (engine - brake - resistance_force_n(speed, params)) / params.mass_kg
     # Tyre-road limit: the road transmits at most mu m g. It bounds the car's whole longitudinal
     # acceleration (drag included), the reading of the paper's |a| <= mu g (eq. 22) that the
     # planner relies on; aerodynamic drag alone is <= 0.25 m/s^2 below 100 km/h, so the
     # simplification errs by a few percent of g at most, on the safe side of a stopping distance.
     limit = np.asarray(mu, dtype=float) * G_MPS2
-    return np.clip(accel, -limit, limit)
+    return np.minimum(np.maximum(accel, -limit), limit)
 
 
 def coast_accel(speed_mps: ArrayLike, params: VehicleParams) -> FloatArray:
@@ -237,20 +266,43 @@ class LongitudinalModel:
             ``(v_end - v_start) / dt_s``: the mean acceleration actually realised, which is 0 for a
             car held at standstill (it does not roll backwards).
         """
+        k = self.substeps(dt_s)
         n = self.n
-        throttle = np.broadcast_to(np.clip(throttle_pct, 0.0, 100.0), (n,)).astype(float)
-        brake = np.broadcast_to(np.clip(brake_mpa, 0.0, self.params.brake_max_mpa), (n,))
-        brake = brake.astype(float)
+        throttle = np.broadcast_to(self._throttle_range(throttle_pct), (n,)).astype(float)
+        brake = np.broadcast_to(self._brake_range(brake_mpa), (n,)).astype(float)
         mu = np.broadcast_to(np.asarray(mu, dtype=float), (n,))
         start = self.speed_mps.copy()
-        h = self.substep_s
-        for _ in range(self.substeps(dt_s)):
-            throttle_in = self._throttle_delay.push(throttle)
-            brake_in = self._brake_delay.push(brake)
-            self.throttle_lag_pct += self._throttle_alpha * (throttle_in - self.throttle_lag_pct)
-            self.brake_lag_mpa += self._brake_alpha * (brake_in - self.brake_lag_mpa)
-            accel = steady_accel(
-                self.speed_mps, self.throttle_lag_pct, self.brake_lag_mpa, self.params, mu
-            )
-            self.speed_mps = np.maximum(self.speed_mps + accel * h, 0.0)
+        for _ in range(k):
+            self._advance(throttle, brake, mu)
         return (self.speed_mps - start) / dt_s
+
+    def substep(
+        self, throttle_pct: FloatArray, brake_mpa: FloatArray, mu: FloatArray
+    ) -> FloatArray:
+        """One substep: :meth:`step` with ``dt_s = substep_s``, for inputs of shape ``(n,)``.
+
+        The plant actuator calls this 10 times per SUMO step for every vehicle, so it skips the
+        checks and broadcasts :meth:`step` makes; the pedal values are still clipped to their
+        ranges. The result equals ``step(throttle_pct, brake_mpa, mu, substep_s)``.
+        """
+        start = self.speed_mps
+        self._advance(self._throttle_range(throttle_pct), self._brake_range(brake_mpa), mu)
+        return (self.speed_mps - start) / self.substep_s
+
+    def _throttle_range(self, throttle_pct: ArrayLike) -> FloatArray:
+        return np.minimum(np.maximum(throttle_pct, 0.0), 100.0)
+
+    def _brake_range(self, brake_mpa: ArrayLike) -> FloatArray:
+        return np.minimum(np.maximum(brake_mpa, 0.0), self.params.brake_max_mpa)
+
+    def _advance(self, throttle: FloatArray, brake: FloatArray, mu: FloatArray) -> None:
+        """Integrate one substep (explicit Euler) under pedal commands within their ranges."""
+        throttle_in = self._throttle_delay.push(throttle)
+        brake_in = self._brake_delay.push(brake)
+        self.throttle_lag_pct += self._throttle_alpha * (throttle_in - self.throttle_lag_pct)
+        self.brake_lag_mpa += self._brake_alpha * (brake_in - self.brake_lag_mpa)
+        accel = steady_accel(
+            self.speed_mps, self.throttle_lag_pct, self.brake_lag_mpa, self.params, mu
+        )
+        # A new array, not an in-place update: callers may hold the previous speed array.
+        self.speed_mps = np.maximum(self.speed_mps + accel * self.substep_s, 0.0)
