@@ -98,7 +98,10 @@ def _velocity_panel(ax: plt.Axes, ts: pd.DataFrame, title: str) -> None:
 
 def _target_panel(ax: plt.Axes, ego: pd.DataFrame) -> None:
     """The selected target's id as a step plot over categorical levels ('none' = no target)."""
-    codes, names = pd.factorize(ego["target"].fillna("none").astype(str))
+    ids = ego["target"].fillna("none").astype(str)
+    # 'none' at the bottom, vehicles in name order, so panels side by side read alike
+    names = ["none", *sorted(set(ids) - {"none"})]
+    codes = ids.map({n: i for i, n in enumerate(names)}).to_numpy()
     ax.step(ego["time_s"], codes, where="post")
     ax.set_yticks(range(len(names)), list(names))
     ax.set_ylim(-0.5, max(len(names) - 0.5, 0.5))
@@ -106,8 +109,9 @@ def _target_panel(ax: plt.Axes, ego: pd.DataFrame) -> None:
 
 
 def _letters(axes) -> None:
+    """Prefix the panels' titles with (a), (b), ... in reading order, as the paper labels them."""
     for letter, ax in zip("abcdefghij", np.ravel(axes), strict=False):
-        ax.text(0.01, 0.97, f"({letter})", transform=ax.transAxes, va="top", fontweight="bold")
+        ax.set_title(f"({letter}) {ax.get_title()}", fontsize=10)
 
 
 def following_figure(runs: Mapping[str, pd.DataFrame | None], title: str, path: Path) -> Path:
@@ -203,10 +207,12 @@ def straight_line_range_m(
 ) -> pd.DataFrame:
     """Straight-line range from the ego's front bumper to ``other``'s rear, per time step.
 
-    This is what a radar measures (no road geometry), so it is the distance a controller without
-    curve compensation reasons with. Positions are front-bumper centres (``x_m, y_m``); the
-    other's rear is taken ``other_length_m`` behind its front, which on a 500 m radius is off by
-    well under a centimetre.
+    This is what a forward radar measures (no road geometry), so it is the distance a controller
+    without curve compensation reasons with. Positions are front-bumper centres (``x_m, y_m``);
+    the other's rear is taken ``other_length_m`` behind its front, which on a 500 m radius is off
+    by well under a centimetre. Once the other vehicle is no longer ahead of the ego (the ego has
+    drawn level with it, or passed it, in the next lane), the range is NaN: a forward radar does
+    not see it, and a distance to a car alongside is not a following distance.
 
     Returns
     -------
@@ -215,8 +221,15 @@ def straight_line_range_m(
     ego = _ego(ts)[["time_s", "x_m", "y_m"]]
     them = ts[ts["vehicle"] == other][["time_s", "x_m", "y_m"]]
     both = ego.merge(them, on="time_s", suffixes=("_e", "_o"))
-    rng = np.hypot(both["x_m_o"] - both["x_m_e"], both["y_m_o"] - both["y_m_e"]) - other_length_m
-    return pd.DataFrame({"time_s": both["time_s"], "range_m": rng})
+    dx = (both["x_m_o"] - both["x_m_e"]).to_numpy()
+    dy = (both["y_m_o"] - both["y_m_e"]).to_numpy()
+    # The ego's heading from its own track (SUMO's angle is not logged); the first step repeats
+    # the second's heading.
+    hx = np.gradient(both["x_m_e"].to_numpy()) if len(both) > 1 else np.ones(len(both))
+    hy = np.gradient(both["y_m_e"].to_numpy()) if len(both) > 1 else np.zeros(len(both))
+    ahead = (dx * hx + dy * hy) > other_length_m * np.hypot(hx, hy)
+    rng = np.where(ahead, np.hypot(dx, dy) - other_length_m, np.nan)
+    return pd.DataFrame({"time_s": both["time_s"].to_numpy(), "range_m": rng})
 
 
 def curve_compensation_figure(

@@ -1,0 +1,235 @@
+"""The paper's claims (DESIGN section 5) on real SUMO runs of the shipped scenarios, and the report.
+
+One module-scoped fixture runs ``reproduce.run_all`` once; every test reads that directory. The
+assertions are on the numbers in each claim's ``values`` (so a failure shows the number), with the
+thresholds ``report`` states in the claim's text.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from sumo_cavoid import reproduce
+from sumo_cavoid.report import (
+    ACCEL_TOL_MPS2,
+    FINAL_GAP_TOL_M,
+    PAPER_FINAL_GAP_M,
+    PAPER_RUNS,
+    S51,
+    S53,
+    SECTIONS,
+    SETTLED_DIFF_MPS,
+    SMOOTH_STD_MPS,
+    Claim,
+    claim_records,
+    claims,
+    load_dir,
+    write_report,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory) -> reproduce.ReproduceResult:
+    out = tmp_path_factory.mktemp("reproduce")
+    return reproduce.run_all(out, workers=2)
+
+
+@pytest.fixture(scope="module")
+def by_id(reproduced) -> dict[str, Claim]:
+    return {c.id: c for c in reproduced.claims}
+
+
+def test_shipped_scenarios_are_the_paper_runs():
+    with reproduce.scenario_files() as paths:
+        assert sorted(p.stem for p in paths) == sorted(PAPER_RUNS)
+
+
+@pytest.mark.sumo
+def test_every_run_finished(reproduced):
+    assert reproduced.failed == {}
+    assert reproduced.exit_status == 0
+    assert sorted(reproduced.outcomes) == sorted(PAPER_RUNS)
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("section", list(SECTIONS))
+def test_no_collision(by_id, section):
+    c = by_id[f"{section}-no-collision"]
+    counts = {k: v for k, v in c.values.items() if k.startswith("collisions.")}
+    assert len(counts) == len(SECTIONS[section])
+    assert all(v == 0 for v in counts.values()), counts
+    assert c.passed
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("section", list(SECTIONS))
+def test_accel_within_mu_g(by_id, section):
+    c = by_id[f"{section}-accel-bound"]
+    for name in SECTIONS[section]:
+        peak, limit = c.values[f"max_abs_accel_mps2.{name}"], c.values[f"mu_g_mps2.{name}"]
+        assert peak <= limit + ACCEL_TOL_MPS2, (name, peak, limit)
+    assert c.passed
+
+
+@pytest.mark.sumo
+def test_51_settles_at_leader_speed(by_id):
+    c = by_id["5.1-settles"]
+    for name in S51.values():
+        assert abs(c.values[f"final_speed_diff_mps.{name}"]) < SETTLED_DIFF_MPS, name
+    assert c.passed
+
+
+@pytest.mark.sumo
+def test_51_earlier_response_from_108(by_id):
+    c = by_id["5.1-earlier-response"]
+    t72 = c.values[f"time_to_speed_s.{S51['72 km/h']}"]
+    t108 = c.values[f"time_to_speed_s.{S51['108 km/h']}"]
+    assert t72 is not None and t108 is not None, c.measured
+    assert t108 < t72, c.measured
+    assert c.passed
+
+
+@pytest.mark.sumo
+def test_52_final_gap_about_25_m(by_id):
+    c = by_id["5.2-final-gap"]
+    for name in SECTIONS["5.2"]:
+        gap = c.values[f"final_gap_m.{name}"]
+        assert abs(gap - PAPER_FINAL_GAP_M) <= FINAL_GAP_TOL_M, (name, gap)
+    assert c.passed
+
+
+@pytest.mark.sumo
+@pytest.mark.xfail(
+    reason="not reproduced: after the leader's abrupt acceleration (s52 decelaccel) the ego "
+    "overshoots to ~39 km/h and is still ~0.5 m/s faster than the leader at t = 50 s",
+    strict=False,
+)
+def test_52_tracking_in_step(by_id):
+    c = by_id["5.2-in-step"]
+    for name in SECTIONS["5.2"]:
+        assert abs(c.values[f"final_speed_diff_mps.{name}"]) < SETTLED_DIFF_MPS, c.measured
+    assert c.passed
+
+
+@pytest.mark.sumo
+def test_53_no_switch_with_compensation(by_id):
+    c = by_id["5.3-no-switch-with-compensation"]
+    for with_c, _ in S53.values():
+        assert c.values[f"target_switches.{with_c}"] == 0, c.measured
+    assert c.passed
+
+
+@pytest.mark.sumo
+def test_53_switches_without_compensation(by_id):
+    c = by_id["5.3-switch-without-compensation"]
+    for _, without in S53.values():
+        assert c.values[f"target_switches.{without}"] >= 1, c.measured
+        assert c.values[f"seconds_on_lead2.{without}"] > 0.0, c.measured
+    assert c.passed
+
+
+@pytest.mark.sumo
+def test_53_smooth_with_compensation(by_id):
+    c = by_id["5.3-smooth-with-compensation"]
+    for with_c, _ in S53.values():
+        assert c.values[f"speed_std_last_mps.{with_c}"] < SMOOTH_STD_MPS, c.measured
+    assert c.passed
+
+
+@pytest.mark.sumo
+def test_53_fluctuation_claim_is_reported_with_both_numbers(by_id):
+    # The paper's "fluctuates without compensation" is reported, not asserted to hold: the
+    # claim must carry both standard deviations and its verdict must follow from them.
+    c = by_id["5.3-fluctuation-without-compensation"]
+    std = {k.split(".", 1)[1]: v for k, v in c.values.items()}
+    assert set(std) == {n for pair in S53.values() for n in pair}
+    assert c.passed == all(std[without] > std[with_c] for with_c, without in S53.values())
+
+
+@pytest.mark.sumo
+@pytest.mark.xfail(
+    reason="not reproduced: after the leader's second deceleration the ego (108 km/h start) "
+    "undershoots to ~33 km/h and approaches 36 km/h slowly, so its speed still changes by "
+    "~0.6 m/s over the last 10 s (std > 0.2 m/s)",
+    strict=False,
+)
+def test_54_stable_tracking(by_id):
+    c = by_id["5.4-stable-tracking"]
+    for name in SECTIONS["5.4"]:
+        assert abs(c.values[f"final_speed_diff_mps.{name}"]) < SETTLED_DIFF_MPS, c.measured
+        assert c.values[f"speed_std_last_mps.{name}"] < SMOOTH_STD_MPS, c.measured
+    assert c.passed
+
+
+@pytest.mark.sumo
+def test_report_files(reproduced):
+    out = reproduced.out_dir
+    for name in ("report.md", "report.html", "summary.csv", "claims.json", "reproduce.json"):
+        assert (out / name).stat().st_size > 0, name
+    page = (out / "report.html").read_text()
+    assert "<table" in page
+    for c in reproduced.claims:
+        assert c.id in page
+    pngs = sorted((out / "figures").glob("*.png"))
+    assert {p.stem.split("_")[0] for p in pngs} >= {"fig12", "fig13", "fig15", "fig16", "controls"}
+    assert page.count("data:image/png;base64,") == len(pngs)
+    assert 'src="figures/' not in page  # self-contained: nothing to fetch
+    for p in pngs:
+        data = p.read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, p.name
+    md = (out / "report.md").read_text()
+    assert "| 5.1-no-collision |" in md and "Wall time of the whole set" in md
+    for name in PAPER_RUNS:
+        assert (out / name / "run.png").read_bytes().startswith(PNG_MAGIC)
+
+
+@pytest.mark.sumo
+def test_summary_csv_one_row_per_scenario(reproduced):
+    table = pd.read_csv(reproduced.out_dir / "summary.csv")
+    assert sorted(table["scenario"]) == sorted(PAPER_RUNS)
+    assert (table["status"] == "ok").all()
+    assert {"collisions", "min_gap_m", "final_gap_m", "target_switches"} <= set(table.columns)
+
+
+@pytest.mark.sumo
+def test_write_report_is_idempotent_from_files(reproduced):
+    out = reproduced.out_dir
+    before = json.loads((out / "claims.json").read_text())
+    again = write_report(out)
+    assert claim_records(again) == before
+    assert json.loads((out / "claims.json").read_text()) == before
+    # and the same claims come straight from the files through claims()
+    runs = load_dir(out)
+    assert claims(runs.summaries, runs.timeseries) == again
+
+
+def test_missing_runs_fail_their_claims():
+    out = claims({}, {})
+    assert out and not any(c.passed for c in out)
+    assert all("missing" in c.measured for c in out)
+
+
+def test_a_failed_run_is_reported(tmp_path: Path):
+    bad = tmp_path / "broken.toml"
+    bad.write_text("duration_s = -1\n")
+    outcome = reproduce._run_one(str(bad), str(tmp_path / "out"))
+    assert not outcome.ok and outcome.summary is None
+    assert "ScenarioError" in outcome.error
+    assert not (tmp_path / "out" / "broken").exists()
+
+
+def test_stale_directory_of_a_failed_run_is_not_used(tmp_path: Path):
+    # A run that failed this time must not be scored from an older directory of the same name.
+    (tmp_path / "s51_straight_const_ego72").mkdir()
+    (tmp_path / "s51_straight_const_ego72" / "summary.json").write_text("{}")
+    (tmp_path / "s51_straight_const_ego72" / "timeseries.csv").write_text("time_s\n")
+    meta = {"runs": ["s51_straight_const_ego72"], "failed": {"s51_straight_const_ego72": "boom"}}
+    (tmp_path / "reproduce.json").write_text(json.dumps(meta))
+    runs = load_dir(tmp_path)
+    assert runs.summaries == {} and runs.failed == {"s51_straight_const_ego72": "boom"}
