@@ -136,6 +136,7 @@ def following_figure(runs: Mapping[str, pd.DataFrame | None], title: str, path: 
     for ax, (label, ts) in zip(axes, runs.items(), strict=False):
         if ts is None:
             _missing(ax, label)
+            ax.set_title(f"velocity (ego {label})", fontsize=10)
             continue
         _velocity_panel(ax, ts, f"velocity (ego {label})")
     dist = axes[-1]
@@ -146,7 +147,10 @@ def following_figure(runs: Mapping[str, pd.DataFrame | None], title: str, path: 
     dist.set_title("relative distance", fontsize=10)
     dist.set_ylabel("distance [m]")
     dist.set_xlabel("time [s]")
-    dist.legend(loc="best", fontsize=8)
+    if dist.lines:
+        dist.legend(loc="best", fontsize=8)
+    else:
+        _missing(dist, "all runs")
     _letters(axes)
     fig.suptitle(title)
     fig.tight_layout()

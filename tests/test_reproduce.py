@@ -233,3 +233,25 @@ def test_stale_directory_of_a_failed_run_is_not_used(tmp_path: Path):
     (tmp_path / "reproduce.json").write_text(json.dumps(meta))
     runs = load_dir(tmp_path)
     assert runs.summaries == {} and runs.failed == {"s51_straight_const_ego72": "boom"}
+
+
+def test_run_all_reports_a_failed_run_and_exits_1(tmp_path: Path, monkeypatch):
+    # A scenario that cannot load fails before SUMO starts: the set goes on, the failure is in
+    # the report and the summary table, and the exit status is 1.
+    from contextlib import contextmanager
+
+    bad = tmp_path / "broken.toml"
+    bad.write_text("duration_s = -1\n")
+
+    @contextmanager
+    def only_bad():
+        yield [bad]
+
+    monkeypatch.setattr(reproduce, "scenario_files", only_bad)
+    result = reproduce.run_all(tmp_path / "out", workers=1)
+    assert result.exit_status == 1
+    assert list(result.failed) == ["broken"]
+    table = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert table.loc[0, "scenario"] == "broken" and table.loc[0, "status"] == "failed"
+    assert "broken" in (tmp_path / "out" / "report.md").read_text()
+    assert not any(c.passed for c in result.claims)
