@@ -21,9 +21,9 @@ import numpy as np
 import pandas as pd
 
 from sumo_cavoid.loop import EGO_ID
+from sumo_cavoid.planner import G_MPS2
 from sumo_cavoid.scenario import VEHICLE_LENGTH_M
 
-G_MPS2 = 9.81  # [m/s^2] as the planner's mu g bound uses it
 KMH_PER_MPS = 3.6
 DPI = 90
 

@@ -31,8 +31,8 @@ import numpy as np
 import pandas as pd
 
 from sumo_cavoid import figures, metrics, results
+from sumo_cavoid.planner import G_MPS2  # the mu g bound of eq. 22, as the planner applies it
 
-G_MPS2 = 9.81  # [m/s^2] the planner's mu g bound uses the same value
 PAPER_MU = 0.9  # all four of the paper's scenario families use mu = 0.9 (DESIGN section 5)
 ACCEL_TOL_MPS2 = 1e-6  # float slack on |a| <= mu g
 SETTLED_DIFF_MPS = 0.5  # "settled at the leader's speed": |leader - ego| at the end below this
