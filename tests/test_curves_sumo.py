@@ -190,6 +190,22 @@ def test_ego_stays_stopped_behind_a_stationary_car(curve_run, mode):
     assert speed[stopped:].max() < 0.01
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="curvature = filtered yaw rate (1 s lag) / current speed: braking at mu g on R = 150 m "
+    "it reads up to 4.2 / R, then 0 below 2 m/s, so the stopped car leaves the corridor and the "
+    "ego alternates cruise (+4 m/s^2) and full braking (reported)",
+)
+def test_stationary_car_on_a_tighter_curve_stays_the_target_while_braking_hard(curve_run):
+    # Beyond the R = 250 m: detected at about 40 m (field of view), so the ego brakes
+    # at mu g, the regime where a lagging curvature estimate hurts most.
+    result = curve_run(150.0, "exact", scene="parked")
+    picked = targets(result)
+    first = picked.index(PARKED)
+    assert metrics.summary(result)["collisions"] == 0
+    assert all(t == PARKED for t in picked[first:])
+
+
 def test_uncompensated_radar_sees_a_stationary_car_on_a_curve_too_late(curve_run):
     # With a straight corridor the car (s^2/2R + 0.9 + sL/2R off the ego's line) becomes a
     # candidate only at about 21 m on R = 250 m, where 20 m/s cannot be shed above d_s: it needs
