@@ -38,6 +38,8 @@ _NEWTON_ITERS = 80
 _X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
 _CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
 _TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
+_FAST_POINTS = 5  # grid points over the kink-free part of the interval (see _fast_minimise)
+_BLOCK_ELEMS = 32_768  # grid evaluations run in blocks of about this many (a, t_i) pairs
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,20 @@ class FollowProblem:
             self.v_cap_mps[idx],
             self.gm_m[idx],
             self.w_s[idx],
+            self.k_v,
+            self.v_eps_mps,
+            self.slope_per_m,
+        )
+
+    def _rows(self, rows: slice) -> FollowProblem:
+        """The sub-problem of a contiguous block of vehicles (views, no copies)."""
+        return FollowProblem(
+            self.t_s,
+            self.half_t2,
+            self.v1_mps[rows],
+            self.v_cap_mps[rows],
+            self.gm_m[rows],
+            self.w_s[rows],
             self.k_v,
             self.v_eps_mps,
             self.slope_per_m,
@@ -270,6 +286,27 @@ def follow_problem(
     return problem, d_des, a_feas
 
 
+def _blocked(prob: FollowProblem, rows: NDArray[np.intp] | None, x: FloatArray, fn: str) -> tuple:
+    """``getattr(prob.take(rows), fn)(x)`` evaluated in cache-sized blocks of rows.
+
+    ``rows=None`` means all of ``prob``'s vehicles (blocks are then views, not copies). Large
+    ``(m, N)`` temporaries spill out of cache and are page-faulted in afresh on every call;
+    blocks of ``_BLOCK_ELEMS`` keep an evaluation several times cheaper per element.
+    """
+    m = x.shape[0]
+    per_row = max(1, x[0].size * prob.t_s.size)
+    step = max(1, _BLOCK_ELEMS // per_row)
+    if m <= step:
+        sub = prob if rows is None else prob.take(rows)
+        return getattr(sub, fn)(x)
+    outs: list[list[FloatArray]] = []
+    for s in range(0, m, step):
+        sl = slice(s, s + step)
+        sub = prob._rows(sl) if rows is None else prob.take(rows[sl])
+        outs.append(getattr(sub, fn)(x[sl]))
+    return tuple(np.concatenate(parts) for parts in zip(*outs, strict=True))
+
+
 def _refine(
     prob: FollowProblem, x: FloatArray, lo: FloatArray, hi: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -292,7 +329,6 @@ def _refine(
     f, g, h = prob.derivatives(x)
     failed = np.zeros(x.shape, dtype=bool)
     act = np.arange(x.size)
-    sub = prob
     for _ in range(_NEWTON_ITERS):
         xa, la, ha, fa, ga, hha, fl = x[act], lo[act], hi[act], f[act], g[act], h[act], failed[act]
         far = np.where(ga < 0, ha, la)
@@ -306,9 +342,8 @@ def _refine(
             break
         keep = ~done
         act = act[keep]
-        sub = prob.take(act)
         xa, la, ha, fa, c = xa[keep], la[keep], ha[keep], fa[keep], c[keep]
-        fc, gc, hc = sub.derivatives(c)
+        fc, gc, hc = prob.take(act).derivatives(c)
         better = fc < fa
         right = c > xa
         # bracket update of a unimodal search: the better point becomes x, the other a bound
@@ -391,7 +426,7 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     grid[:, -1] = hi
     zero = np.clip(0.0, lo, hi)[:, None]
     grid = np.sort(np.concatenate([grid, zero], axis=1), axis=1)
-    j1, j2 = prob.terms(grid)
+    j1, j2 = _blocked(prob, None, grid, "terms")
     jg = j1 + j2
     jmin = jg.min(axis=1)
     tie = jg <= jmin[:, None] + _TIE_RTOL * np.abs(jmin)[:, None]
@@ -433,8 +468,7 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     order = np.lexsort((pts, pcell))
     pts, pcell = pts[order], pcell[order]
     pown = item[pcell]
-    sub = prob.take(pown)
-    q1, q2 = sub.terms(pts)
+    q1, q2 = _blocked(prob, pown, pts, "terms")
     _update_best(pown, pts, q1 + q2, best_a, best_j)
     same = pcell[1:] == pcell[:-1]
     lb = q1[1:] + q2[:-1]
@@ -452,6 +486,63 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     xr, fr = _refine(prob.take(owners), x0, pl, pr)
     _update_best(owners, xr, fr, best_a, best_j)
     return best_a, best_j
+
+
+def _fast_minimise(
+    prob: FollowProblem, lo: FloatArray, hi: FloatArray
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Global minimum on ``[lo, hi]`` for the easy vehicles; ``ok`` is False for the others.
+
+    For ``a`` in ``R = [max(lo, a_s), min(hi, a_c)]``, with ``a_s = (v_eps - v1) / T`` and
+    ``a_c = (v_c - v1) / T``, no predicted speed falls to v_eps or reaches the cap inside the
+    horizon, so J has no kinks there. The rest of ``[lo, hi]`` is excluded with the monotone
+    bound of :func:`_minimise` taken over each outer piece whole: ``J >= J1(R_left) + J2(lo)``
+    on ``[lo, R_left]`` and ``J >= J1(hi) + J2(R_right)`` on ``[R_right, hi]``. Inside R, a
+    ``_FAST_POINTS`` grid (plus a = 0) is searched exactly as :func:`_minimise` searches its
+    grid: refine the best point within its two neighbouring cells, and require every other
+    cell to be excluded by its bound. A vehicle for which any of these exclusions fails (its
+    minimum may lie outside R, or in a second cell) gets ``ok = False`` and is left to
+    :func:`_minimise`. The grid is narrower than the full interval (R excludes the stopping
+    and capping accelerations), so its cells are no wider than those of :func:`_minimise`.
+    """
+    n = lo.size
+    t_end = prob.t_s[-1]
+    r_lo = np.maximum(lo, (prob.v_eps_mps - prob.v1_mps) / t_end)
+    r_hi = hi
+    usable = r_hi - r_lo > _X_TOL * (1.0 + np.abs(r_hi))
+    r_hi = np.where(usable, r_hi, r_lo + 1.0)  # placeholder width; these rows are not ok
+    frac = np.linspace(0.0, 1.0, _FAST_POINTS)
+    inner = r_lo[:, None] + (r_hi - r_lo)[:, None] * frac
+    inner[:, -1] = r_hi
+    zero = np.clip(0.0, r_lo, r_hi)[:, None]
+    inner = np.sort(np.concatenate([inner, zero], axis=1), axis=1)
+    grid = np.concatenate([lo[:, None], inner, hi[:, None]], axis=1)
+    j1, j2 = _blocked(prob, None, grid, "terms")
+    jg = j1 + j2
+    ji = jg[:, 1:-1]
+    jmin = ji.min(axis=1)
+    tie = ji <= jmin[:, None] + _TIE_RTOL * np.abs(jmin)[:, None]
+    k = np.argmin(np.where(tie, np.abs(inner), np.inf), axis=1)
+    last = inner.shape[1] - 1
+    kl = np.maximum(k - 1, 0)
+    kr = np.minimum(k + 1, last)
+    rows = np.arange(n)
+    a, j = _refine(prob, inner[rows, k], inner[rows, kl], inner[rows, kr])
+    thr = j - _CERT_RTOL * np.abs(j)
+    # outer pieces, each excluded by one bound (or empty)
+    left_ok = (r_lo <= lo) | (j1[:, 1] + j2[:, 0] >= thr)
+    right_ok = (r_hi >= hi) | (j1[:, -1] + j2[:, -2] >= thr)
+    # the other cells of R
+    bound = j1[:, 2:-1] + j2[:, 1:-2]
+    cell = np.arange(last)
+    covered = (cell[None, :] >= kl[:, None]) & (cell[None, :] < kr[:, None])
+    cells_ok = np.all(covered | (bound >= thr[:, None]), axis=1)
+    # the refined cells must be free of cap kinks too (there J can hold several local minima)
+    dvc = prob.v_cap_mps - prob.v1_mps
+    k_first, k_last = dvc / t_end, dvc / prob.t_s[0]  # the kinks a_i = (v_c - v1) / t_i
+    no_cap = (inner[rows, kr] <= k_first) | (inner[rows, kl] >= k_last)
+    ok = usable & left_ok & right_ok & cells_ok & no_cap & np.isfinite(j)
+    return a, j, ok
 
 
 def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> FloatArray:
@@ -622,7 +713,12 @@ def _plan(
         jsol = np.full(idx.size, np.nan)
         if np.any(ok):
             okk = np.flatnonzero(ok)
-            sol[okk], jsol[okk] = _minimise(prob.take(okk), lo[okk], top[okk])
+            sub = prob.take(okk)
+            a_ok, j_ok, easy = _fast_minimise(sub, lo[okk], top[okk])
+            hard = np.flatnonzero(~easy)
+            if hard.size:
+                a_ok[hard], j_ok[hard] = _minimise(sub.take(hard), lo[okk][hard], top[okk][hard])
+            sol[okk], jsol[okk] = a_ok, j_ok
         sol = np.where(ok, sol, -mg)
         jsol = np.where(ok, jsol, prob.cost(sol))
         tol = 1e-9 * (1.0 + np.abs(sol))
