@@ -66,6 +66,11 @@ _COMMANDED_TYPE = (
     'carFollowModel="Krauss" sigma="0" accel="20" decel="20" emergencyDecel="20" '
     'maxSpeed="70" speedFactor="1" speedDev="0"'
 )
+# The other traffic of the multi-vehicle loop: SUMO's Krauss with its safety checks on, so that a
+# leader never runs into the controlled vehicle of the group ahead (that crash would be the
+# bench's, not the controller's).
+_TRAFFIC_TYPE = 'carFollowModel="Krauss" sigma="0" maxSpeed="70" speedFactor="1" speedDev="0"'
+SETSPEED_MPS = 25.0  # [m/s] the setSpeed baseline's common speed: nobody closes on anybody
 
 
 @dataclasses.dataclass(frozen=True)
@@ -433,7 +438,12 @@ def _platoons(n: int, vtype: str, duration_s: float) -> tuple[float, list]:
 
 
 def sumo_cost(n: int, sizes: Sizes = FULL) -> dict[str, Any]:
-    """µs per vehicle per step: SUMO's ACC, and setSpeed-driven vehicles (step + I/O)."""
+    """µs per vehicle per step: SUMO's ACC, and setSpeed-driven vehicles (step + I/O).
+
+    The same placements for both: two lanes of vehicles ``ACC_SPACING_M`` apart. Under ACC they
+    start at 20-30 m/s and settle into following; under setSpeed (SUMO's checks off, as for the
+    controller's vehicles) all are held at ``SETSPEED_MPS``.
+    """
     steps, warmup = sizes.sumo_steps, sizes.warmup_steps
     duration = (steps + warmup + 1) * STEP_S
     out: dict[str, Any] = {"n": n, "steps": steps}
@@ -457,7 +467,9 @@ def sumo_cost(n: int, sizes: Sizes = FULL) -> dict[str, Any]:
         ids = tuple(r[0] for r in rows)
         for vid in ids:
             simulation.take_control(vid)
-        speeds = np.array([r[4] for r in rows])
+        # One common speed: with SUMO's checks off, different speeds would drive vehicles through
+        # each other, and collision handling is not what this measures.
+        speeds = np.full(len(ids), SETSPEED_MPS)
         step_t, io_t = [], []
         for k in range(warmup + steps):
             t0 = time.perf_counter()
@@ -547,7 +559,9 @@ def many_closed_loop(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> di
     """SUMO co-simulation with ``n`` cavoid-controlled vehicles: simulated s per wall s.
 
     ``n`` groups as in :class:`SyntheticTraffic` (ego and leader in lane 0, a neighbour in lane
-    1), leaders and neighbours held at their speed by ``setSpeed``; each step reads the
+    1); leaders and neighbours are SUMO's Krauss vehicles in their lanes, asked for their
+    initial speed by ``setSpeed`` with SUMO's checks on (so they slow down rather than run into
+    the controlled vehicle of the group ahead); each step reads the
     subscriptions, runs the controller for all ``n`` egos at once and writes their speeds, as
     :func:`sumo_cavoid.loop.run` does for its one ego (without its logging).
     """
@@ -555,19 +569,22 @@ def many_closed_loop(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> di
     traffic = SyntheticTraffic.build(n, rng)
     steps = round(sizes.loop_duration_s / STEP_S)
     rows = [
-        (vid, "cmd", int(traffic.y_m[k] > 0), 50.0 + float(traffic.x_m[k]),
-         float(traffic.speed_mps[k]))
+        (vid, "cmd" if k < n else "traffic", int(traffic.y_m[k] > 0),
+         50.0 + float(traffic.x_m[k]), float(traffic.speed_mps[k]))
         for k, vid in enumerate(traffic.ids)
     ]  # fmt: skip
     length = 100.0 + float(traffic.x_m.max()) + 40.0 * (steps + 2) * STEP_S + 500.0
     ids = traffic.ids[:n]
     controller = cavoid.CavoidController(base, ids)
     collisions: set[tuple[str, str]] = set()
-    with _sumo(length, _route_file(rows, {"cmd": _COMMANDED_TYPE})) as simulation:
+    types = {"cmd": _COMMANDED_TYPE, "traffic": _TRAFFIC_TYPE}
+    with _sumo(length, _route_file(rows, types)) as simulation:
         simulation.step()  # inserts every vehicle: t = 0
-        for vid in traffic.ids:
+        for vid in ids:
             simulation.take_control(vid)
         others = traffic.ids[n:]
+        for vid in others:
+            simulation.hold_lane(vid)
         simulation.set_speeds(others, traffic.speed_mps[n:])  # held until changed
         control_s, wall_t0 = 0.0, time.perf_counter()
         done = 0
