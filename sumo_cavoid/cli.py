@@ -113,9 +113,17 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from sumo_cavoid import reproduce
+    from sumo_cavoid.report import claims_markdown
 
-    result = reproduce.run_all(Path(args.out), workers=args.workers)
-    return EXIT_OK if result.ok else EXIT_FAILED
+    def progress(outcome, done: int, total: int) -> None:
+        state = "ok" if outcome.ok else f"failed: {outcome.error}"
+        print(f"[{done}/{total}] {outcome.name}: {state} ({outcome.wall_s:.1f} s)", flush=True)
+
+    result = reproduce.run_all(Path(args.out), workers=args.workers, progress=progress)
+    print(claims_markdown(result.claims))
+    held = sum(c.passed for c in result.claims)
+    print(f"{held}/{len(result.claims)} claims hold; report: {Path(args.out) / 'report.html'}")
+    return result.exit_status
 
 
 def cmd_report(args: argparse.Namespace) -> int:

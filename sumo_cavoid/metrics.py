@@ -64,6 +64,7 @@ def summary(result: RunResult) -> dict[str, Any]:
         "controller": sc.ego.controller,
         "compensation": sc.ego.compensation if sc.ego.controller == "cavoid" else None,
         "actuation": sc.ego.actuation if sc.ego.controller == "cavoid" else None,
+        "mu": sc.mu,
         "collisions": len(result.collisions),
         "min_gap_m": _finite_or_none(np.nanmin(truth_gap))
         if np.isfinite(truth_gap).any()
