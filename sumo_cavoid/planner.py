@@ -481,9 +481,18 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     jl, jr = q1[piece] + q2[piece], q1[piece + 1] + q2[piece + 1]
     # start just inside the piece: at a kink the one-sided derivative belongs to the neighbour
     nudge = 1e-6 * (pr - pl)
-    x0 = np.where(jl <= jr, pl + nudge, pr - nudge)
     owners = pown[piece]
-    xr, fr = _refine(prob.take(owners), x0, pl, pr)
+    # Both ends are already candidates: with one local minimum per piece, only a piece whose
+    # slope points inward at both ends (J' < 0 at its left, > 0 at its right) has an interior
+    # one, so only those are refined (most pieces between close kinks are monotone).
+    ends = np.concatenate([pl + nudge, pr - nudge])
+    _, ge, _ = _blocked(prob, np.concatenate([owners, owners]), ends, "derivatives")
+    inner = np.flatnonzero((ge[: piece.size] < 0) & (ge[piece.size :] > 0))
+    if inner.size == 0:
+        return best_a, best_j
+    x0 = np.where(jl <= jr, pl + nudge, pr - nudge)[inner]
+    owners = owners[inner]
+    xr, fr = _refine(prob.take(owners), x0, pl[inner], pr[inner])
     _update_best(owners, xr, fr, best_a, best_j)
     return best_a, best_j
 
