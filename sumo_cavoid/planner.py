@@ -435,9 +435,6 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     kl = np.maximum(k - 1, 0)
     kr = np.minimum(k + 1, last)
     rows = np.arange(n)
-    best_a, best_j = _refine(prob, grid[rows, k], grid[rows, kl], grid[rows, kr])
-    # cells to split: not excluded by their bound, or refined under a kink
-    bound = j1[:, 1:] + j2[:, :-1]
     cell = np.arange(last)
     covered = (cell[None, :] >= kl[:, None]) & (cell[None, :] < kr[:, None])
     a_l, a_r = grid[:, :-1], grid[:, 1:]
@@ -445,8 +442,20 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     ranges = [_kink_range(prob, c, a_l, a_r) for c in kink_c]
     kinked = ranges[0][0] | ranges[1][0]
     wide = a_r - a_l > _X_TOL * (1.0 + np.abs(a_r))
+    # Refining across a kink only bisects down to it, and such cells are split below anyway:
+    # refine now only where both refined cells are smooth; elsewhere the best grid point is
+    # the incumbent (a weaker threshold, so at worst more cells are split) and both refined
+    # cells go to the split stage.
+    smooth = ~np.any(covered & kinked & wide, axis=1)
+    best_a, best_j = grid[rows, k], jg[rows, k]
+    sm = np.flatnonzero(smooth)
+    if sm.size:
+        sub = prob if sm.size == n else prob.take(sm)
+        best_a[sm], best_j[sm] = _refine(sub, best_a[sm], grid[sm, kl[sm]], grid[sm, kr[sm]])
+    # cells to split: not excluded by their bound, or refined cells under a kink
+    bound = j1[:, 1:] + j2[:, :-1]
     thr = (best_j - _CERT_RTOL * np.abs(best_j))[:, None]
-    split = wide & ((~covered & (bound < thr)) | (covered & kinked))
+    split = wide & ((~covered & (bound < thr)) | (covered & (kinked | ~smooth[:, None])))
     item, c = np.nonzero(split)
     if item.size == 0:
         return best_a, best_j
