@@ -706,18 +706,19 @@ def format_table(out: dict[str, Any]) -> str:
         "",
         "## Closed loop: simulated seconds per wall second",
         "",
-        "| run | controlled | sim s | wall s | sim s / wall s | collisions |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| run | controlled | sim s | wall s | sim s / wall s | controller share | collisions |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name, p in out["closed_loop"]["paper"].items():
         lines.append(
             f"| {name} | 1 | {_fmt(p['sim_s'])} | {_fmt(p['wall_s'])} | "
-            f"{_fmt(p['sim_s_per_wall_s'])} | {p['collisions']} |"
+            f"{_fmt(p['sim_s_per_wall_s'])} | - | {p['collisions']} |"
         )
     for c in out["closed_loop"]["many"].values():
         lines.append(
             f"| multi-vehicle co-sim ({c['vehicles']} vehicles) | {c['n']} | {_fmt(c['sim_s'])} | "
-            f"{_fmt(c['wall_s'])} | {_fmt(c['sim_s_per_wall_s'])} | {c['collisions']} |"
+            f"{_fmt(c['wall_s'])} | {_fmt(c['sim_s_per_wall_s'])} | "
+            f"{_fmt(100 * c['controller_share'])} % | {c['collisions']} |"
         )
     lines += ["", f"bench wall time: {_fmt(out['wall_s'])} s"]
     return "\n".join(lines)
