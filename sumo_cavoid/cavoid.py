@@ -18,7 +18,7 @@ from sumo_cavoid.controllers import Command, Observation
 from sumo_cavoid.modes import Mode
 from sumo_cavoid.planner import plan
 from sumo_cavoid.scenario import Scenario
-from sumo_cavoid.sensors import YawRateSensor, curvature, radar
+from sumo_cavoid.sensors import CurvatureEstimator, radar
 from sumo_cavoid.targeting import TargetTracker
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
@@ -35,7 +35,7 @@ class CavoidController:
         self.n = n
         dt = scenario.step_s
         self.rng = np.random.default_rng(scenario.seed)
-        self.yaw = YawRateSensor(n, scenario.sensors, dt, self.rng)
+        self.curvature = CurvatureEstimator(n, scenario.sensors, dt, self.rng)
         self.tracker = TargetTracker(n, scenario.sensors, dt)
         self.actuator = None  # built at the first step, from the speed SUMO reports
         self.prev_a_des = np.zeros(n)
@@ -47,13 +47,19 @@ class CavoidController:
         speed = world.speed_mps[i]
         if self.actuator is None:
             self.actuator = make_actuator(sc.ego.actuation, sc.actuation, self.n, sc.step_s, speed)
+        c = self.curvature.update(world.heading_rad[i], speed)
+        # SUMO's heading is the back-to-front chord; on a curve the front bumper, where the radar
+        # sits, moves C L / 2 further round. The predicted path (eqs. 6-8) is tangent to that
+        # motion, so the compensating modes turn the radar frame with it (else a leader at s
+        # looks s L / 2R off the path); "none" is the naive radar along the body axis.
         heading = world.heading_rad[i]
+        if sc.ego.compensation != "none":
+            heading = heading + c * world.length_m[i] / 2.0
         detections = radar(
             np.column_stack((world.x_m[i], world.y_m[i])), heading, speed,
             np.column_stack((world.x_m, world.y_m)), world.heading_rad, world.speed_mps,
             world.length_m, world.width_m, sc.sensors, self.rng, exclude=i,
         )  # fmt: skip
-        c = curvature(self.yaw.update(heading), speed, sc.sensors)
         sel = self.tracker.update(
             detections, c, sc.ego.compensation, sc.road.lane_width_m, speed, world.ids
         )

@@ -354,15 +354,58 @@ class YawRateSensor:
         if self.params.yaw_rate_noise_radps > 0.0:
             raw = raw + self.params.yaw_rate_noise_radps * self.rng.standard_normal(self.n)
         seed_now = have_prev & ~self._seeded
-        u = raw
-        for k in range(self._stages.shape[0]):  # over filter sections (1 or 2), not vehicles
-            y = self._stages[k]
-            filtered = y + self.alpha * (u - y)
-            self._stages[k] = np.where(seed_now, raw, np.where(have_prev, filtered, y))
-            u = self._stages[k]
+        _cascade(self._stages, self.alpha, raw, have_prev, seed_now)
         self._seeded |= have_prev
         self._heading = np.where(ok, h, self._heading)
         return self._stages[-1].copy()
+
+
+def _cascade(
+    stages: NDArray[np.float64],
+    alpha: float,
+    u: NDArray[np.float64],
+    take: NDArray[np.bool_],
+    seed: NDArray[np.bool_],
+) -> None:
+    """One step of the sensor's low-pass cascade, in place: sections in ``stages`` (order, n)."""
+    raw = u
+    for k in range(stages.shape[0]):  # over filter sections (1 or 2), not vehicles
+        y = stages[k]
+        stages[k] = np.where(seed, raw, np.where(take, y + alpha * (u - y), y))
+        u = stages[k]
+
+
+class CurvatureEstimator:
+    """Road curvature ``C = omega / v`` (paper eq. 5) from the yaw-rate sensor, for ``n`` egos.
+
+    The filtered yaw rate lags the true one by about ``tau``; dividing it by the *current* speed
+    overstates C while the ego brakes hard (by ``v(t - tau) / v(t)``: fourfold near a stop from
+    a full brake), which bends the predicted path off the lane. The speed therefore passes
+    through the same filter, so numerator and denominator carry the same lag. Below
+    ``min_speed_for_curvature_mps`` the quotient is ill-conditioned and the last curvature is
+    held: a car that stops on a curve is still on it.
+    """
+
+    def __init__(
+        self, n: int, params: SensorParams, dt_s: float, rng: np.random.Generator | None = None
+    ) -> None:
+        self.params = params
+        self.yaw = YawRateSensor(n, params, dt_s, rng)
+        self._speed = np.zeros((params.yaw_filter_order, n))
+        self._seeded = np.zeros(n, dtype=bool)
+        self._c = np.zeros(n)
+
+    def update(self, heading_rad: ArrayLike, speed_mps: ArrayLike) -> NDArray[np.float64]:
+        """This step's headings and speeds ``(n,)``; returns the curvature [1/m], left positive."""
+        omega = self.yaw.update(heading_rad)
+        v = np.asarray(speed_mps, dtype=float).reshape(self._c.shape)
+        ok = np.isfinite(v)
+        _cascade(self._speed, self.yaw.alpha, np.where(ok, v, 0.0), ok, ok & ~self._seeded)
+        self._seeded |= ok
+        fresh = curvature(omega, self._speed[-1], self.params)
+        moving = self._seeded & (np.abs(self._speed[-1]) >= self.params.min_speed_for_curvature_mps)
+        self._c = np.where(moving, fresh, self._c)
+        return self._c.copy()
 
 
 def curvature(

@@ -190,15 +190,11 @@ def test_ego_stays_stopped_behind_a_stationary_car(curve_run, mode):
     assert speed[stopped:].max() < 0.01
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="curvature = filtered yaw rate (1 s lag) / current speed: braking at mu g on R = 150 m "
-    "it reads up to 4.2 / R, then 0 below 2 m/s, so the stopped car leaves the corridor and the "
-    "ego alternates cruise (+4 m/s^2) and full braking (reported)",
-)
 def test_stationary_car_on_a_tighter_curve_stays_the_target_while_braking_hard(curve_run):
     # Beyond the R = 250 m: detected at about 40 m (field of view), so the ego brakes
     # at mu g, the regime where a lagging curvature estimate hurts most.
+    # (Fixed: the curvature estimate divided a 1 s-lagged yaw rate by the current speed and
+    # read up to 4.2 / R, then 0 below 2 m/s; sensors.CurvatureEstimator filters both alike.)
     result = curve_run(150.0, "exact", scene="parked")
     picked = targets(result)
     first = picked.index(PARKED)
@@ -218,13 +214,10 @@ def test_uncompensated_radar_sees_a_stationary_car_on_a_curve_too_late(curve_run
     assert metrics.summary(result)["collisions"] == 1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="target_lateral_m is the offset of the nearest body point (+0.9 m on a curve) plus "
-    "s L / 2R from SUMO's chord heading: up to 1.06-1.52 m, not < 1 m (reported)",
-)
 @pytest.mark.parametrize("radius_m", RADII_M)
 def test_same_lane_leader_lateral_offset_is_near_zero_with_exact_compensation(curve_run, radius_m):
+    # (Fixed: the radar frame followed SUMO's chord heading, adding s L / 2R; cavoid.py now turns
+    # it to the front bumper's direction of motion. Left: the nearest body corner, <= 0.9 m.)
     ego = metrics.ego_series(curve_run(radius_m, "exact").timeseries)
     lateral = ego.loc[ego["target"] == LEADER, "target_lateral_m"].to_numpy(dtype=float)
     assert lateral.size > 200
