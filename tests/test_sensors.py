@@ -375,3 +375,24 @@ def test_curvature_guards():
     c = curvature([0.12, 0.12, 0.12, np.nan, 0.12, -0.04], [30.0, 1.0, 0.0, 30.0, np.nan, 20.0], p)
     np.testing.assert_allclose(c, [0.004, 0.0, 0.0, 0.0, 0.0, -0.002])
     assert np.all(np.isfinite(c))
+
+
+def test_curvature_estimate_stays_on_the_curve_while_braking_to_a_stop():
+    """Braking at 8 m/s^2 on R = 150 m: C stays near 1/R, and is held once the car has stopped.
+
+    (Dividing the lagged yaw rate by the current speed read up to 4.2 / R here.)"""
+    from sumo_cavoid.sensors import CurvatureEstimator
+
+    r, dt = 150.0, 0.1
+    params = SensorParams()
+    est = CurvatureEstimator(1, params, dt)
+    v, s, readings, speeds = 20.0, 0.0, [], []
+    for k in range(80):
+        if k >= 30:  # 3 s at constant speed, then a full stop in 2.5 s
+            v = max(v - 8.0 * dt, 0.0)
+        s += v * dt
+        readings.append(est.update(np.array([s / r]), np.array([v]))[0])
+        speeds.append(v)
+    c = np.array(readings) * r
+    assert np.all(np.abs(c[20:] - 1.0) < 0.02)  # filtered yaw rate / filtered speed: same lag
+    assert np.all(c[-20:] == c[-1])  # stopped: the last curvature is held, not reset to 0
