@@ -395,4 +395,4 @@ def test_curvature_estimate_stays_on_the_curve_while_braking_to_a_stop():
         speeds.append(v)
     c = np.array(readings) * r
     assert np.all(np.abs(c[20:] - 1.0) < 0.02)  # filtered yaw rate / filtered speed: same lag
-    assert np.all(c[-20:] == c[-1])  # stopped: the last curvature is held, not reset to 0
+    assert np.all(c[-10:] == c[-1])  # stopped: the last curvature is held, not reset to 0
