@@ -157,7 +157,8 @@ class _Cells:
         # x >= points[0], so searchsorted(side="right") >= 1: only the top needs a bound (x at
         # the last point belongs to the last cell, with t = 1).
         i = np.minimum(self.points.searchsorted(x, side="right") - 1, self.cells - 1)
-        return i, (x - self.lower[i]) / self.width[i]
+        # take(): the same gather as indexing, without fancy indexing's per-call dispatch.
+        return i, (x - self.lower.take(i)) / self.width.take(i)
 
 
 @dataclass(frozen=True)
@@ -204,7 +205,8 @@ class CalibrationTable:
         """:meth:`lookup` with the speed already located (tables sharing a speed axis share it)."""
         i, ta = self.accel_cells.locate(accel_mps2)
         j, tv = speed
-        c = self._corners[i * (self.speed_mps.size - 1) + j]
+        # take(axis=0) rather than c[rows]: a row gather ~10x cheaper for 1000 vehicles.
+        c = self._corners.take(i * (self.speed_mps.size - 1) + j, axis=0)
         sv = 1.0 - tv
         value = (1.0 - ta) * (sv * c[..., 0] + tv * c[..., 1]) + ta * (
             sv * c[..., 2] + tv * c[..., 3]
