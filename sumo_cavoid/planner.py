@@ -38,7 +38,7 @@ _NEWTON_ITERS = 80
 _X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
 _CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
 _TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
-_FAST_POINTS = 5  # grid points over the kink-free part of the interval (see _fast_minimise)
+_ENUM_KINKS = 6  # a split cell with more kinks than this is halved first (branch and bound)
 _BLOCK_ELEMS = 32_768  # grid evaluations run in blocks of about this many (a, t_i) pairs
 
 
@@ -459,26 +459,66 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     item, c = np.nonzero(split)
     if item.size == 0:
         return best_a, best_j
-    # pieces: the cell's ends and the kinks inside it (the kink ranges are one step wide on
-    # each side, so points are clipped into the cell)
-    A, B = a_l[item, c], a_r[item, c]
-    pts_list, cell_list = [A, B], [np.arange(item.size), np.arange(item.size)]
-    for kc, (has, i_lo, i_hi) in zip(kink_c, ranges, strict=True):
-        first = np.where(has[item, c], i_lo[item, c], 1).astype(np.intp)
-        count = np.where(has[item, c], i_hi[item, c] - i_lo[item, c] + 1, 0).astype(np.intp)
-        cid = np.repeat(np.arange(item.size), count)
+    own, A, B = item, a_l[item, c], a_r[item, c]
+    a1, a2, b1, b2 = j1[item, c], j2[item, c], j1[item, c + 1], j2[item, c + 1]
+    # Branch and bound over the kinks: a cell holding many kinks is halved at its middle kink
+    # and each half kept only while its monotone bound is below the best J, so only the few
+    # segments near the minimum are enumerated kink by kink below.
+    for _ in range(_MAX_LEVELS):
+        rng = [_kink_range(prob, kc[own], A[:, None], B[:, None]) for kc in kink_c]
+        cnt = [np.where(h[:, 0], hi_[:, 0] - lo_[:, 0] + 1, 0) for h, lo_, hi_ in rng]
+        big = np.flatnonzero(cnt[0] + cnt[1] > _ENUM_KINKS)
+        if big.size == 0:
+            break
+        fam = cnt[1][big] > cnt[0][big]
+        mid = np.where(
+            fam, rng[1][1][big, 0] + rng[1][2][big, 0], rng[0][1][big, 0] + rng[0][2][big, 0]
+        )
+        mid = (mid // 2).astype(np.intp)
+        ob = own[big]
+        kv = np.where(fam, kink_c[1][ob], kink_c[0][ob]) / prob.t_s[mid - 1]
+        kv = np.clip(kv, A[big], B[big])
+        m1, m2 = _blocked(prob, ob, kv, "terms")
+        _update_best(ob, kv, m1 + m2, best_a, best_j)
+        # the left half replaces the segment, the right half is appended
+        own = np.concatenate([own, ob])
+        A = np.concatenate([A, kv])
+        B = np.concatenate([B, B[big]])
+        a1, a2 = np.concatenate([a1, m1]), np.concatenate([a2, m2])
+        b1, b2 = np.concatenate([b1, b1[big]]), np.concatenate([b2, b2[big]])
+        B[big], b1[big], b2[big] = kv, m1, m2
+        t_own = best_j[own] - _CERT_RTOL * np.abs(best_j[own])
+        keep = np.flatnonzero((b1 + a2 < t_own) & (B - A > _X_TOL * (1.0 + np.abs(B))))
+        own, A, B, a1, a2, b1, b2 = (x[keep] for x in (own, A, B, a1, a2, b1, b2))
+        if own.size == 0:
+            return best_a, best_j
+    # pieces: the segment's ends and the kinks inside it (the kink ranges are one step wide
+    # on each side, so points are clipped into the segment)
+    seg = np.arange(own.size)
+    pts_list, cell_list = [A, B], [seg, seg]
+    for kc in kink_c:
+        has, i_lo, i_hi = _kink_range(prob, kc[own], A[:, None], B[:, None])
+        first = np.where(has[:, 0], i_lo[:, 0], 1).astype(np.intp)
+        count = np.where(has[:, 0], i_hi[:, 0] - i_lo[:, 0] + 1, 0).astype(np.intp)
+        cid = np.repeat(seg, count)
         offset = np.repeat(np.cumsum(count) - count, count)
         idx = first[cid] + (np.arange(cid.size) - offset)
-        kv = kc[item[cid]] / prob.t_s[idx - 1]
+        kv = kc[own[cid]] / prob.t_s[idx - 1]
         pts_list.append(np.clip(kv, A[cid], B[cid]))
         cell_list.append(cid)
+    kinks = np.concatenate(pts_list[2:])
+    k_own = own[np.concatenate(cell_list[2:])]
+    k1, k2 = _blocked(prob, k_own, kinks, "terms")
+    _update_best(k_own, kinks, k1 + k2, best_a, best_j)
     pts = np.concatenate(pts_list)
     pcell = np.concatenate(cell_list)
+    q1 = np.concatenate([a1, b1, k1])
+    q2 = np.concatenate([a2, b2, k2])
+    # at equal a, the ends come first (lexsort is stable), so a clipped kink never sits
+    # between a segment's end and its own copy
     order = np.lexsort((pts, pcell))
-    pts, pcell = pts[order], pcell[order]
-    pown = item[pcell]
-    q1, q2 = _blocked(prob, pown, pts, "terms")
-    _update_best(pown, pts, q1 + q2, best_a, best_j)
+    pts, pcell, q1, q2 = pts[order], pcell[order], q1[order], q2[order]
+    pown = own[pcell]
     same = pcell[1:] == pcell[:-1]
     lb = q1[1:] + q2[:-1]
     thr = best_j[pown[1:]] - _CERT_RTOL * np.abs(best_j[pown[1:]])
@@ -504,63 +544,6 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     xr, fr = _refine(prob.take(owners), x0, pl[inner], pr[inner])
     _update_best(owners, xr, fr, best_a, best_j)
     return best_a, best_j
-
-
-def _fast_minimise(
-    prob: FollowProblem, lo: FloatArray, hi: FloatArray
-) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Global minimum on ``[lo, hi]`` for the easy vehicles; ``ok`` is False for the others.
-
-    For ``a`` in ``R = [max(lo, a_s), min(hi, a_c)]``, with ``a_s = (v_eps - v1) / T`` and
-    ``a_c = (v_c - v1) / T``, no predicted speed falls to v_eps or reaches the cap inside the
-    horizon, so J has no kinks there. The rest of ``[lo, hi]`` is excluded with the monotone
-    bound of :func:`_minimise` taken over each outer piece whole: ``J >= J1(R_left) + J2(lo)``
-    on ``[lo, R_left]`` and ``J >= J1(hi) + J2(R_right)`` on ``[R_right, hi]``. Inside R, a
-    ``_FAST_POINTS`` grid (plus a = 0) is searched exactly as :func:`_minimise` searches its
-    grid: refine the best point within its two neighbouring cells, and require every other
-    cell to be excluded by its bound. A vehicle for which any of these exclusions fails (its
-    minimum may lie outside R, or in a second cell) gets ``ok = False`` and is left to
-    :func:`_minimise`. The grid is narrower than the full interval (R excludes the stopping
-    and capping accelerations), so its cells are no wider than those of :func:`_minimise`.
-    """
-    n = lo.size
-    t_end = prob.t_s[-1]
-    r_lo = np.maximum(lo, (prob.v_eps_mps - prob.v1_mps) / t_end)
-    r_hi = hi
-    usable = r_hi - r_lo > _X_TOL * (1.0 + np.abs(r_hi))
-    r_hi = np.where(usable, r_hi, r_lo + 1.0)  # placeholder width; these rows are not ok
-    frac = np.linspace(0.0, 1.0, _FAST_POINTS)
-    inner = r_lo[:, None] + (r_hi - r_lo)[:, None] * frac
-    inner[:, -1] = r_hi
-    zero = np.clip(0.0, r_lo, r_hi)[:, None]
-    inner = np.sort(np.concatenate([inner, zero], axis=1), axis=1)
-    grid = np.concatenate([lo[:, None], inner, hi[:, None]], axis=1)
-    j1, j2 = _blocked(prob, None, grid, "terms")
-    jg = j1 + j2
-    ji = jg[:, 1:-1]
-    jmin = ji.min(axis=1)
-    tie = ji <= jmin[:, None] + _TIE_RTOL * np.abs(jmin)[:, None]
-    k = np.argmin(np.where(tie, np.abs(inner), np.inf), axis=1)
-    last = inner.shape[1] - 1
-    kl = np.maximum(k - 1, 0)
-    kr = np.minimum(k + 1, last)
-    rows = np.arange(n)
-    a, j = _refine(prob, inner[rows, k], inner[rows, kl], inner[rows, kr])
-    thr = j - _CERT_RTOL * np.abs(j)
-    # outer pieces, each excluded by one bound (or empty)
-    left_ok = (r_lo <= lo) | (j1[:, 1] + j2[:, 0] >= thr)
-    right_ok = (r_hi >= hi) | (j1[:, -1] + j2[:, -2] >= thr)
-    # the other cells of R
-    bound = j1[:, 2:-1] + j2[:, 1:-2]
-    cell = np.arange(last)
-    covered = (cell[None, :] >= kl[:, None]) & (cell[None, :] < kr[:, None])
-    cells_ok = np.all(covered | (bound >= thr[:, None]), axis=1)
-    # the refined cells must be free of cap kinks too (there J can hold several local minima)
-    dvc = prob.v_cap_mps - prob.v1_mps
-    k_first, k_last = dvc / t_end, dvc / prob.t_s[0]  # the kinks a_i = (v_c - v1) / t_i
-    no_cap = (inner[rows, kr] <= k_first) | (inner[rows, kl] >= k_last)
-    ok = usable & left_ok & right_ok & cells_ok & no_cap & np.isfinite(j)
-    return a, j, ok
 
 
 def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> FloatArray:
@@ -731,12 +714,7 @@ def _plan(
         jsol = np.full(idx.size, np.nan)
         if np.any(ok):
             okk = np.flatnonzero(ok)
-            sub = prob.take(okk)
-            a_ok, j_ok, easy = _fast_minimise(sub, lo[okk], top[okk])
-            hard = np.flatnonzero(~easy)
-            if hard.size:
-                a_ok[hard], j_ok[hard] = _minimise(sub.take(hard), lo[okk][hard], top[okk][hard])
-            sol[okk], jsol[okk] = a_ok, j_ok
+            sol[okk], jsol[okk] = _minimise(prob.take(okk), lo[okk], top[okk])
         sol = np.where(ok, sol, -mg)
         jsol = np.where(ok, jsol, prob.cost(sol))
         tol = 1e-9 * (1.0 + np.abs(sol))
