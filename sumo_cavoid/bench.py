@@ -337,6 +337,9 @@ def controller_cost(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> dic
             totals.append(time.perf_counter() - t0)
             stages.append(clock.take())
             traffic.advance(cmd.accel_mps2, base.step_s)
+    unseen = [s for s in STAGES if not any(st[s] > 0.0 for st in stages)]
+    if unseen:  # cavoid.step no longer calls these through the names _timed_stages wraps
+        raise RuntimeError(f"bench: stage(s) {unseen} were never timed; update _timed_stages")
     per_vehicle = 1e6 / n
     by_stage = {s: float(np.median([st[s] for st in stages])) * per_vehicle for s in STAGES}
     total = float(np.median(totals)) * per_vehicle
