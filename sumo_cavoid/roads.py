@@ -130,9 +130,14 @@ def plain_xml(road: Road) -> tuple[str, str]:
 
 
 def sumo_home() -> str:
-    """Installation root of the ``eclipse-sumo`` pip package (found lazily, never at import)."""
-    if os.environ.get("SUMO_HOME"):
-        return os.environ["SUMO_HOME"]
+    """SUMO's installation root: ``SUMO_HOME`` if it holds binaries, else the pip package's.
+
+    Found lazily, never at import. (Importing libsumo sets ``SUMO_HOME`` to its data-only
+    package, which has no ``bin/``: such a value is passed over.)
+    """
+    env = os.environ.get("SUMO_HOME")
+    if env and (Path(env) / "bin").is_dir():
+        return env
     import sumo  # the eclipse-sumo wheel's module
 
     return sumo.SUMO_HOME

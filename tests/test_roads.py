@@ -36,6 +36,14 @@ def test_build_is_cached_by_parameters(tmp_path, monkeypatch):
     assert 'id="road_0"' in net and 'id="road_1"' in net and 'length="500.0000"' in net
 
 
+def test_roads_build_after_libsumo_has_set_a_data_only_sumo_home(tmp_path, monkeypatch):
+    import libsumo  # noqa: F401 - importing it points SUMO_HOME at a package without binaries
+
+    monkeypatch.setenv("SUMO_CAVOID_CACHE", str(tmp_path))
+    monkeypatch.setenv("SUMO_HOME", str(tmp_path / "sumo_data"))  # what libsumo does
+    assert roads.build_network(roads.Road(length_m=1234.0)).exists()
+
+
 @pytest.mark.sumo
 @pytest.mark.parametrize("radius_m", [250.0, -250.0])
 def test_yaw_rate_from_sumo_heading_matches_v_over_r(tmp_path, radius_m):
