@@ -294,7 +294,7 @@ def _blocked(prob: FollowProblem, rows: NDArray[np.intp] | None, x: FloatArray, 
     blocks of ``_BLOCK_ELEMS`` keep an evaluation several times cheaper per element.
     """
     m = x.shape[0]
-    per_row = max(1, x[0].size * prob.t_s.size)
+    per_row = max(1, (x.size // max(m, 1)) * prob.t_s.size)
     step = max(1, _BLOCK_ELEMS // per_row)
     if m <= step:
         sub = prob if rows is None else prob.take(rows)
