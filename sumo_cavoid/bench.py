@@ -393,26 +393,10 @@ def _route_file(vehicles: list[tuple[str, str, int, float, float]], types: dict[
     return "\n".join(lines) + "\n"
 
 
-def _network(road: roads.Road) -> Path:
-    """:func:`sumo_cavoid.roads.build_network`, also after libsumo has been imported.
-
-    Importing libsumo sets ``SUMO_HOME`` to its data folder, which has no ``bin/netconvert``;
-    ``roads.sumo_home`` trusts the variable, so a road first built after a libsumo run would
-    fail. Point it at the ``sumo`` package for the build only.
-    """
-    home = os.environ.get("SUMO_HOME")
-    if home is None or (Path(home) / "bin").is_dir():
-        return roads.build_network(road)
-    import sumo
-
-    with mock.patch.dict(os.environ, {"SUMO_HOME": sumo.SUMO_HOME}):
-        return roads.build_network(road)
-
-
 @contextlib.contextmanager
 def _sumo(road_length_m: float, routes_xml: str) -> Iterator[Simulation]:
     """A libsumo simulation of these routes on a straight two-lane road, closed on exit."""
-    net = _network(roads.Road(kind="straight", lanes=2, lane_width_m=LANE_WIDTH_M,
+    net = roads.build_network(roads.Road(kind="straight", lanes=2, lane_width_m=LANE_WIDTH_M,
                               length_m=road_length_m))  # fmt: skip
     import libsumo
 
@@ -546,7 +530,7 @@ def paper_closed_loop(sizes: Sizes = FULL) -> dict[str, Any]:
         if sizes.paper_duration_s is not None:
             sc = dataclasses.replace(sc, duration_s=sizes.paper_duration_s)
         if sc.net_path is None:
-            _network(sc.road)  # built and cached outside the timed run
+            roads.build_network(sc.road)  # built and cached outside the timed run
         result = loop.run(sc)
         sim_s = sc.steps * sc.step_s
         out[sc.name] = {
