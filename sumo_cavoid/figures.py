@@ -13,12 +13,10 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")  # headless: batches run without a display
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
 from sumo_cavoid.loop import EGO_ID
 from sumo_cavoid.planner import G_MPS2
@@ -28,7 +26,7 @@ KMH_PER_MPS = 3.6
 DPI = 90
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     """Save ``fig`` as PNG under a temporary name, then rename it into place, and close it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -37,7 +35,6 @@ def _save(fig: plt.Figure, path: Path) -> Path:
         fig.savefig(tmp, dpi=DPI)
         os.replace(tmp, path)
     finally:
-        plt.close(fig)
         tmp.unlink(missing_ok=True)
     return path
 
@@ -46,7 +43,7 @@ def _ego(ts: pd.DataFrame) -> pd.DataFrame:
     return ts[ts["vehicle"] == EGO_ID]
 
 
-def _missing(ax: plt.Axes, label: str) -> None:
+def _missing(ax: Axes, label: str) -> None:
     ax.text(
         0.5,
         0.5,
@@ -61,7 +58,8 @@ def _missing(ax: plt.Axes, label: str) -> None:
 def run_figure(ts: pd.DataFrame, title: str, path: Path) -> None:
     """Speed of every vehicle, the ego's gap, acceleration (with a_des) and target over time."""
     ego = _ego(ts)
-    fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
+    fig = Figure(figsize=(8, 10))
+    axes = fig.subplots(4, 1, sharex=True)
     for vid, g in ts.groupby("vehicle", sort=False):
         axes[0].plot(g["time_s"], g["speed_mps"] * KMH_PER_MPS, label=vid)
     axes[0].set_ylabel("speed [km/h]")
@@ -84,7 +82,7 @@ def run_figure(ts: pd.DataFrame, title: str, path: Path) -> None:
     _save(fig, path)
 
 
-def _velocity_panel(ax: plt.Axes, ts: pd.DataFrame, title: str) -> None:
+def _velocity_panel(ax: Axes, ts: pd.DataFrame, title: str) -> None:
     """Every vehicle's speed over time, the ego drawn last and thickest (the paper's panels)."""
     for vid, g in ts.groupby("vehicle", sort=False):
         if vid != EGO_ID:
@@ -96,7 +94,7 @@ def _velocity_panel(ax: plt.Axes, ts: pd.DataFrame, title: str) -> None:
     ax.legend(loc="best", fontsize=8)
 
 
-def _target_panel(ax: plt.Axes, ego: pd.DataFrame) -> None:
+def _target_panel(ax: Axes, ego: pd.DataFrame) -> None:
     """The selected target's id as a step plot over categorical levels ('none' = no target)."""
     ids = ego["target"].fillna("none").astype(str)
     # 'none' at the bottom, vehicles in name order, so panels side by side read alike
@@ -132,7 +130,8 @@ def following_figure(runs: Mapping[str, pd.DataFrame | None], title: str, path: 
     (``leader_gap_m``, ground truth), what the paper's CarSim plots show.
     """
     n = len(runs)
-    fig, axes = plt.subplots(n + 1, 1, figsize=(8, 3 * (n + 1)), sharex=True)
+    fig = Figure(figsize=(8, 3 * (n + 1)))
+    axes = fig.subplots(n + 1, 1, sharex=True)
     for ax, (label, ts) in zip(axes, runs.items(), strict=False):
         if ts is None:
             _missing(ax, label)
@@ -172,7 +171,8 @@ def profiles_figure(
     path : Path
         Where the PNG goes.
     """
-    fig, axes = plt.subplots(len(profiles), 2, figsize=(12, 3.6 * len(profiles)), squeeze=False)
+    fig = Figure(figsize=(12, 3.6 * len(profiles)))
+    axes = fig.subplots(len(profiles), 2, squeeze=False)
     for row, (profile, runs) in enumerate(profiles.items()):
         vel, dist = axes[row]
         present = {k: v for k, v in runs.items() if v is not None}
@@ -262,7 +262,8 @@ def curve_compensation_figure(
     the run without compensation; the along-lane gap to leader 1 with compensation is drawn
     thin for comparison. Shading marks where the run without compensation followed leader 2.
     """
-    fig, axes = plt.subplots(len(pairs), 2, figsize=(12, 3.8 * len(pairs)), squeeze=False)
+    fig = Figure(figsize=(12, 3.8 * len(pairs)))
+    axes = fig.subplots(len(pairs), 2, squeeze=False)
     lead1, lead2 = leaders
     for row, (label, (with_c, without_c)) in enumerate(pairs.items()):
         vel, dist = axes[row]
@@ -345,7 +346,8 @@ def controls_figure(
         Where the PNG goes.
     """
     n = len(runs)
-    fig, axes = plt.subplots(3, n, figsize=(4.2 * n, 8), sharex="col", squeeze=False)
+    fig = Figure(figsize=(4.2 * n, 8))
+    axes = fig.subplots(3, n, sharex="col", squeeze=False)
     mu_g = mu * G_MPS2
     for col, (label, ts) in enumerate(runs.items()):
         acc, ped, tgt = axes[:, col]

@@ -1,14 +1,9 @@
-"""Shared fixtures: scenario files written on the fly, and a SUMO run helper."""
+"""Shared helpers: scenario files written on the fly."""
 
 from __future__ import annotations
 
 import textwrap
 from pathlib import Path
-
-import matplotlib
-import pytest
-
-matplotlib.use("Agg")
 
 BASE = """\
 duration_s = {duration_s}
@@ -37,8 +32,16 @@ speed_kmh = {lead_kmh}
 
 def straight_scenario(tmp_path: Path, name: str = "case", **fields) -> Path:
     """Write the straight-road following scenario with ``fields`` overriding its values."""
-    values = dict(duration_s=40.0, step_s=0.1, mu=0.9, ego_kmh=72.0, controller="cavoid",
-                  actuation="ideal", gap_m=65.0, lead_kmh=36.0)
+    values = dict(
+        duration_s=40.0,
+        step_s=0.1,
+        mu=0.9,
+        ego_kmh=72.0,
+        controller="cavoid",
+        actuation="ideal",
+        gap_m=65.0,
+        lead_kmh=36.0,
+    )
     values.update(fields)
     path = tmp_path / f"{name}.toml"
     path.write_text(BASE.format(**values))
@@ -49,11 +52,3 @@ def write(tmp_path: Path, name: str, text: str) -> Path:
     path = tmp_path / f"{name}.toml"
     path.write_text(textwrap.dedent(text))
     return path
-
-
-@pytest.fixture(autouse=True)
-def _close_figures():
-    yield
-    import matplotlib.pyplot as plt
-
-    plt.close("all")
