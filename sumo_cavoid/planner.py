@@ -204,30 +204,48 @@ class FollowProblem:
         a = np.asarray(accel_mps2, dtype=float)
         v, s1, tau = self._motion(a)
         t = self.t_s
+        eps = self.v_eps_mps
         acting = tau >= t  # the acceleration still acts at t_i
-        moving = v > self.v_eps_mps
-        w = 1.0 / np.maximum(v, self.v_eps_mps)
+        dv = np.where(acting & (v > eps), t, 0.0)  # dv/da where 1 / max(v, v_eps)^2 varies
+        w = np.maximum(v, eps, out=v)
+        np.reciprocal(w, out=w)
         w2 = w * w
-        dv = np.where(acting & moving, t, 0.0)
-        j1 = self.k_v * w2.sum(axis=-1)
-        w3dv = w2 * w * dv
-        dj1 = -2.0 * self.k_v * w3dv.sum(axis=-1)
-        d2j1 = 6.0 * self.k_v * (w3dv * w * dv).sum(axis=-1)
+        wdv = np.multiply(w, dv, out=dv)
+        w3dv = w2 * wdv
+        k_v = self.k_v
+        # products summed over the horizon in one pass each (einsum does not store them)
+        j1 = k_v * w2.sum(axis=-1)
+        dj1 = -2.0 * k_v * w3dv.sum(axis=-1)
+        d2j1 = 6.0 * k_v * np.einsum("ij,ij->i", w3dv, wdv)
         n = self.slope_per_m
-        x = n * (self.gm_m - s1)
-        e = np.exp(np.minimum(x, _EXP_CAP))
-        S = 1.0 / (1.0 + e)
-        q = S * S * e  # S (1 - S), without the cancellation of 1 - S when S ~ 1
-        ds = 0.5 * tau * tau  # ds1/da
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d2s = np.where(acting, 0.0, -2.0 * ds / a[:, None])
-        dS = n * q * ds
-        d2S = n * ((1.0 - 2.0 * S) * dS * n * ds + q * d2s)
+        x = np.subtract(self.gm_m, s1, out=s1)
+        if n != 1.0:
+            x *= n
+        np.minimum(x, _EXP_CAP, out=x)
+        e = np.exp(x, out=x)
+        S = e + 1.0
+        np.reciprocal(S, out=S)
+        q = S * S
+        q *= e  # S (1 - S), without the cancellation of 1 - S when S ~ 1
+        ds = np.multiply(tau, tau, out=tau)
+        ds *= 0.5  # ds1/da
+        dS = q * ds
+        if n != 1.0:
+            dS *= n
+        # d2S = n ((1 - 2 S) n ds dS + q d2s), d2s = -2 ds / a after a stop or cap (else 0)
+        one_2s = np.multiply(S, -2.0, out=e)
+        one_2s += 1.0
+        one_2s *= ds
+        d2s_sum = n * np.einsum("ij,ij->i", one_2s, dS)
+        with np.errstate(divide="ignore"):
+            per_a = np.where(a == 0, 0.0, -2.0 * n / a)  # a = 0 never stops or caps
+        after = np.where(acting, 0.0, q)
+        d2s_sum += np.einsum("ij,ij->i", after, ds) * per_a
         w_s = self.w_s
         return (
             j1 + w_s * S.sum(axis=-1),
             dj1 + w_s * dS.sum(axis=-1),
-            d2j1 + w_s * d2S.sum(axis=-1),
+            d2j1 + w_s * d2s_sum,
         )
 
     def min_gap(self, accel_mps2: ArrayLike, s_min_m: float) -> FloatArray:
@@ -326,7 +344,7 @@ def _refine(
     x = x.copy()
     lo = lo.copy()
     hi = hi.copy()
-    f, g, h = prob.derivatives(x)
+    f, g, h = _blocked(prob, None, x, "derivatives")
     failed = np.zeros(x.shape, dtype=bool)
     act = np.arange(x.size)
     for _ in range(_NEWTON_ITERS):
@@ -343,7 +361,7 @@ def _refine(
         keep = ~done
         act = act[keep]
         xa, la, ha, fa, c = xa[keep], la[keep], ha[keep], fa[keep], c[keep]
-        fc, gc, hc = prob.take(act).derivatives(c)
+        fc, gc, hc = _blocked(prob, act, c, "derivatives")
         better = fc < fa
         right = c > xa
         # bracket update of a unimodal search: the better point becomes x, the other a bound
