@@ -362,7 +362,7 @@ def _refine(
         act = act[keep]
         xa, la, ha, fa, c = xa[keep], la[keep], ha[keep], fa[keep], c[keep]
         fc, gc, hc = _blocked(prob, act, c, "derivatives")
-        better = fc < fa
+        better = fc <= fa  # equal: at rounding level, so no reason to stop trusting Newton
         right = c > xa
         # bracket update of a unimodal search: the better point becomes x, the other a bound
         lo[act] = np.where(better & right, xa, np.where(~better & ~right, c, la))
@@ -557,7 +557,10 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     inner = np.flatnonzero((ge[: piece.size] < 0) & (ge[piece.size :] > 0))
     if inner.size == 0:
         return best_a, best_j
-    x0 = np.where(jl <= jr, pl + nudge, pr - nudge)[inner]
+    # start where the chord of J' between the ends crosses zero (closer than either end)
+    gl, gr = ge[: piece.size][inner], ge[piece.size :][inner]
+    a_l, a_r = pl[inner] + nudge[inner], pr[inner] - nudge[inner]
+    x0 = np.clip(a_l - gl * (a_r - a_l) / (gr - gl), a_l, a_r)
     owners = owners[inner]
     xr, fr = _refine(prob.take(owners), x0, pl[inner], pr[inner])
     _update_best(owners, xr, fr, best_a, best_j)
