@@ -545,7 +545,6 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     if piece.size == 0:
         return best_a, best_j
     pl, pr = pts[piece], pts[piece + 1]
-    jl, jr = q1[piece] + q2[piece], q1[piece + 1] + q2[piece + 1]
     # start just inside the piece: at a kink the one-sided derivative belongs to the neighbour
     nudge = 1e-6 * (pr - pl)
     owners = pown[piece]
