@@ -112,10 +112,26 @@ def max_accel_within_reach(
     -------
     ndarray, shape (n,)
     """
-    v1 = np.asarray(v1_mps, dtype=float)[:, None]
-    vc = np.asarray(v_cap_mps, dtype=float)[:, None]
+    v1 = np.asarray(v1_mps, dtype=float)
+    vc = np.asarray(v_cap_mps, dtype=float)
     t = np.asarray(t_s, dtype=float)
     L = np.asarray(reach_m, dtype=float)
+    # rows in blocks: (n, N) temporaries above NumPy's 256 KiB elision threshold are slow
+    rows = max(1, _BLOCK_ELEMS // max(1, t.size))
+    if v1.shape[0] > rows:
+        return np.concatenate(
+            [
+                _max_accel(v1[i : i + rows, None], vc[i : i + rows, None], t, L[i : i + rows])
+                for i in range(0, v1.shape[0], rows)
+            ]
+        )
+    return _max_accel(v1[:, None], vc[:, None], t, L)
+
+
+_BLOCK_ELEMS = 16_384
+
+
+def _max_accel(v1: FloatArray, vc: FloatArray, t: FloatArray, L: FloatArray) -> FloatArray:
     s_stop = 0.5 * v1 * t  # s1 at a = -v1 / t: stops exactly at t
     s_cap = 0.5 * (v1 + vc) * t  # s1 at a = (vc - v1) / t: reaches the cap exactly at t
     with np.errstate(divide="ignore", invalid="ignore"):
