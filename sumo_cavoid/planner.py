@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -344,6 +345,8 @@ def _refine(
     x, J : ndarray
         The refined acceleration and its cost.
     """
+    if x.size == 1:
+        return _refine_one(prob, float(x[0]), float(lo[0]), float(hi[0]))
     x = x.copy()
     lo = lo.copy()
     hi = hi.copy()
@@ -376,6 +379,36 @@ def _refine(
         h[act] = np.where(better, hc, h[act])
         failed[act] = ~better
     return x, f
+
+
+def _refine_one(
+    prob: FollowProblem, x: float, lo: float, hi: float
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`_refine` for a single item, step for step, with the bookkeeping in Python floats.
+
+    At one vehicle per call (the paper scenarios) the array bookkeeping of the batched loop
+    cost more than the derivative evaluations themselves.
+    """
+    fa, ga, ha = (float(r[0]) for r in prob.derivatives(np.array([x])))
+    failed = False
+    for _ in range(_NEWTON_ITERS):
+        far = hi if ga < 0 else lo
+        c = x - ga / ha if ha > 0 and not failed else math.nan
+        if not (lo < c < hi):
+            c = 0.5 * (x + far)
+        tol = _X_TOL * (1.0 + abs(x))
+        if abs(c - x) <= tol or hi - lo <= tol or ga == 0:
+            break
+        fc, gc, hc = (float(r[0]) for r in prob.derivatives(np.array([c])))
+        better = fc <= fa
+        right = c > x
+        if better:
+            lo, hi = (x, hi) if right else (lo, x)
+            x, fa, ga, ha = c, fc, gc, hc
+        else:
+            lo, hi = (lo, c) if right else (c, hi)
+        failed = not better
+    return np.array([x]), np.array([fa])
 
 
 def _kink_range(
