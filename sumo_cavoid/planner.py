@@ -166,7 +166,9 @@ class FollowProblem:
         v = a3 * tau
         v += v1[..., None]
         s1 = v * self.t_s
-        s1 -= 0.5 * a3 * tau * tau
+        sq = tau * tau
+        sq *= 0.5 * a3
+        s1 -= sq
         return v, s1, tau
 
     def terms(self, accel_mps2: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -178,9 +180,10 @@ class FollowProblem:
         a = np.asarray(accel_mps2, dtype=float)
         v, s1, _ = self._motion(a)
         np.maximum(v, self.v_eps_mps, out=v)
-        np.reciprocal(v, out=v)
         v *= v
-        j1 = self.k_v * v.sum(axis=-1)
+        np.reciprocal(v, out=v)
+        ones = np.ones(v.shape[-1])  # sums over the horizon as a matrix-vector product
+        j1 = self.k_v * (v @ ones)
         gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
         x = np.subtract(gm, s1, out=s1)  # s_i - s_min
         if self.slope_per_m != 1.0:
@@ -190,7 +193,7 @@ class FollowProblem:
         x += 1.0
         np.reciprocal(x, out=x)
         w = self.w_s.reshape(self.w_s.shape + (1,) * (a.ndim - 1))
-        return j1, w * x.sum(axis=-1)
+        return j1, w * (x @ ones)
 
     def cost(self, accel_mps2: ArrayLike) -> FloatArray:
         """``J = J1 + J2`` (eq. 19)."""
