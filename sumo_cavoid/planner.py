@@ -521,8 +521,14 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     # Branch and bound over the kinks: a cell holding many kinks is halved at its middle kink
     # and each half kept only while its monotone bound is below the best J, so only the few
     # segments near the minimum are enumerated kink by kink below.
-    for _ in range(_MAX_LEVELS):
-        rng = [_kink_range(prob, kc[own], A[:, None], B[:, None]) for kc in kink_c]
+    # the split cells' kink ranges are known from the grid stage
+    rng = [
+        (h[item, c][:, None], lo_[item, c][:, None], hi_[item, c][:, None])
+        for h, lo_, hi_ in ranges
+    ]
+    for level in range(_MAX_LEVELS):
+        if level:
+            rng = [_kink_range(prob, kc[own], A[:, None], B[:, None]) for kc in kink_c]
         cnt = [np.where(h[:, 0], hi_[:, 0] - lo_[:, 0] + 1, 0) for h, lo_, hi_ in rng]
         big = np.flatnonzero(cnt[0] + cnt[1] > _ENUM_KINKS)
         if big.size == 0:
