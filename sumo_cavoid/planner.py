@@ -461,12 +461,19 @@ def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[Floa
     make J rippled, with local minima between or at many of them.
 
     1. Evaluate J on a uniform grid (plus a = 0, so flat stretches such as a stopped ego
-       resolve to 0), take the best grid point (ties toward the smallest |a|) and refine it
-       with :func:`_refine` inside its two neighbouring cells.
+       resolve to 0) and take the best grid point (ties toward the smallest |a|). Where its
+       two neighbouring cells hold no kink, refine it there with :func:`_refine`; otherwise
+       the grid point is the incumbent and both cells go to step 2 (refining across a kink
+       would only bisect down to it).
     2. Every other cell whose lower bound is below the best J found (less a relative 1e-11),
-       and each of the two refined cells that contains a kink, is split at its kinks into
-       smooth pieces; each piece whose own bound is still below the best J is refined from its
-       better end.
+       and each refined cell that contains a kink, is split. A cell with more than
+       ``_ENUM_KINKS`` kinks is first halved at its middle kink, level by level, keeping a
+       half only while its bound is below the best J (branch and bound: at low a the cap
+       kinks are dense, and only the few near the minimum matter). The remaining segments are
+       split at all their kinks into smooth pieces; every kink is a candidate, and a piece
+       whose bound is still below the best J is refined only if J' points inward at both of
+       its ends (else its minimum is an end, already a candidate), from the root of the
+       chord of J' between them.
 
     The result is the global minimum provided each smooth piece (between kinks, at most one
     coarse cell wide) holds at most one local minimum; everything else is excluded by bounds.
