@@ -30,6 +30,7 @@ _EXP_CAP = 700.0
 # value, and any reading is held to a physically plausible range.
 MU_FALLBACK = 0.5
 MU_RANGE = (0.05, 1.5)
+STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill (see _plan)
 LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
 
 # Solver (see _minimise): coarse points per cell, refinement levels, tolerances.
@@ -71,6 +72,7 @@ class PlannerParams:
     leader_model: Literal["constant_speed", "constant_accel"] = "constant_speed"
     comfort: Literal["none", "iso15622"] = "none"
     cruise_gain_per_s: float = 0.5  # cruise (no target): a = gain * (v_des - v), ISO-limited
+    standstill_hold: bool = True  # a stopped ego stays stopped behind a standing target
 
     def problems(self) -> list[tuple[str, str]]:
         """Range checks, as ``(field, message)`` pairs (empty when all is well)."""
@@ -796,6 +798,13 @@ def _plan(
         mode[idx] = np.where(ok, Mode.FOLLOW, Mode.RISK)
         active[idx] = ~ok | at_end
         risk[idx] = no_way
+    # Standstill hold, as every stop-and-go ACC has: J1's 1 / max(v, v_eps)^2 rewards a stopped
+    # ego for moving at all, so behind a standing target the optimum creeps toward it, brakes
+    # hard and creeps again (a limit cycle). A stopped ego stays stopped until its target moves.
+    if params.standstill_hold:
+        hold = follow & (v1 <= STANDSTILL_MPS) & (v2 <= STANDSTILL_MPS) & (accel > 0.0)
+        accel[hold] = 0.0
+        active[hold] = True
     accel[risk] = -mu_g[risk]
     mode[risk] = Mode.RISK
     active[risk] = True

@@ -177,13 +177,10 @@ def test_stationary_car_on_a_curve_is_the_target_and_the_ego_stops(curve_run, ra
     assert s["final_gap_m"] > D_S_M
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="planner limit cycle at standstill: a_des alternates about +0.25 m/s^2 for ~8 steps "
-    "and -mu g for one, so the stopped ego creeps toward the stationary car (reported)",
-)
 @pytest.mark.parametrize("mode", ["exact", "paper"])
 def test_ego_stays_stopped_behind_a_stationary_car(curve_run, mode):
+    # (Fixed: a_des alternated about +0.25 m/s^2 for ~8 steps and -mu g for one, creeping toward
+    # the stationary car; the planner now holds a stopped ego behind a standing target.)
     result = curve_run(250.0, mode, scene="parked")
     speed = metrics.ego_series(result.timeseries)["speed_mps"].to_numpy()
     stopped = int(np.flatnonzero(speed <= 1e-6)[0])

@@ -9,6 +9,9 @@ from sumo_cavoid.modes import Mode
 from sumo_cavoid.planner import G_MPS2, PlannerParams, follow_problem, plan
 
 P = PlannerParams()
+# The objective alone, for comparisons with a dense grid: without the standstill hold, which
+# overrides the optimum on purpose (test_standstill_hold).
+P_OBJECTIVE = PlannerParams(standstill_hold=False)
 
 
 def test_cost_at_hand_computed_points():
@@ -102,7 +105,7 @@ def test_global_minimum_against_dense_grid(count, step, seed):
     in the interval and no worse than J at 200 evenly spaced points and at both ends.
     """
     st = _states(count, seed)
-    r = plan(params=P, **st)
+    r = plan(params=P_OBJECTIVE, **st)
     prob, lo, hi = search_interval(st, P)
     f = np.flatnonzero(r.mode == Mode.FOLLOW)
     assert f.size > 0.8 * count
@@ -178,3 +181,13 @@ def test_closed_loop_faster_ego_reaches_leader_speed_sooner():
         return run[np.argmax(run[:, 1] <= 10.0 + 0.1), 0]
 
     assert reach(closed_loop(108.0)) < reach(closed_loop(72.0))
+
+
+def test_standstill_hold():
+    """Stopped 18 m behind a standing car, J1 rewards creeping forward; the hold keeps a = 0."""
+    free = plan(0.0, 20.0, 18.0, 0.0, 0.9, P_OBJECTIVE)
+    held = plan(0.0, 20.0, 18.0, 0.0, 0.9, P)
+    assert free.accel_mps2[0] > 0.1  # the objective's optimum creeps toward the car
+    assert held.accel_mps2[0] == 0.0 and held.mode[0] == Mode.FOLLOW
+    moving_off = plan(0.0, 20.0, 18.0, 1.0, 0.9, P)  # the target drives off: follow it
+    assert moving_off.accel_mps2[0] > 0.0

@@ -25,7 +25,10 @@ def test_command_finite_and_in_range(v1, vd, s0, v2, m, a2, prev):
         assert -m * G_MPS2 - 1e-12 <= a <= m * G_MPS2 + 1e-12
 
 
+# Also false for the objective (test_smaller_gap_counterexample), pinned the same way.
+@pytest.mark.xfail(strict=True, reason="the objective switches basins near standstill")
 @settings(max_examples=200, deadline=None)
+@example(0.0, 1.0, 5.0, 12.0, 1.0, 1.0)
 @given(speed, speed, gap, gap, speed, mu)
 def test_smaller_gap_never_larger_accel(v1, vd, g1, g2, v2, m):
     lo, hi = sorted((g1, g2))
@@ -77,4 +80,17 @@ def test_faster_leader_counterexample():
         P,
     )
     assert r.accel_mps2[0] > -2.33 and r.accel_mps2[1] < -7.0
+    assert list(r.mode) == [Mode.FOLLOW, Mode.FOLLOW]
+
+
+def test_smaller_gap_counterexample():
+    """A smaller gap can yield a larger acceleration, and it is the objective, not the solver.
+
+    Ego stopped (v_des 1 m/s) behind a leader moving off at 1 m/s, mu 1: at a 12 m gap the
+    optimum eases forward (0.12 m/s^2); at 5 m, already far below s_min = 15 m, S_j ~ 1 over
+    much of the horizon whatever the ego does, so J1's reward for leaving standstill wins and
+    the optimum pulls away harder (0.61 m/s^2). Both are global minima (dense-grid checked).
+    """
+    r = plan([0.0, 0.0], 1.0, [5.0, 12.0], 1.0, 1.0, P)
+    assert r.accel_mps2[0] > r.accel_mps2[1] + 0.4
     assert list(r.mode) == [Mode.FOLLOW, Mode.FOLLOW]
