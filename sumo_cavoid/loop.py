@@ -71,23 +71,44 @@ def run(
     )
 
 
+@dataclass(frozen=True)
+class _Group:
+    """Vehicles driven by one controller (one vectorised instance), or by one SUMO model."""
+
+    ids: tuple[str, ...]
+    set_speed_mps: np.ndarray
+    controller: controllers.Controller | None  # None: SUMO's own model drives them
+
+
+def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
+    """The ego's group first, then the other driven vehicles, grouped by controller name."""
+    drivers: dict[str, list[tuple[str, float]]] = {}
+    drivers.setdefault(scenario.ego.controller, []).append((EGO_ID, scenario.ego.set_speed_mps))
+    for v in scenario.vehicles:
+        if v.controller:
+            drivers.setdefault(v.controller, []).append((v.id, v.set_speed_mps))
+    groups = []
+    for name, members in drivers.items():
+        ids = tuple(vid for vid, _ in members)
+        for vid in ids:
+            if name in SUMO_MODELS:
+                simulation.hold_lane(vid)
+            else:
+                simulation.take_control(vid)
+        factory = None if name in SUMO_MODELS else controllers.resolve(name)
+        groups.append(_Group(ids, np.array([v for _, v in members]),
+                             factory(scenario, ids) if factory else None))  # fmt: skip
+    return groups
+
+
 def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
-    ego = scenario.ego
-    by_sumo = ego.controller in SUMO_MODELS
-    ids = (EGO_ID,)
     simulation.step()  # SUMO inserts every vehicle: this state is t = 0
     t0 = simulation.time_s
-    others = {v.id: v for v in scenario.vehicles}
-    for vid in others:
+    profiled = {v.id: v for v in scenario.vehicles if not v.controller}
+    for vid in profiled:
         simulation.take_control(vid)
-    if by_sumo:
-        simulation.hold_lane(EGO_ID)
-        controller = None
-    else:
-        simulation.take_control(EGO_ID)
-        controller = controllers.resolve(ego.controller)(scenario, ids)
-    pending = sorted((t, vid, int(lane)) for vid, v in others.items() for t, lane in v.lane_changes)
-    set_speed = np.full(len(ids), ego.set_speed_mps)
+    groups = _groups(simulation, scenario)
+    pending = sorted((t, v.id, int(lane)) for v in scenario.vehicles for t, lane in v.lane_changes)
     rows: list[dict[str, np.ndarray]] = []
     collisions: dict[tuple[str, str], sim.Collision] = {}
     dt = scenario.step_s
@@ -95,24 +116,30 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
     for k in range(scenario.steps + 1):
         t = k * dt
         world = simulation.world()
-        index = world.index(ids)
-        if (index < 0).any():
+        parts = []
+        for g in groups:
+            index = world.index(g.ids)
+            if (index < 0).any():  # a driven vehicle left the road: the run ends here
+                break
+            truth = [simulation.lane_leader(vid, TRUTH_RANGE_M) for vid in g.ids]
+            leaders = [leader for leader, _ in truth]
+            obs = Observation(
+                time_s=t, step_s=dt, mu=scenario.mu, ids=g.ids, index=index, world=world,
+                set_speed_mps=g.set_speed_mps,
+                leader_gap_m=np.array([gap for _, gap in truth]),
+                leader_speed_mps=_speeds(world, leaders),
+            )  # fmt: skip
+            if g.controller is not None:
+                command = g.controller.step(obs)
+                accel, log = np.asarray(command.accel_mps2, dtype=float), dict(command.log)
+            else:
+                accel, log = None, {"target": np.array(leaders, dtype=object)}
+            parts.append((obs, log, leaders, accel))
+        else:
+            rows.append(_rows(t, world, parts))
+        if len(parts) < len(groups):
             ended_early = True
             break
-        leader, leader_gap = simulation.lane_leader(EGO_ID, TRUTH_RANGE_M)
-        leader_speed = world.speed_mps[world.index([leader])[0]] if leader is not None else np.nan
-        obs = Observation(
-            time_s=t, step_s=dt, mu=scenario.mu, ids=ids, index=index, world=world,
-            set_speed_mps=set_speed, leader_gap_m=np.array([leader_gap]),
-            leader_speed_mps=np.array([leader_speed]),
-        )  # fmt: skip
-        if controller is not None:
-            command = controller.step(obs)
-            accel = np.asarray(command.accel_mps2, dtype=float)
-            log = dict(command.log)
-        else:
-            accel, log = None, {"target": np.array([leader], dtype=object)}
-        rows.append(_rows(t, world, index, obs, log, [leader]))
         if progress is not None:
             progress(t / scenario.duration_s)
         if k == scenario.steps:
@@ -121,11 +148,13 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
             _, vid, lane = pending.pop(0)
             if vid in world.ids:
                 simulation.change_lane(vid, lane)
-        present = [vid for vid in others if vid in world.ids]
-        simulation.set_speeds(present, np.array([others[v].speed_mps_at(t + dt) for v in present]))
-        if accel is not None:
-            speed = world.speed_mps[index]
-            simulation.set_speeds(ids, np.maximum(speed + accel * dt, 0.0))
+        present = [vid for vid in profiled if vid in world.ids]
+        simulation.set_speeds(
+            present, np.array([profiled[v].speed_mps_at(t + dt) for v in present])
+        )
+        for obs, _, _, accel in parts:
+            if accel is not None:
+                simulation.set_speeds(obs.ids, np.maximum(obs.speed_mps + accel * dt, 0.0))
         simulation.step()
         for c in simulation.collisions():
             key = (c.collider, c.victim)
@@ -136,7 +165,14 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
     return rows, list(collisions.values()), ended_early
 
 
-def _rows(t, world, index, obs, log, leaders) -> dict[str, np.ndarray]:
+def _speeds(world: sim.World, ids: list[str | None]) -> np.ndarray:
+    """Speeds of ``ids`` (NaN for None: no leader)."""
+    index = world.index([i if i is not None else "" for i in ids])
+    return np.where(index >= 0, world.speed_mps[index], np.nan)
+
+
+def _rows(t: float, world: sim.World, parts) -> dict[str, np.ndarray]:
+    """One step's rows: every vehicle, and the control columns of each driven group."""
     n_all = len(world.ids)
     row: dict[str, np.ndarray] = {
         "time_s": np.full(n_all, round(t, 9)),
@@ -147,24 +183,27 @@ def _rows(t, world, index, obs, log, leaders) -> dict[str, np.ndarray]:
         "speed_mps": world.speed_mps,
         "accel_mps2": world.accel_mps2,
     }
-    # Perceived gap and range rate where the controller logged them; ground truth otherwise.
-    gap = np.asarray(log.get("gap_m", obs.leader_gap_m), dtype=float)
-    rate = np.asarray(log.get("range_rate_mps", obs.leader_speed_mps - obs.speed_mps), dtype=float)
-    closing = -rate
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ttc = np.where(closing > 0, gap / closing, np.inf)
-    ttc = np.where(np.isnan(gap), np.inf, ttc)
-    control = {**log, "gap_m": gap, "range_rate_mps": rate, "ttc_s": ttc}
-    control.setdefault("target", np.array(leaders, dtype=object))
-    control["leader"] = np.array(leaders, dtype=object)
-    control["leader_gap_m"] = obs.leader_gap_m
     for name in CONTROL_COLUMNS + EXTRA_COLUMNS:
-        values = control.get(name)
         dtype = object if name in ("target", "mode", "leader") else float
-        column = np.full(n_all, None if dtype is object else np.nan, dtype=dtype)
-        if values is not None:
-            column[index] = np.asarray(values, dtype=dtype)
-        row[name] = column
+        row[name] = np.full(n_all, None if dtype is object else np.nan, dtype=dtype)
+    for obs, log, leaders, _ in parts:
+        # Perceived gap and range rate where the controller logged them; ground truth otherwise.
+        gap = np.asarray(log.get("gap_m", obs.leader_gap_m), dtype=float)
+        rate = np.asarray(
+            log.get("range_rate_mps", obs.leader_speed_mps - obs.speed_mps), dtype=float
+        )
+        closing = -rate
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ttc = np.where(closing > 0, gap / closing, np.inf)
+        ttc = np.where(np.isnan(gap), np.inf, ttc)
+        control = {**log, "gap_m": gap, "range_rate_mps": rate, "ttc_s": ttc}
+        control.setdefault("target", np.array(leaders, dtype=object))
+        control["leader"] = np.array(leaders, dtype=object)
+        control["leader_gap_m"] = obs.leader_gap_m
+        for name in CONTROL_COLUMNS + EXTRA_COLUMNS:
+            values = control.get(name)
+            if values is not None:
+                row[name][obs.index] = np.asarray(values, dtype=row[name].dtype)
     return row
 
 

@@ -78,11 +78,22 @@ class Vehicle:
     lane_changes: tuple[tuple[float, ...], ...] = ()  # (time s, lane)
     length_m: float = VEHICLE_LENGTH_M
     width_m: float = VEHICLE_WIDTH_M
+    controller: str = ""  # "": follows speed_profile; else driven like the ego ("cavoid", ...)
+    set_speed_kmh: float | None = None  # v_des of a driven vehicle; default: speed_kmh
+
+    @property
+    def set_speed_mps(self) -> float:
+        kmh = self.speed_kmh if self.set_speed_kmh is None else self.set_speed_kmh
+        return kmh / 3.6
 
     def problems(self) -> list[tuple[str, str]]:
         out = []
         if not self.id:
             out.append(("id", "is required (a non-empty string)"))
+        if self.controller and self.speed_profile:
+            out.append(("speed_profile", "is for vehicles without a controller"))
+        if self.set_speed_kmh is not None:
+            out += config.within(self, "set_speed_kmh", 1.0, 200.0)
         out += config.non_negative(self, "lane") + config.within(self, "speed_kmh", 0.0, 200.0)
         out += config.positive(self, "length_m", "width_m")
         for i, point in enumerate(self.speed_profile):
@@ -186,6 +197,14 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
         raise ScenarioError(str(path), e.field, e.message) from None
 
 
+def _check_controller(name: str, field: str) -> None:
+    if name not in SUMO_MODELS and not controllers.is_plugin_name(name):
+        choices = ", ".join(["cavoid", *SUMO_MODELS, *sorted(controllers.registered())])
+        raise ConfigError(
+            field, f"unknown controller {name!r}; choose from {choices} or 'module:factory'"
+        )
+
+
 def _override(data: dict[str, Any], dotted: str, value: Any) -> None:
     """Set ``data[a][b]...`` from ``"a.b"``; ``"vehicle[1].x"`` indexes the array of tables."""
     node: Any = data
@@ -254,16 +273,14 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
         if not net_path.is_file():
             raise ConfigError("road.net_file", f"no such file: {road.net_file}")
     ego = config.build(Ego, data.get("ego"), "ego")
-    if ego.controller not in SUMO_MODELS and not controllers.is_plugin_name(ego.controller):
-        choices = ", ".join(["cavoid", *SUMO_MODELS, *sorted(controllers.registered())])
-        raise ConfigError(
-            "ego.controller",
-            f"unknown controller {ego.controller!r}; choose from {choices} or 'module:factory'",
-        )
+    _check_controller(ego.controller, "ego.controller")
     raw_vehicles = data.get("vehicle", [])
     if not isinstance(raw_vehicles, list):
         raise ConfigError("vehicle", "must be an array of tables ([[vehicle]])")
     vehicles = tuple(config.build(Vehicle, v, f"vehicle[{i}]") for i, v in enumerate(raw_vehicles))
+    for i, v in enumerate(vehicles):
+        if v.controller:
+            _check_controller(v.controller, f"vehicle[{i}].controller")
     planner, actuation = _controller_params(data.get("controller"))
     sensors = config.build(SensorParams, data.get("sensors"), "sensors")
     traffic = config.build(Traffic, data.get("traffic"), "traffic")

@@ -65,6 +65,8 @@ BAD = [
     ("sensors_key", VALID + "[sensors]\nradar_rang_m = 100.0\n", "sensors.radar_rang_m: unknown key; did you mean 'radar_range_m'?"),
     ("dropout_range", VALID + "[sensors]\ndropout = 1.5\n", "sensors.dropout: must be"),
     ("traffic_unsupported", VALID.replace("[[vehicle]]", "[traffic]\nflow_veh_h = 1800.0\n\n[[vehicle]]"), "traffic.flow_veh_h: background traffic is not supported yet"),
+    ("driven_with_profile", VALID + 'controller = "cavoid"\nspeed_profile = [[0, 36]]\n', "vehicle[0].speed_profile: is for vehicles without a controller"),
+    ("vehicle_controller", VALID + 'controller = "sumo:ACK"\n', "vehicle[0].controller: unknown controller 'sumo:ACK'"),
     ("net_missing", _replace('kind = "straight"', 'kind = "net"\nnet_file = "nope.net.xml"\nroute = ["a"]'), "road.net_file: no such file: nope.net.xml"),
 ]
 

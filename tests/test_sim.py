@@ -171,3 +171,50 @@ def test_ssm_device_reports_the_conflict_of_a_crash(tmp_path):
     assert s["ssm_conflicts"] >= 1
     assert s["ssm_min_ttc_s"] is not None and s["ssm_min_ttc_s"] < 1.0
     assert s["ssm_max_drac_mps2"] > 0.0
+
+
+def test_several_driven_vehicles_a_cavoid_platoon_behind_a_braking_leader(tmp_path):
+    """Three cavoid cars and a SUMO IDM car in one run: each driven vehicle gets its columns."""
+    path = write(
+        tmp_path,
+        "platoon",
+        """
+        duration_s = 50.0
+        [road]
+        kind = "straight"
+        [ego]
+        speed_kmh = 72.0
+        actuation = "ideal"
+        [[vehicle]]
+        id = "lead"
+        gap_m = 120.0
+        speed_kmh = 72.0
+        speed_profile = [[0, 72], [5, 72], [9, 36]]
+        [[vehicle]]
+        id = "cav1"
+        gap_m = 40.0
+        speed_kmh = 72.0
+        controller = "cavoid"
+        [[vehicle]]
+        id = "cav2"
+        gap_m = 80.0
+        speed_kmh = 72.0
+        controller = "cavoid"
+        [[vehicle]]
+        id = "human"
+        lane = 1
+        gap_m = 10.0
+        speed_kmh = 80.0
+        controller = "sumo:IDM"
+        """,
+    )
+    result = run(path)
+    assert result.collisions == ()
+    ts = result.timeseries
+    last = ts[ts["time_s"] == ts["time_s"].max()].set_index("vehicle")
+    # the platoon ego -> cav1 -> cav2 -> lead: each follows the car ahead, all at 36 km/h
+    assert last.loc[["ego", "cav1", "cav2"], "target"].tolist() == ["cav1", "cav2", "lead"]
+    np.testing.assert_allclose(last.loc[["ego", "cav1", "cav2"], "speed_mps"], 10.0, atol=0.5)
+    assert (last.loc[["ego", "cav1", "cav2"], "gap_m"] > 15.0).all()
+    assert last.loc["human", "speed_mps"] == pytest.approx(80 / 3.6, abs=0.5)  # IDM, free lane
+    assert np.isnan(last.loc["lead", "gap_m"])  # profile-driven: no control columns

@@ -29,33 +29,40 @@ SSM_PARAMS = {
 }
 
 
+def _vtype(type_id: str, controller: str, length_m: float, width_m: float, v_des: float) -> str:
+    """A vType: SUMO's own model for ``sumo:*`` drivers, an unchecked shell for the rest."""
+    model = _MODEL_ATTRS.get(controller, _COMMANDED_ATTRS)
+    max_speed = v_des if controller in SUMO_MODELS else 70.0
+    return (
+        f'    <vType id="{type_id}" {model} length="{length_m:g}" width="{width_m:g}" '
+        f'minGap="2.5" maxSpeed="{max_speed:.6f}" speedFactor="1" speedDev="0"/>'
+    )
+
+
 def route_xml(scenario: Scenario, ssm_file: str) -> str:
     """Vehicle types, the route and every vehicle of ``scenario`` as a SUMO route file."""
     ego, road = scenario.ego, scenario.road
-    model = _MODEL_ATTRS.get(ego.controller, _COMMANDED_ATTRS)
-    ego_max = ego.set_speed_mps if ego.controller in SUMO_MODELS else 70.0
     lines = [
         "<routes>",
-        f'    <vType id="ego" {model} length="{ego.length_m:g}" width="{ego.width_m:g}" '
-        f'minGap="2.5" maxSpeed="{ego_max:.6f}" speedFactor="1" speedDev="0"/>',
+        _vtype("ego", ego.controller, ego.length_m, ego.width_m, ego.set_speed_mps),
     ]
-    types = {(v.length_m, v.width_m) for v in scenario.vehicles}
-    type_ids = {}
-    for i, (length, width) in enumerate(sorted(types)):
-        type_ids[(length, width)] = f"other{i}"
-        lines.append(
-            f'    <vType id="other{i}" {_COMMANDED_ATTRS} length="{length:g}" width="{width:g}" '
-            'minGap="2.5" maxSpeed="70" speedFactor="1" speedDev="0"/>'
-        )
+    type_ids: dict[tuple, str] = {}
+    for v in scenario.vehicles:
+        # one type per distinct driver and body (a SUMO model's v_des is its maxSpeed)
+        v_des = v.set_speed_mps if v.controller in SUMO_MODELS else 0.0
+        key = (v.controller, v.length_m, v.width_m, v_des)
+        if key not in type_ids:
+            type_ids[key] = f"other{len(type_ids)}"
+            lines.append(_vtype(type_ids[key], v.controller, v.length_m, v.width_m, v_des))
+        type_ids[v.id] = type_ids[key]
     lines.append(f'    <route id="main" edges="{" ".join(road.route_edges)}"/>')
     placed = [
         (ego.start_m, "ego", "ego", ego.lane, ego.speed_kmh / 3.6, True),
         *(
-            (front_position_m(ego, v), v.id, type_ids[(v.length_m, v.width_m)], v.lane,
-             v.speed_mps_at(0.0), False)
+            (front_position_m(ego, v), v.id, type_ids[v.id], v.lane, v.speed_mps_at(0.0), False)
             for v in scenario.vehicles
         ),
-    ]  # fmt: skip
+    ]
     for front_m, vid, vtype, lane, speed, is_ego in placed:
         lines.append(
             f'    <vehicle id={quoteattr(vid)} type="{vtype}" route="main" depart="0" '
