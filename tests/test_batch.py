@@ -17,8 +17,12 @@ def grid_file(tmp_path, base, grid: str = "", extra: str = ""):
 
 def test_grid_expands_to_the_cartesian_product(tmp_path):
     base = straight_scenario(tmp_path, "base", duration_s=5.0)
-    g = grid_file(tmp_path, base, '"ego.speed_kmh" = [72.0, 108.0]\n"controller.t_h_s" = [1.2, 2.0]',
-                  "seeds = [0, 1]")
+    g = grid_file(
+        tmp_path,
+        base,
+        '"ego.speed_kmh" = [72.0, 108.0]\n"controller.t_h_s" = [1.2, 2.0]',
+        "seeds = [0, 1]",
+    )
     jobs = batch.expand(g)
     assert len(jobs) == 8
     assert jobs[0].name == "base__speed_kmh=72.0__t_h_s=1.2__seed=0"
@@ -40,20 +44,29 @@ def test_a_bad_variant_is_named_before_anything_runs(tmp_path, capsys):
 def test_local_batch_keeps_failed_runs_and_resumes(tmp_path, capsys):
     base = straight_scenario(tmp_path, "base", duration_s=5.0, controller="sumo:ACC")
     # tests.plugins:Exploding raises in its first step: that run fails, the others finish.
-    g = grid_file(tmp_path, base, '"ego.controller" = ["sumo:ACC", "never_brake", "tests.plugins:Exploding"]')
+    g = grid_file(
+        tmp_path, base, '"ego.controller" = ["sumo:ACC", "never_brake", "tests.plugins:Exploding"]'
+    )
     out = tmp_path / "out"
     assert cli.main(["batch", str(g), "--out", str(out), "--workers", "2"]) == 1
     table = pd.read_csv(out / "summary.csv")
     assert list(table["scenario"]) == [j.name for j in batch.expand(g)]
     assert list(table["status"]) == ["ok", "ok", "failed"]
     assert "RuntimeError: boom" in table["error"].iloc[2]
-    assert json.loads((out / "base__controller=sumo-ACC" / "summary.json").read_text())["collisions"] == 0
+    assert (
+        json.loads((out / "base__controller=sumo-ACC" / "summary.json").read_text())["collisions"]
+        == 0
+    )
     # Resume: the finished runs are not run again (their outputs stay untouched).
     done = out / "base__controller=never_brake" / "summary.json"
     mtime = done.stat().st_mtime_ns
     assert cli.main(["batch", str(g), "--out", str(out), "--resume"]) == 1
     assert done.stat().st_mtime_ns == mtime
-    assert list(pd.read_csv(out / "summary.csv")["status"]) == ["ok (resumed)", "ok (resumed)", "failed"]
+    assert list(pd.read_csv(out / "summary.csv")["status"]) == [
+        "ok (resumed)",
+        "ok (resumed)",
+        "failed",
+    ]
 
 
 @pytest.mark.sumo
@@ -61,8 +74,9 @@ def test_dask_cluster_runs_the_batch(tmp_path):
     distributed = pytest.importorskip("distributed")
     base = straight_scenario(tmp_path, "base", duration_s=5.0, controller="sumo:ACC")
     jobs = batch.expand(grid_file(tmp_path, base, '"ego.speed_kmh" = [60.0, 72.0]'))
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=2, processes=True,
-                                  dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=2, processes=True, dashboard_address=None
+    ) as cluster:
         table = batch.run_batch(jobs, tmp_path / "out", scheduler=cluster.scheduler_address)
     assert list(table["status"]) == ["ok", "ok"]
     assert (table["collisions"] == 0).all()

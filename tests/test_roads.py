@@ -48,7 +48,10 @@ def test_roads_build_after_libsumo_has_set_a_data_only_sumo_home(tmp_path, monke
 @pytest.mark.parametrize("radius_m", [250.0, -250.0])
 def test_yaw_rate_from_sumo_heading_matches_v_over_r(tmp_path, radius_m):
     """A yaw-rate sensor on SUMO's heading reads v / R within 2 % at 30 m/s on R = 250 m."""
-    path = write(tmp_path, "curve", f"""
+    path = write(
+        tmp_path,
+        "curve",
+        f"""
         duration_s = 20.0
         [road]
         kind = "curved"
@@ -59,7 +62,8 @@ def test_yaw_rate_from_sumo_heading_matches_v_over_r(tmp_path, radius_m):
         speed_kmh = 108.0
         lane = 0
         controller = "never_brake"
-        """)
+        """,
+    )
     sc = scenario.load(path)
     params = SensorParams()
     simulation = sim.start(sc)

@@ -9,8 +9,16 @@ import pytest
 from sumo_cavoid import cli, scenario
 from tests.conftest import BASE, straight_scenario
 
-VALID = BASE.format(duration_s=40.0, step_s=0.1, mu=0.9, ego_kmh=72.0, controller="cavoid",
-                    actuation="ideal", gap_m=65.0, lead_kmh=36.0)
+VALID = BASE.format(
+    duration_s=40.0,
+    step_s=0.1,
+    mu=0.9,
+    ego_kmh=72.0,
+    controller="cavoid",
+    actuation="ideal",
+    gap_m=65.0,
+    lead_kmh=36.0,
+)
 
 
 def test_valid_file_loads_with_defaults(tmp_path):
@@ -41,33 +49,109 @@ def _replace(old: str, new: str) -> str:
 # (case, file text, the "FIELD: message" part of the one-line error)
 BAD = [
     ("syntax", VALID + "[road\n", "toml: not valid TOML"),
-    ("unknown_top", "durashun_s = 3\n" + VALID, "durashun_s: unknown key; did you mean 'duration_s'?"),
+    (
+        "unknown_top",
+        "durashun_s = 3\n" + VALID,
+        "durashun_s: unknown key; did you mean 'duration_s'?",
+    ),
     ("unknown_table", VALID + "[vehicles]\n", "vehicles: unknown key; did you mean 'vehicle'?"),
-    ("unknown_ego_key", _replace("lane = 0\ncontroller", "lame = 0\ncontroller"), "ego.lame: unknown key; did you mean 'lane'?"),
-    ("negative_step", _replace("step_s = 0.1", "step_s = -0.1"), "step_s: must be between 0.001 and 1"),
-    ("fractional_steps", _replace("duration_s = 40.0", "duration_s = 40.05"), "duration_s: must be a whole number of steps"),
+    (
+        "unknown_ego_key",
+        _replace("lane = 0\ncontroller", "lame = 0\ncontroller"),
+        "ego.lame: unknown key; did you mean 'lane'?",
+    ),
+    (
+        "negative_step",
+        _replace("step_s = 0.1", "step_s = -0.1"),
+        "step_s: must be between 0.001 and 1",
+    ),
+    (
+        "fractional_steps",
+        _replace("duration_s = 40.0", "duration_s = 40.05"),
+        "duration_s: must be a whole number of steps",
+    ),
     ("mu_string", _replace("mu = 0.9", 'mu = "high"'), "mu: must be a number, got 'high'"),
     ("mu_range", _replace("mu = 0.9", "mu = 3.0"), "mu: must be between 0.05 and 1.2"),
-    ("road_kind", _replace('kind = "straight"', 'kind = "spiral"'), "road.kind: must be one of 'straight', 'curved', 'net'"),
+    (
+        "road_kind",
+        _replace('kind = "straight"', 'kind = "spiral"'),
+        "road.kind: must be one of 'straight', 'curved', 'net'",
+    ),
     ("lanes_zero", _replace("lanes = 2", "lanes = 0"), "road.lanes: must be > 0"),
     ("lanes_float", _replace("lanes = 2", "lanes = 2.5"), "road.lanes: must be an integer"),
-    ("ego_lane", _replace("lane = 0\ncontroller", "lane = 5\ncontroller"), "ego.lane: must be below the road's 2 lanes"),
-    ("controller", _replace('controller = "cavoid"', 'controller = "cavoit"'), "ego.controller: unknown controller 'cavoit'"),
-    ("actuation", _replace('actuation = "ideal"', 'actuation = "magic"'), "ego.actuation: must be one of 'plant', 'lag', 'ideal'"),
-    ("gap_beyond_road", _replace("gap_m = 65.0", "gap_m = 5000.0"), "vehicle[0].gap_m: places the vehicle beyond the end"),
+    (
+        "ego_lane",
+        _replace("lane = 0\ncontroller", "lane = 5\ncontroller"),
+        "ego.lane: must be below the road's 2 lanes",
+    ),
+    (
+        "controller",
+        _replace('controller = "cavoid"', 'controller = "cavoit"'),
+        "ego.controller: unknown controller 'cavoit'",
+    ),
+    (
+        "actuation",
+        _replace('actuation = "ideal"', 'actuation = "magic"'),
+        "ego.actuation: must be one of 'plant', 'lag', 'ideal'",
+    ),
+    (
+        "gap_beyond_road",
+        _replace("gap_m = 65.0", "gap_m = 5000.0"),
+        "vehicle[0].gap_m: places the vehicle beyond the end",
+    ),
     ("missing_id", _replace('id = "lead"\n', ""), "vehicle[0].id: is required"),
-    ("duplicate_id", VALID + '\n[[vehicle]]\nid = "lead"\ngap_m = 30.0\n', "vehicle[1].id: duplicate id 'lead'"),
-    ("profile_order", VALID + "speed_profile = [[0, 36], [10, 36], [5, 20]]\n", "vehicle[0].speed_profile[2]: times must increase strictly"),
-    ("profile_shape", VALID + "speed_profile = [[0, 36, 1]]\n", "vehicle[0].speed_profile[0]: must be a pair"),
-    ("lane_change_lane", VALID + "lane_changes = [[6.0, 4]]\n", "vehicle[0].lane_changes[0]: lane 4 does not exist"),
-    ("controller_key", VALID + "[controller]\nt_h = 1.6\n", "controller.t_h: unknown key; did you mean 't_h_s'?"),
+    (
+        "duplicate_id",
+        VALID + '\n[[vehicle]]\nid = "lead"\ngap_m = 30.0\n',
+        "vehicle[1].id: duplicate id 'lead'",
+    ),
+    (
+        "profile_order",
+        VALID + "speed_profile = [[0, 36], [10, 36], [5, 20]]\n",
+        "vehicle[0].speed_profile[2]: times must increase strictly",
+    ),
+    (
+        "profile_shape",
+        VALID + "speed_profile = [[0, 36, 1]]\n",
+        "vehicle[0].speed_profile[0]: must be a pair",
+    ),
+    (
+        "lane_change_lane",
+        VALID + "lane_changes = [[6.0, 4]]\n",
+        "vehicle[0].lane_changes[0]: lane 4 does not exist",
+    ),
+    (
+        "controller_key",
+        VALID + "[controller]\nt_h = 1.6\n",
+        "controller.t_h: unknown key; did you mean 't_h_s'?",
+    ),
     ("controller_range", VALID + "[controller]\nt_h_s = -1.0\n", "controller.t_h_s: must be"),
-    ("sensors_key", VALID + "[sensors]\nradar_rang_m = 100.0\n", "sensors.radar_rang_m: unknown key; did you mean 'radar_range_m'?"),
+    (
+        "sensors_key",
+        VALID + "[sensors]\nradar_rang_m = 100.0\n",
+        "sensors.radar_rang_m: unknown key; did you mean 'radar_range_m'?",
+    ),
     ("dropout_range", VALID + "[sensors]\ndropout = 1.5\n", "sensors.dropout: must be"),
-    ("traffic_unsupported", VALID.replace("[[vehicle]]", "[traffic]\nflow_veh_h = 1800.0\n\n[[vehicle]]"), "traffic.flow_veh_h: background traffic is not supported yet"),
-    ("driven_with_profile", VALID + 'controller = "cavoid"\nspeed_profile = [[0, 36]]\n', "vehicle[0].speed_profile: is for vehicles without a controller"),
-    ("vehicle_controller", VALID + 'controller = "sumo:ACK"\n', "vehicle[0].controller: unknown controller 'sumo:ACK'"),
-    ("net_missing", _replace('kind = "straight"', 'kind = "net"\nnet_file = "nope.net.xml"\nroute = ["a"]'), "road.net_file: no such file: nope.net.xml"),
+    (
+        "traffic_unsupported",
+        VALID.replace("[[vehicle]]", "[traffic]\nflow_veh_h = 1800.0\n\n[[vehicle]]"),
+        "traffic.flow_veh_h: background traffic is not supported yet",
+    ),
+    (
+        "driven_with_profile",
+        VALID + 'controller = "cavoid"\nspeed_profile = [[0, 36]]\n',
+        "vehicle[0].speed_profile: is for vehicles without a controller",
+    ),
+    (
+        "vehicle_controller",
+        VALID + 'controller = "sumo:ACK"\n',
+        "vehicle[0].controller: unknown controller 'sumo:ACK'",
+    ),
+    (
+        "net_missing",
+        _replace('kind = "straight"', 'kind = "net"\nnet_file = "nope.net.xml"\nroute = ["a"]'),
+        "road.net_file: no such file: nope.net.xml",
+    ),
 ]
 
 
