@@ -30,19 +30,21 @@ speed_kmh = {lead_kmh}
 """
 
 
+DEFAULTS = dict(
+    duration_s=40.0,
+    step_s=0.1,
+    mu=0.9,
+    ego_kmh=72.0,
+    controller="cavoid",
+    actuation="ideal",
+    gap_m=65.0,
+    lead_kmh=36.0,
+)
+
+
 def straight_scenario(tmp_path: Path, name: str = "case", **fields) -> Path:
     """Write the straight-road following scenario with ``fields`` overriding its values."""
-    values = dict(
-        duration_s=40.0,
-        step_s=0.1,
-        mu=0.9,
-        ego_kmh=72.0,
-        controller="cavoid",
-        actuation="ideal",
-        gap_m=65.0,
-        lead_kmh=36.0,
-    )
-    values.update(fields)
+    values = {**DEFAULTS, **fields}
     path = tmp_path / f"{name}.toml"
     path.write_text(BASE.format(**values))
     return path

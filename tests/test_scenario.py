@@ -7,18 +7,9 @@ import dataclasses
 import pytest
 
 from sumo_cavoid import cli, scenario
-from tests.conftest import BASE, straight_scenario
+from tests.conftest import BASE, DEFAULTS, straight_scenario
 
-VALID = BASE.format(
-    duration_s=40.0,
-    step_s=0.1,
-    mu=0.9,
-    ego_kmh=72.0,
-    controller="cavoid",
-    actuation="ideal",
-    gap_m=65.0,
-    lead_kmh=36.0,
-)
+VALID = BASE.format(**DEFAULTS)
 
 
 def test_valid_file_loads_with_defaults(tmp_path):
