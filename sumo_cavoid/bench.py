@@ -17,10 +17,8 @@ comparable as ratios on whatever machine runs them:
 - **solver**: :func:`sumo_cavoid.bench_solver.solver_benchmark` (``plan()`` per vehicle against
   SciPy SLSQP per solve and a dense-grid reference).
 - **closed loop**: simulated seconds per wall second of every shipped paper scenario through
-  :func:`sumo_cavoid.loop.run`, and of a multi-vehicle co-simulation in SUMO with many
-  controlled vehicles. :func:`~sumo_cavoid.loop.run` controls the one vehicle ``"ego"``, so the
-  multi-vehicle loop is this module's own: the same steps (subscription read, controller,
-  ``setSpeed``) without the per-row logging.
+  :func:`sumo_cavoid.loop.run`, and of one scenario with many cavoid-driven vehicles through
+  the same loop (logging included: the path a user's run takes).
 
 libsumo runs one simulation at a time per process: the SUMO parts start and close their
 simulations one after another. Times are wall-clock (``time.perf_counter``); per-step figures are
@@ -66,10 +64,6 @@ _COMMANDED_TYPE = (
     'carFollowModel="Krauss" sigma="0" accel="20" decel="20" emergencyDecel="20" '
     'maxSpeed="70" speedFactor="1" speedDev="0"'
 )
-# The other traffic of the multi-vehicle loop: SUMO's Krauss with its safety checks on, so that a
-# leader never runs into the controlled vehicle of the group ahead (that crash would be the
-# bench's, not the controller's).
-_TRAFFIC_TYPE = 'carFollowModel="Krauss" sigma="0" maxSpeed="70" speedFactor="1" speedDev="0"'
 SETSPEED_MPS = 25.0  # [m/s] the setSpeed baseline's common speed: nobody closes on anybody
 
 
@@ -543,53 +537,59 @@ def paper_closed_loop(sizes: Sizes = FULL) -> dict[str, Any]:
 
 
 def many_closed_loop(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> dict[str, Any]:
-    """SUMO co-simulation with ``n`` cavoid-controlled vehicles: simulated s per wall s.
+    """``n`` cavoid-driven vehicles in one :func:`sumo_cavoid.loop.run`: simulated s per wall s.
 
     ``n`` groups as in :class:`SyntheticTraffic` (ego and leader in lane 0, a neighbour in lane
-    1); leaders and neighbours are SUMO's Krauss vehicles in their lanes, asked for their
-    initial speed by ``setSpeed`` with SUMO's checks on (so they slow down rather than run into
-    the controlled vehicle of the group ahead); each step reads the
-    subscriptions, runs the controller for all ``n`` egos at once and writes their speeds, as
-    :func:`sumo_cavoid.loop.run` does for its one ego (without its logging).
+    1), written as one scenario: the first ego is the scenario's ego, the others are
+    ``[[vehicle]]`` entries with ``controller = "cavoid"`` (one vectorised controller for all),
+    leaders and neighbours are SUMO's Krauss drivers at their speeds with SUMO's checks on (so
+    they never run into the controlled vehicle of the group ahead). The whole user path is
+    timed: subscriptions, ground-truth leaders, the controller, setSpeed and the logging.
     """
     rng = np.random.default_rng(n)
     traffic = SyntheticTraffic.build(n, rng)
-    steps = round(sizes.loop_duration_s / STEP_S)
-    rows = [
-        (vid, "cmd" if k < n else "traffic", int(traffic.y_m[k] > 0),
-         50.0 + float(traffic.x_m[k]), float(traffic.speed_mps[k]))
-        for k, vid in enumerate(traffic.ids)
-    ]  # fmt: skip
-    length = 100.0 + float(traffic.x_m.max()) + 40.0 * (steps + 2) * STEP_S + 500.0
-    ids = traffic.ids[:n]
-    controller = cavoid.CavoidController(base, ids)
-    collisions: set[tuple[str, str]] = set()
-    types = {"cmd": _COMMANDED_TYPE, "traffic": _TRAFFIC_TYPE}
-    with _sumo(length, _route_file(rows, types)) as simulation:
-        simulation.step()  # inserts every vehicle: t = 0
-        for vid in ids:
-            simulation.take_control(vid)
-        others = traffic.ids[n:]
-        for vid in others:
-            simulation.hold_lane(vid)
-        simulation.set_speeds(others, traffic.speed_mps[n:])  # held until changed
-        control_s, wall_t0 = 0.0, time.perf_counter()
-        done = 0
-        for k in range(steps):
-            world = simulation.world()
-            index = world.index(ids)
-            if (index < 0).any():  # an ego left the road: stop rather than mis-index
-                break
-            t0 = time.perf_counter()
-            cmd = controller.step(_observation(world, ids, index, base, k * STEP_S))
+    duration_s = sizes.loop_duration_s
+    start_m = 50.0  # the first ego's front bumper
+    length = 100.0 + float(traffic.x_m.max()) + 40.0 * duration_s + 500.0
+    vehicles = []
+    for k, vid in enumerate(traffic.ids[1:], start=1):
+        front = start_m + float(traffic.x_m[k])
+        ahead = front >= start_m + VEHICLE_LENGTH_M
+        gap = front - start_m - VEHICLE_LENGTH_M if ahead else front - start_m + VEHICLE_LENGTH_M
+        vehicles.append({
+            "id": vid, "lane": int(traffic.y_m[k] > 0), "gap_m": gap,
+            "speed_kmh": float(traffic.speed_mps[k]) * 3.6,
+            "length_m": VEHICLE_LENGTH_M, "width_m": VEHICLE_WIDTH_M,
+            "controller": "cavoid" if k < n else "sumo:Krauss",
+        })  # fmt: skip
+    data = {
+        "name": f"bench_many_{n}", "duration_s": duration_s, "step_s": STEP_S, "mu": base.mu,
+        "road": {"kind": "straight", "lanes": 2, "lane_width_m": LANE_WIDTH_M, "length_m": length},
+        "ego": {"speed_kmh": float(traffic.speed_mps[0]) * 3.6, "start_m": start_m,
+                "length_m": VEHICLE_LENGTH_M, "width_m": VEHICLE_WIDTH_M,
+                "actuation": base.ego.actuation, "compensation": base.ego.compensation},
+        "vehicle": vehicles,
+    }  # fmt: skip
+    sc = scenario.from_mapping(data, Path(f"bench_many_{n}.toml"))
+    roads.build_network(sc.road)  # built and cached outside the timed run
+    control_s = 0.0
+    step = cavoid.CavoidController.step
+
+    def timed_step(self, obs):
+        nonlocal control_s
+        t0 = time.perf_counter()
+        try:
+            return step(self, obs)
+        finally:
             control_s += time.perf_counter() - t0
-            speed = world.speed_mps[index]
-            simulation.set_speeds(ids, np.maximum(speed + cmd.accel_mps2 * STEP_S, 0.0))
-            simulation.step()
-            collisions.update((c.collider, c.victim) for c in simulation.collisions())
-            done += 1
-        wall = time.perf_counter() - wall_t0
-    sim_s = done * STEP_S
+
+    from sumo_cavoid import loop  # pandas: only when the closed loop is measured
+
+    with mock.patch.object(cavoid.CavoidController, "step", timed_step):
+        result = loop.run(sc)
+    wall = result.wall_s
+    sim_s = float(result.timeseries["time_s"].max())
+    steps = round(sim_s / STEP_S)
     return {
         "n": n,
         "vehicles": len(traffic.ids),
@@ -597,8 +597,9 @@ def many_closed_loop(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> di
         "wall_s": wall,
         "sim_s_per_wall_s": sim_s / wall if wall > 0 else math.inf,
         "controller_share": control_s / wall if wall > 0 else 0.0,
-        "us_per_vehicle_step": wall / max(done, 1) / n * 1e6,
-        "collisions": len(collisions),
+        "us_per_vehicle_step": wall / max(steps, 1) / n * 1e6,
+        "collisions": len(result.collisions),
+        "ended_early": result.ended_early,
     }
 
 
