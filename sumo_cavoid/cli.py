@@ -42,6 +42,17 @@ class Progress:
             self.stream.write("\r" + " " * (len(self.label) + 8) + "\r")
 
 
+def _workers(text: str) -> int:
+    """argparse type of ``--workers``: a whole number of processes, at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return value
+
+
 def _fail(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
     return EXIT_BAD_INPUT
@@ -164,13 +175,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("reproduce", help="run the paper's scenarios; write figures and claims")
     rep.add_argument("--out", default="results", metavar="DIR", help="output (default: results)")
-    rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPUs)")
+    rep.add_argument(
+        "--workers", type=_workers, default=None, help="parallel processes (default: CPUs)"
+    )
     rep.set_defaults(func=cmd_reproduce)
 
     bat = sub.add_parser("batch", help="run a grid of scenario variants (local processes or Dask)")
     bat.add_argument("grid", metavar="GRID.toml")
     bat.add_argument("--out", required=True, metavar="DIR")
-    bat.add_argument("--workers", type=int, default=None, help="local processes (default: CPUs)")
+    bat.add_argument(
+        "--workers", type=_workers, default=None, help="local processes (default: CPUs)"
+    )
     bat.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler, e.g. tcp://h:8786")
     bat.add_argument("--resume", action="store_true", help="skip runs that finished before")
     bat.set_defaults(func=cmd_batch)

@@ -80,3 +80,13 @@ def test_dask_cluster_runs_the_batch(tmp_path):
         table = batch.run_batch(jobs, tmp_path / "out", scheduler=cluster.scheduler_address)
     assert list(table["status"]) == ["ok", "ok"]
     assert (table["collisions"] == 0).all()
+
+
+def test_workers_must_be_a_positive_whole_number(tmp_path, capsys):
+    base = straight_scenario(tmp_path, "base", duration_s=5.0)
+    g = grid_file(tmp_path, base)
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["batch", str(g), "--out", str(tmp_path / "out"), "--workers", "0"])
+    assert stop.value.code == 2
+    assert "--workers: must be a whole number >= 1, got '0'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
