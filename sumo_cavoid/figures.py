@@ -60,8 +60,14 @@ def run_figure(ts: pd.DataFrame, title: str, path: Path) -> None:
     ego = _ego(ts)
     fig = Figure(figsize=(8, 10))
     axes = fig.subplots(4, 1, sharex=True)
+    # In traffic, name only the ego and the vehicles it followed; the rest are grey context.
+    named = {EGO_ID, *ego["target"].dropna(), *ego["leader"].dropna()}
+    crowded = ts["vehicle"].nunique() > 8
     for vid, g in ts.groupby("vehicle", sort=False):
-        axes[0].plot(g["time_s"], g["speed_mps"] * KMH_PER_MPS, label=vid)
+        if crowded and vid not in named:
+            axes[0].plot(g["time_s"], g["speed_mps"] * KMH_PER_MPS, color="0.8", lw=0.6)
+        else:
+            axes[0].plot(g["time_s"], g["speed_mps"] * KMH_PER_MPS, label=vid)
     axes[0].set_ylabel("speed [km/h]")
     axes[0].legend(loc="best", fontsize=8)
     axes[1].plot(ego["time_s"], ego["leader_gap_m"], label="gap to lane leader (truth)")

@@ -125,19 +125,64 @@ def front_position_m(ego: Ego, vehicle: Vehicle) -> float:
 
 @dataclass(frozen=True)
 class Traffic:
-    """The optional ``[traffic]`` table: background traffic for traffic-level studies."""
+    """The optional ``[traffic]`` table: background traffic for traffic-level studies.
 
-    flow_veh_h: float = 0.0
+    The road is filled at t = 0, every lane, with vehicles at the ego's speed spaced for
+    ``flow_veh_h`` per lane (spacing = speed * 3600 / flow), from the road's start to as far as
+    none of them can reach the road's end within the run. A ``cavoid_share`` of them (chosen
+    with the scenario's seed) is driven by the cavoid controller, the rest by
+    ``other_controller`` (one of SUMO's models). No vehicle is placed within 10 m of the ego or
+    of a ``[[vehicle]]`` in its lane, nor alongside the ego.
+    """
+
+    flow_veh_h: float = 0.0  # per lane
     cavoid_share: float = 0.0
+    other_controller: Literal[SUMO_MODELS] = "sumo:Krauss"  # type: ignore[valid-type]
 
     def problems(self) -> list[tuple[str, str]]:
-        out = config.within(self, "flow_veh_h", 0.0, 10000.0)
+        out = config.within(self, "flow_veh_h", 0.0, 5000.0)
         out += config.within(self, "cavoid_share", 0.0, 1.0)
-        if self.flow_veh_h > 0:
-            # Controllers keep per-vehicle state for a fixed set of vehicles; vehicles entering
-            # mid-run need that state re-indexed, which this version does not do yet.
-            out.append(("flow_veh_h", "background traffic is not supported yet (use [[vehicle]])"))
         return out
+
+    def vehicles(
+        self, road: Road, ego: Ego, placed: tuple[Vehicle, ...], duration_s: float, seed: int
+    ) -> tuple[Vehicle, ...]:
+        """The background vehicles, ids ``traffic0``, ``traffic1``, ... (see the class)."""
+        if self.flow_veh_h <= 0:
+            return ()
+        v = max(ego.speed_kmh / 3.6, 1.0)
+        spacing = max(v * 3600.0 / self.flow_veh_h, VEHICLE_LENGTH_M + 5.0)
+        reach = 1.1 * max(ego.speed_kmh, ego.set_speed_kmh or 0.0) / 3.6 * duration_s
+        end = road.route_length_m - reach - 50.0
+        taken = [(ego.lane, ego.start_m), *((o.lane, front_position_m(ego, o)) for o in placed)]
+        slots = []
+        for lane in range(road.lanes):
+            for front in np.arange(VEHICLE_LENGTH_M + lane * spacing / road.lanes, end, spacing):
+                beside = (
+                    ego.start_m - ego.length_m - 10.0
+                    < front
+                    < ego.start_m + VEHICLE_LENGTH_M + 10.0
+                )
+                clash = any(
+                    ln == lane and abs(front - f) < VEHICLE_LENGTH_M + 10.0 for ln, f in taken
+                )
+                if not (beside or clash):
+                    slots.append((lane, float(front)))
+        rng = np.random.default_rng(seed)
+        cavoid = set(rng.permutation(len(slots))[: round(self.cavoid_share * len(slots))].tolist())
+        out = []
+        for k, (lane, front) in enumerate(slots):
+            ahead = front > ego.start_m
+            gap = (
+                front - ego.start_m - VEHICLE_LENGTH_M
+                if ahead
+                else front - ego.start_m + ego.length_m
+            )
+            out.append(Vehicle(
+                id=f"traffic{k}", lane=lane, gap_m=gap, speed_kmh=v * 3.6,
+                controller="cavoid" if k in cavoid else self.other_controller,
+            ))  # fmt: skip
+        return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -284,6 +329,9 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     planner, actuation = _controller_params(data.get("controller"))
     sensors = config.build(SensorParams, data.get("sensors"), "sensors")
     traffic = config.build(Traffic, data.get("traffic"), "traffic")
+    if traffic.flow_veh_h > 0 and road.kind == "net":
+        raise ConfigError("traffic.flow_veh_h", "needs a built-in road (straight or curved)")
+    vehicles += traffic.vehicles(road, ego, vehicles, duration_s, seed)
 
     _check_placement(road, ego, vehicles)
     return Scenario(

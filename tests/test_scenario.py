@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from sumo_cavoid import cli, scenario
@@ -124,9 +125,12 @@ BAD = [
     ),
     ("dropout_range", VALID + "[sensors]\ndropout = 1.5\n", "sensors.dropout: must be"),
     (
-        "traffic_unsupported",
-        VALID.replace("[[vehicle]]", "[traffic]\nflow_veh_h = 1800.0\n\n[[vehicle]]"),
-        "traffic.flow_veh_h: background traffic is not supported yet",
+        "traffic_model",
+        VALID.replace(
+            "[[vehicle]]",
+            '[traffic]\nflow_veh_h = 900.0\nother_controller = "sumo:IDN"\n\n[[vehicle]]',
+        ),
+        "traffic.other_controller: must be one of 'sumo:ACC'",
     ),
     (
         "driven_with_profile",
@@ -172,3 +176,30 @@ def test_missing_file(tmp_path, capsys):
     missing = tmp_path / "nope.toml"
     assert cli.main(["run", str(missing), "--out", str(tmp_path / "out")]) == 2
     assert capsys.readouterr().err == f"error: {missing}: file: not found\n"
+
+
+def test_traffic_fills_every_lane_at_the_flow_spacing(tmp_path):
+    text = VALID.replace(
+        "[[vehicle]]", "[traffic]\nflow_veh_h = 1200.0\ncavoid_share = 0.25\n\n[[vehicle]]"
+    )
+    path = tmp_path / "t.toml"
+    path.write_text(text)
+    sc = scenario.load(path)
+    traffic = [v for v in sc.vehicles if v.id.startswith("traffic")]
+    # 20 m/s * 3600 s/h / 1200 veh/h = 60 m apart, up to 3000 - 1.1 * 20 * 40 - 50 = 2070 m
+    fronts = sorted(scenario.front_position_m(sc.ego, v) for v in traffic if v.lane == 1)
+    assert np.allclose(np.diff(fronts), 60.0)
+    assert 2070.0 - 60.0 < fronts[-1] < 2070.0
+    assert {v.lane for v in traffic} == {0, 1}
+    cavoid = sum(v.controller == "cavoid" for v in traffic)
+    assert cavoid == round(0.25 * len(traffic))
+    assert {v.controller for v in traffic} == {"cavoid", "sumo:Krauss"}
+    # nobody within 10 m of the ego's or the leader's lane slot, nor alongside the ego
+    lead_front = scenario.front_position_m(sc.ego, sc.vehicles[0])
+    for v in traffic:
+        front = scenario.front_position_m(sc.ego, v)
+        assert not (
+            sc.ego.start_m - sc.ego.length_m - 10 < front < sc.ego.start_m + v.length_m + 10
+        )
+        if v.lane == 0:
+            assert abs(front - lead_front) >= v.length_m + 10

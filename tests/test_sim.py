@@ -218,3 +218,36 @@ def test_several_driven_vehicles_a_cavoid_platoon_behind_a_braking_leader(tmp_pa
     assert (last.loc[["ego", "cav1", "cav2"], "gap_m"] > 15.0).all()
     assert last.loc["human", "speed_mps"] == pytest.approx(80 / 3.6, abs=0.5)  # IDM, free lane
     assert np.isnan(last.loc["lead", "gap_m"])  # profile-driven: no control columns
+
+
+def test_background_traffic_with_a_cavoid_share_runs_without_collision(tmp_path):
+    path = write(
+        tmp_path,
+        "traffic",
+        """
+        duration_s = 20.0
+        seed = 3
+        [road]
+        kind = "straight"
+        [ego]
+        speed_kmh = 72.0
+        start_m = 600.0
+        actuation = "ideal"
+        [[vehicle]]
+        id = "lead"
+        gap_m = 65.0
+        speed_kmh = 72.0
+        speed_profile = [[0, 72], [5, 72], [10, 36]]
+        [traffic]
+        flow_veh_h = 1200.0
+        cavoid_share = 0.5
+        """,
+    )
+    sc = scenario.load(path)
+    result = loop.run(sc)
+    assert result.collisions == () and not result.ended_early
+    ts = result.timeseries
+    driven = {v.id for v in sc.vehicles if v.controller == "cavoid"} | {"ego"}
+    assert len(driven) > 20
+    assert ts[ts["vehicle"].isin(driven)]["mode"].notna().all()  # each logs its own decisions
+    assert ts[~ts["vehicle"].isin(driven)]["mode"].isna().all()
