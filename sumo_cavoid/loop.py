@@ -96,6 +96,7 @@ def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
             else:
                 simulation.take_control(vid)
         factory = None if name in SUMO_MODELS else controllers.resolve(name)
+        simulation.watch_leaders(ids, TRUTH_RANGE_M)
         groups.append(_Group(ids, np.array([v for _, v in members]),
                              factory(scenario, ids) if factory else None))  # fmt: skip
     return groups
@@ -121,12 +122,11 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
             index = world.index(g.ids)
             if (index < 0).any():  # a driven vehicle left the road: the run ends here
                 break
-            truth = [simulation.lane_leader(vid, TRUTH_RANGE_M) for vid in g.ids]
-            leaders = [leader for leader, _ in truth]
+            leaders, leader_gaps = simulation.leaders(g.ids)
             obs = Observation(
                 time_s=t, step_s=dt, mu=scenario.mu, ids=g.ids, index=index, world=world,
                 set_speed_mps=g.set_speed_mps,
-                leader_gap_m=np.array([gap for _, gap in truth]),
+                leader_gap_m=leader_gaps,
                 leader_speed_mps=_speeds(world, leaders),
             )  # fmt: skip
             if g.controller is not None:

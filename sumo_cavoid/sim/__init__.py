@@ -11,7 +11,6 @@ Reads are bulk: every vehicle is subscribed once to the variables the controller
 from __future__ import annotations
 
 import itertools
-import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ _VARS = (
     tc.VAR_LANEPOSITION,
     tc.VAR_LENGTH,
     tc.VAR_WIDTH,
+    tc.VAR_MINGAP,
 )
 SPEED_MODE_UNCHECKED = 32  # all of SUMO's safety checks off: a bad controller really crashes
 LANE_CHANGE_MODE_NONE = 0  # SUMO changes no lane by itself; scripted changes happen as asked
@@ -84,6 +84,8 @@ class Simulation:
         self.ssm_file = ssm_file
         self._tmp = tmp
         self._subscribed: set[str] = set()
+        self._watched: dict[str, float] = {}  # vehicles whose lane leader is subscribed too
+        self._results: dict = {}
         self.time_s = float(api.simulation.getTime())
 
     def step(self) -> None:
@@ -97,8 +99,10 @@ class Simulation:
         for vid in ids:
             if vid not in self._subscribed:
                 vehicle.subscribe(vid, _VARS)
+                if vid in self._watched:  # merges into the same subscription
+                    vehicle.subscribeLeader(vid, self._watched[vid])
                 self._subscribed.add(vid)
-        res = vehicle.getAllSubscriptionResults()
+        res = self._results = vehicle.getAllSubscriptionResults()
         rows = [res[v] for v in ids]
         xy = np.array([r[tc.VAR_POSITION] for r in rows], dtype=float).reshape(-1, 2)
 
@@ -119,13 +123,21 @@ class Simulation:
             width_m=col(tc.VAR_WIDTH),
         )
 
-    def lane_leader(self, vid: str, dist_m: float) -> tuple[str | None, float]:
-        """SUMO's own lane leader and bumper-to-bumper gap: ground truth for scoring only."""
-        found = self.api.vehicle.getLeader(vid, dist_m)
-        if not found or not found[0]:
-            return None, math.nan
-        leader, gap = found
-        return leader, gap + self.api.vehicle.getMinGap(vid)  # getLeader excludes the minGap
+    def watch_leaders(self, ids: tuple[str, ...], dist_m: float) -> None:
+        """Subscribe these vehicles' lane leaders too (call before their first :meth:`world`)."""
+        self._watched.update(dict.fromkeys(ids, dist_m))
+
+    def leaders(self, ids: tuple[str, ...]) -> tuple[list[str | None], np.ndarray]:
+        """SUMO's own lane leaders of watched vehicles and the bumper-to-bumper gaps, as read by
+        the last :meth:`world` (ground truth for scoring only; NaN: none within range)."""
+        found, gaps = [], np.full(len(ids), np.nan)
+        for k, vid in enumerate(ids):
+            row = self._results[vid]
+            leader, gap = row.get(tc.VAR_LEADER) or ("", -1.0)
+            found.append(leader or None)
+            if leader:
+                gaps[k] = gap + row[tc.VAR_MINGAP]  # SUMO's leader gap excludes the minGap
+        return found, gaps
 
     def take_control(self, vid: str) -> None:
         """Switch SUMO's safety guard and lane changing off for a vehicle this package drives."""
