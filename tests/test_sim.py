@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from sumo_cavoid import cli, loop, metrics, scenario
@@ -251,3 +254,15 @@ def test_background_traffic_with_a_cavoid_share_runs_without_collision(tmp_path)
     assert len(driven) > 20
     assert ts[ts["vehicle"].isin(driven)]["mode"].notna().all()  # each logs its own decisions
     assert ts[~ts["vehicle"].isin(driven)]["mode"].isna().all()
+
+
+@pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs xvfb-run for a display")
+def test_gui_run_through_sumo_gui_gives_the_libsumo_result(tmp_path):
+    path = straight_scenario(tmp_path, "gui", controller="sumo:ACC", duration_s=5.0)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "sumo_cavoid.cli", "run", str(path), "--out", str(out), "--gui"]
+    done = subprocess.run(["xvfb-run", "-a", *cmd], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    gui = pd.read_csv(out / "gui" / "timeseries.csv")
+    headless = run(path).timeseries
+    np.testing.assert_allclose(gui["speed_mps"], headless["speed_mps"], atol=1e-5)
