@@ -55,6 +55,26 @@ def _missing(ax: Axes, label: str) -> None:
     )
 
 
+def _label_pair(vel: Axes, dist: Axes, vel_title: str, dist_title: str) -> None:
+    """Titles, axis labels and legends of a (velocity, relative distance) pair of panels."""
+    vel.set_title(vel_title, fontsize=10)
+    vel.set_ylabel("velocity [km/h]")
+    dist.set_title(dist_title, fontsize=10)
+    dist.set_ylabel("distance [m]")
+    for ax in (vel, dist):
+        ax.legend(loc="best", fontsize=8)
+
+
+def _finish_pairs(fig: Figure, axes, title: str, path: Path) -> Path:
+    """Time labels on the bottom row, panel letters, the title; save."""
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    _letters(axes)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def run_figure(ts: pd.DataFrame, title: str, path: Path) -> None:
     """Speed of every vehicle, the ego's gap, acceleration (with a_des) and target over time."""
     ego = _ego(ts)
@@ -198,18 +218,10 @@ def profiles_figure(
             vel.plot(ego["time_s"], ego["speed_mps"] * KMH_PER_MPS, label=f"ego {label}")
             dist.plot(ego["time_s"], ego["leader_gap_m"], label=f"ego {label}")
         dist.axhline(25.0, color="0.6", lw=0.8, ls=":", label="25 m (paper's final gap)")
-        vel.set_title(f"velocity, leader {profile}", fontsize=10)
-        vel.set_ylabel("velocity [km/h]")
-        dist.set_title(f"relative distance, leader {profile}", fontsize=10)
-        dist.set_ylabel("distance [m]")
-        for ax in (vel, dist):
-            ax.legend(loc="best", fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    _letters(axes)
-    fig.suptitle(title)
-    fig.tight_layout()
-    return _save(fig, path)
+        _label_pair(
+            vel, dist, f"velocity, leader {profile}", f"relative distance, leader {profile}"
+        )
+    return _finish_pairs(fig, axes, title, path)
 
 
 def straight_line_range_m(
@@ -320,19 +332,9 @@ def curve_compensation_figure(
                 lw=0.8,
                 label=f"with compensation: gap to {lead1}",
             )
-        vel.set_title(f"velocity (ego {label})", fontsize=10)
-        vel.set_ylabel("velocity [km/h]")
-        dist.set_title(f"relative distance (ego {label})", fontsize=10)
-        dist.set_ylabel("distance [m]")
-        for ax in (vel, dist):
-            ax.legend(loc="best", fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
+        _label_pair(vel, dist, f"velocity (ego {label})", f"relative distance (ego {label})")
     # The paper's order is (a) velocity 72, (b) distance 72, (c) velocity 108, (d) distance 108.
-    _letters(axes)
-    fig.suptitle(title)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish_pairs(fig, axes, title, path)
 
 
 def controls_figure(
