@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -266,3 +267,27 @@ def test_gui_run_through_sumo_gui_gives_the_libsumo_result(tmp_path):
     gui = pd.read_csv(out / "gui" / "timeseries.csv")
     headless = run(path).timeseries
     np.testing.assert_allclose(gui["speed_mps"], headless["speed_mps"], atol=1e-5)
+
+
+def test_importing_the_package_changes_no_environment_and_no_path():
+    code = (
+        "import os, sys; path, env = list(sys.path), dict(os.environ)\n"
+        "import sumo_cavoid.cli, sumo_cavoid.loop, sumo_cavoid.batch, sumo_cavoid.bench\n"
+        "import sumo_cavoid.reproduce, sumo_cavoid.figures\n"
+        "assert sys.path == path and dict(os.environ) == env\n"
+        "assert 'libsumo' not in sys.modules and 'traci' not in sys.modules\n"
+        "assert 'matplotlib.pyplot' not in sys.modules\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "SUMO_HOME"}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+
+
+def test_protocol_ids_are_tracis():
+    import traci.constants
+
+    from sumo_cavoid.sim import protocol
+
+    for name in dir(protocol):
+        if name.startswith("VAR_"):
+            assert getattr(protocol, name) == getattr(traci.constants, name), name

@@ -18,10 +18,10 @@ from types import ModuleType
 from typing import Literal
 
 import numpy as np
-import traci.constants as tc
 
 from sumo_cavoid.roads import build_network, sumo_binary, sumo_home
 from sumo_cavoid.scenario import Scenario
+from sumo_cavoid.sim import protocol as tc
 from sumo_cavoid.sim.routes import route_xml
 
 Backend = Literal["libsumo", "traci"]
