@@ -23,7 +23,6 @@ from sumo_cavoid.controllers import Observation
 from sumo_cavoid.scenario import SUMO_MODELS, Scenario
 
 EGO_ID = "ego"
-TRUTH_RANGE_M = 250.0  # how far SUMO's lane leader is looked up for scoring and TTC
 
 # Columns of controlled vehicles, in DESIGN section 4's order, then this package's extras.
 CONTROL_COLUMNS = (
@@ -96,7 +95,8 @@ def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
             else:
                 simulation.take_control(vid)
         factory = None if name in SUMO_MODELS else controllers.resolve(name)
-        simulation.watch_leaders(ids, TRUTH_RANGE_M)
+        # the ground truth the selection is scored against: SUMO's lane leader within radar range
+        simulation.watch_leaders(ids, scenario.sensors.radar_range_m)
         groups.append(_Group(ids, np.array([v for _, v in members]),
                              factory(scenario, ids) if factory else None))  # fmt: skip
     return groups
