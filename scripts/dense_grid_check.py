@@ -3,8 +3,8 @@
     python scripts/dense_grid_check.py --states 10000 --step 1e-4 --workers 2
 
 For every FOLLOW state, J at plan()'s command must be <= (1 + 1e-9) times the minimum of J on the
-grid ``lo, lo + step, ..., hi`` over the solver's feasible interval. The states are drawn as in
-tests/test_planner.py (ego 0-40 m/s, gap 2-150 m, leader within ~6 m/s, mu 0.3-1.0), and the
+grid ``lo, lo + step, ..., hi`` over the solver's feasible interval. The states are those of
+``bench_solver.broad_states`` (as tests/test_planner.py), and the
 planner runs without the standstill hold, which overrides the objective on purpose.
 """
 
@@ -16,29 +16,17 @@ import time
 
 import numpy as np
 
-from sumo_cavoid.bench_solver import grid_minimum, search_interval
+from sumo_cavoid.bench_solver import broad_states, grid_minimum, search_interval
 from sumo_cavoid.modes import Mode
 from sumo_cavoid.planner import PlannerParams, plan
 
 P = PlannerParams(standstill_hold=False)
 
 
-def states(n: int, seed: int) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    v1 = rng.uniform(0, 40, n)
-    return {
-        "ego_speed_mps": v1,
-        "set_speed_mps": np.clip(v1 * rng.uniform(0.8, 1.3, n), 1, None),
-        "gap_m": rng.uniform(2, 150, n),
-        "leader_speed_mps": np.clip(v1 + rng.normal(0, 6, n), 0, None),
-        "mu": rng.uniform(0.3, 1.0, n),
-    }
-
-
 def check(args: tuple[int, int, int, float]) -> tuple[int, int, float]:
     """(FOLLOW states checked, states worse than the grid, largest relative excess)."""
     n, seed, chunk, step = args
-    st = {k: v[chunk::8] for k, v in states(n, seed).items()}  # one eighth of the states
+    st = {k: v[chunk::8] for k, v in broad_states(n, seed).items()}  # one eighth of the states
     r = plan(params=P, **st)
     prob, lo, hi = search_interval(st, P)
     follow = np.flatnonzero(r.mode == Mode.FOLLOW)

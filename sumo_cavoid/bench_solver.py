@@ -24,6 +24,19 @@ def random_following_states(n: int, rng: np.random.Generator) -> dict[str, np.nd
     }
 
 
+def broad_states(n: int, seed: int) -> dict[str, np.ndarray]:
+    """Harder states for correctness checks: stops, standing leaders, gaps from 2 to 150 m."""
+    rng = np.random.default_rng(seed)
+    v1 = rng.uniform(0, 40, n)
+    return {
+        "ego_speed_mps": v1,
+        "set_speed_mps": np.clip(v1 * rng.uniform(0.8, 1.3, n), 1, None),
+        "gap_m": rng.uniform(2, 150, n),
+        "leader_speed_mps": np.clip(v1 + rng.normal(0, 6, n), 0, None),
+        "mu": rng.uniform(0.3, 1.0, n),
+    }
+
+
 def search_interval(
     st: dict[str, np.ndarray], params: PlannerParams
 ) -> tuple[FollowProblem, np.ndarray, np.ndarray]:

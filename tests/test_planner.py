@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sumo_cavoid.bench_solver import grid_minimum, search_interval
+from sumo_cavoid.bench_solver import broad_states, grid_minimum, search_interval
 from sumo_cavoid.config import ConfigError, build
 from sumo_cavoid.modes import Mode
 from sumo_cavoid.planner import G_MPS2, PlannerParams, follow_problem, plan
@@ -82,18 +82,6 @@ def test_params_build_and_problems():
         build(PlannerParams, {"leader_model": "psychic"}, "controller")
 
 
-def _states(n, seed):
-    rng = np.random.default_rng(seed)
-    v1 = rng.uniform(0, 40, n)
-    return {
-        "ego_speed_mps": v1,
-        "set_speed_mps": np.clip(v1 * rng.uniform(0.8, 1.3, n), 1, None),
-        "gap_m": rng.uniform(2, 150, n),
-        "leader_speed_mps": np.clip(v1 + rng.normal(0, 6, n), 0, None),
-        "mu": rng.uniform(0.3, 1.0, n),
-    }
-
-
 @pytest.mark.parametrize(
     ("count", "step", "seed"), [(10_000, None, 1), (400, 1e-3, 2), (25, 1e-4, 3)]
 )
@@ -104,7 +92,7 @@ def test_global_minimum_against_dense_grid(count, step, seed):
     25 states; a 1e-3 grid on 400; the 10,000-state run checks the solver's answer is feasible,
     in the interval and no worse than J at 200 evenly spaced points and at both ends.
     """
-    st = _states(count, seed)
+    st = broad_states(count, seed)
     r = plan(params=P_OBJECTIVE, **st)
     prob, lo, hi = search_interval(st, P)
     f = np.flatnonzero(r.mode == Mode.FOLLOW)
@@ -130,7 +118,7 @@ def test_global_minimum_against_dense_grid(count, step, seed):
 
 def test_never_worse_than_slsqp():
     scipy = pytest.importorskip("scipy.optimize")
-    st = _states(300, 4)
+    st = broad_states(300, 4)
     r = plan(params=P, **st)
     prob, lo, hi = search_interval(st, P)
     worse = 0
