@@ -1,0 +1,38 @@
+"""The command line's other subcommands, end to end through cli.main."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sumo_cavoid import cli
+from tests.conftest import straight_scenario
+
+
+def test_report_of_a_missing_directory_is_bad_input(tmp_path, capsys):
+    assert cli.main(["report", str(tmp_path / "nope")]) == 2
+    assert (
+        capsys.readouterr().err == f"error: {tmp_path / 'nope'}: not a directory of run outputs\n"
+    )
+
+
+@pytest.mark.sumo
+def test_report_rebuilds_from_a_run_directory(tmp_path, capsys):
+    out = tmp_path / "out"
+    path = straight_scenario(tmp_path, "s51_straight_const_ego72", duration_s=40.0)
+    assert cli.main(["run", str(path), "--out", str(out), "--no-figures"]) == 0
+    assert cli.main(["report", str(out)]) == 0
+    assert "claims hold" in capsys.readouterr().out
+    assert (out / "report.html").read_text().count("data:image/png;base64") >= 1
+    claims = json.loads((out / "claims.json").read_text())
+    no_collision = next(c for c in claims if c["id"] == "5.1-no-collision")
+    assert "missing run(s)" in no_collision["measured"]  # the 108 km/h run was not made
+
+
+@pytest.mark.sumo
+def test_bench_quick_writes_its_tables(tmp_path, capsys):
+    assert cli.main(["bench", "--quick", "--out", str(tmp_path)]) == 0
+    bench = json.loads((tmp_path / "bench.json").read_text())
+    assert {"controller", "sumo", "solver", "closed_loop", "ratios"} <= set(bench)
+    assert "SLSQP" in (tmp_path / "bench.md").read_text()
