@@ -136,10 +136,10 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
     table = format_table(out)
     print(table)
     if out_dir is not None:
-        from sumo_cavoid.results import write_json  # pandas and friends only when writing
+        from sumo_cavoid.results import write_json, write_text  # pandas only when writing
 
         write_json(Path(out_dir) / "bench.json", _finite(out))
-        _write_text(Path(out_dir) / "bench.md", table + "\n")
+        write_text(Path(out_dir) / "bench.md", table + "\n")
     return out
 
 
@@ -729,11 +729,3 @@ def _finite(data: Any) -> Any:
     if isinstance(data, float) and not math.isfinite(data):
         return None
     return data
-
-
-def _write_text(path: Path, text: str) -> None:
-    """Write to a temporary name, then rename (readers never see half a file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)

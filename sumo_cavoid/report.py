@@ -21,7 +21,6 @@ import dataclasses
 import html
 import json
 import math
-import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -460,14 +459,6 @@ def load_dir(out_dir: Path) -> RunSet:
 # Writing
 
 
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary name, then rename (readers never see half a file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def draw_figures(runs: RunSet, fig_dir: Path) -> list[tuple[str, Path]]:
     """The paper-layout figures and the control panels; returns (caption, path) pairs."""
     ts = runs.timeseries.get
@@ -715,8 +706,8 @@ def write_report(out_dir: Path) -> list[Claim]:
     figs = draw_figures(runs, out_dir / "figures")
     results.write_json(out_dir / "claims.json", claim_records(claim_list))
     results.write_csv(out_dir / "summary.csv", summary_frame(runs))
-    write_text(out_dir / "report.md", render_markdown(claim_list, runs, figs, out_dir))
-    write_text(out_dir / "report.html", render_html(claim_list, runs, figs))
+    results.write_text(out_dir / "report.md", render_markdown(claim_list, runs, figs, out_dir))
+    results.write_text(out_dir / "report.html", render_html(claim_list, runs, figs))
     return claim_list
 
 

@@ -23,12 +23,17 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def write_json(path: Path, data: Any) -> None:
-    """Write ``data`` as JSON to a temporary name, then rename (readers never see half a file)."""
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary name, then rename (readers never see half a file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2, default=_json_default, allow_nan=False) + "\n")
+    tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as JSON, atomically (:func:`write_text`)."""
+    write_text(path, json.dumps(data, indent=2, default=_json_default, allow_nan=False) + "\n")
 
 
 def write_csv(path: Path, frame: pd.DataFrame) -> None:
