@@ -64,7 +64,9 @@ class CavoidController:
             detections, c, sc.ego.compensation, sc.road.lane_width_m, speed, world.ids
         )
         leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
-        leader_accel = self._leader_accel(sel.range_rate_mps, world.accel_mps2[i], obs.step_s)
+        leader_accel = None  # the paper's constant-speed leader needs no acceleration estimate
+        if sc.planner.leader_model == "constant_accel":
+            leader_accel = self._leader_accel(sel.range_rate_mps, world.accel_mps2[i], obs.step_s)
         result = plan(
             speed, obs.set_speed_mps, sel.gap_m, leader_speed, np.full(self.n, obs.mu),
             sc.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
