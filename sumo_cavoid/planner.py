@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Literal
 
@@ -34,7 +35,7 @@ STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill
 LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
 
 # Solver (see _minimise): coarse points per cell, refinement levels, tolerances.
-_GRID_POINTS = 17
+_GRID_POINTS = 9
 _MAX_LEVELS = 40
 _NEWTON_ITERS = 80
 _X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
@@ -155,8 +156,13 @@ class FollowProblem:
             self.slope_per_m,
         )
 
-    def _motion(self, a: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Ego speed, distance and acting time, shape ``a.shape + (N,)`` (eqs. 10-11, clipped)."""
+    def _motion(
+        self, a: FloatArray, buf: list[FloatArray] | None = None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Ego speed, distance and acting time, shape ``a.shape + (N,)`` (eqs. 10-11, clipped).
+
+        Written into ``buf[:3]`` when given (see :func:`_scratch`), else into new arrays.
+        """
         v1 = self.v1_mps.reshape(self.v1_mps.shape + (1,) * (a.ndim - 1))
         vc = self.v_cap_mps.reshape(v1.shape)
         # time at which the ego stops (a < 0) or reaches its cap (a > 0); never for a = 0
@@ -164,13 +170,14 @@ class FollowProblem:
             t_lim = np.where(a > 0, vc - v1, -v1) / a
         t_lim = np.where(a == 0, np.inf, np.maximum(t_lim, 0.0))
         a3 = a[..., None]
-        tau = np.minimum(self.t_s, t_lim[..., None])
-        v = a3 * tau
+        shape = a.shape + self.t_s.shape
+        v, s1, tau = buf[:3] if buf is not None else (np.empty(shape) for _ in range(3))
+        np.minimum(self.t_s, t_lim[..., None], out=tau)
+        np.multiply(a3, tau, out=v)
         v += v1[..., None]
-        s1 = v * self.t_s
-        sq = tau * tau
-        sq *= 0.5 * a3
-        s1 -= sq
+        np.multiply(tau, tau, out=s1)
+        s1 *= -0.5 * a3
+        s1 += v * self.t_s if buf is None else np.multiply(v, self.t_s, out=buf[3])
         return v, s1, tau
 
     def terms(self, accel_mps2: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -180,11 +187,12 @@ class FollowProblem:
         ``S_j(s) = 1 - 1 / (1 + exp(-n (s - s_min))) = 1 / (1 + exp(n (s - s_min)))``.
         """
         a = np.asarray(accel_mps2, dtype=float)
-        v, s1, _ = self._motion(a)
+        buf = _scratch(a.shape + self.t_s.shape, 4)
+        v, s1, _ = self._motion(a, buf)
         np.maximum(v, self.v_eps_mps, out=v)
         v *= v
-        np.reciprocal(v, out=v)
-        ones = np.ones(v.shape[-1])  # sums over the horizon as a matrix-vector product
+        np.divide(1.0, v, out=v)  # cheaper than np.reciprocal here
+        ones = _ones(v.shape[-1])  # sums over the horizon as matrix-vector products
         j1 = self.k_v * (v @ ones)
         gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
         x = np.subtract(gm, s1, out=s1)  # s_i - s_min
@@ -193,7 +201,7 @@ class FollowProblem:
         np.minimum(x, _EXP_CAP, out=x)
         np.exp(x, out=x)
         x += 1.0
-        np.reciprocal(x, out=x)
+        np.divide(1.0, x, out=x)
         w = self.w_s.reshape(self.w_s.shape + (1,) * (a.ndim - 1))
         return j1, w * (x @ ones)
 
@@ -211,51 +219,52 @@ class FollowProblem:
         of the side the point lies on is returned.
         """
         a = np.asarray(accel_mps2, dtype=float)
-        v, s1, tau = self._motion(a)
+        buf = _scratch(a.shape + self.t_s.shape, 5)
+        v, s1, tau = self._motion(a, buf)  # buf[0:3], buf[3] scratch
+        b0, b3, b4 = buf[0], buf[3], buf[4]
         t = self.t_s
         eps = self.v_eps_mps
-        acting = tau >= t  # the acceleration still acts at t_i
-        dv = np.where(acting & (v > eps), t, 0.0)  # dv/da where 1 / max(v, v_eps)^2 varies
-        w = np.maximum(v, eps, out=v)
-        np.reciprocal(w, out=w)
-        w2 = w * w
-        wdv = np.multiply(w, dv, out=dv)
-        w3dv = w2 * wdv
         k_v = self.k_v
-        # products summed over the horizon in one pass each (einsum does not store them)
-        j1 = k_v * w2.sum(axis=-1)
-        dj1 = -2.0 * k_v * w3dv.sum(axis=-1)
-        d2j1 = 6.0 * k_v * np.einsum("ij,ij->i", w3dv, wdv)
         n = self.slope_per_m
+        # row sums, not matrix products: a vehicle's result must not depend on its batch
+        acting = tau >= t  # the acceleration still acts at t_i
+        varies = acting & (v > eps)  # where dv/da = t moves 1 / max(v, v_eps)^2
+        w = np.maximum(v, eps, out=v)
+        np.divide(1.0, w, out=w)
+        w2 = np.multiply(w, w, out=b3)
+        j1 = k_v * w2.sum(axis=-1)
+        w3dv = np.multiply(w2, w, out=b4)
+        w3dv *= t
+        w3dv *= varies
+        dj1 = -2.0 * k_v * w3dv.sum(axis=-1)
+        wdv = np.multiply(w, t, out=w)
+        wdv *= varies
+        d2j1 = 6.0 * k_v * np.einsum("ij,ij->i", w3dv, wdv)
+        ds = np.multiply(tau, tau, out=tau)
+        ds *= 0.5  # ds1/da
         x = np.subtract(self.gm_m, s1, out=s1)
         if n != 1.0:
             x *= n
         np.minimum(x, _EXP_CAP, out=x)
         e = np.exp(x, out=x)
-        S = e + 1.0
-        np.reciprocal(S, out=S)
-        q = S * S
+        S = np.add(e, 1.0, out=b0)
+        np.divide(1.0, S, out=S)
+        q = np.multiply(S, S, out=b3)
         q *= e  # S (1 - S), without the cancellation of 1 - S when S ~ 1
-        ds = np.multiply(tau, tau, out=tau)
-        ds *= 0.5  # ds1/da
-        dS = q * ds
-        if n != 1.0:
-            dS *= n
-        # d2S = n ((1 - 2 S) n ds dS + q d2s), d2s = -2 ds / a after a stop or cap (else 0)
-        one_2s = np.multiply(S, -2.0, out=e)
+        j2 = S.sum(axis=-1)
+        qds = np.multiply(q, ds, out=b4)
+        dj2 = n * qds.sum(axis=-1)
+        # d2S = n^2 (1 - 2 S) q ds^2 + n q d2s, d2s = -2 ds / a after a stop or cap (else 0)
+        one_2s = np.multiply(S, -2.0, out=S)
         one_2s += 1.0
         one_2s *= ds
-        d2s_sum = n * np.einsum("ij,ij->i", one_2s, dS)
+        d2j2 = n * n * np.einsum("ij,ij->i", one_2s, qds)
         with np.errstate(divide="ignore"):
             per_a = np.where(a == 0, 0.0, -2.0 * n / a)  # a = 0 never stops or caps
-        after = np.where(acting, 0.0, q)
-        d2s_sum += np.einsum("ij,ij->i", after, ds) * per_a
+        qds *= ~acting
+        d2j2 += qds.sum(axis=-1) * per_a
         w_s = self.w_s
-        return (
-            j1 + w_s * S.sum(axis=-1),
-            dj1 + w_s * dS.sum(axis=-1),
-            d2j1 + w_s * d2s_sum,
-        )
+        return j1 + w_s * j2, dj1 + w_s * dj2, d2j1 + w_s * d2j2
 
     def min_gap(self, accel_mps2: ArrayLike, s_min_m: float) -> FloatArray:
         """Smallest predicted gap over the horizon, ``min_i s_i`` (eq. 20's left side)."""
@@ -263,6 +272,34 @@ class FollowProblem:
         _, s1, _ = self._motion(a)
         gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
         return (gm - s1).min(axis=-1) + s_min_m
+
+
+_LOCAL = threading.local()
+
+
+def _scratch(shape: tuple[int, ...], count: int) -> list[FloatArray]:
+    """``count`` reusable float arrays of ``shape`` for this thread (contents undefined).
+
+    The evaluations run thousands of times per plan() on blocks of ~128 KiB; fresh temporaries
+    that size were returned to the OS by malloc and page-faulted back in on every call, which
+    made an evaluation up to 3x slower than the arithmetic. Callers must not keep them.
+    """
+    cache = getattr(_LOCAL, "scratch", None)
+    if cache is None:
+        cache = _LOCAL.scratch = {}
+    bufs = cache.get(shape)
+    if bufs is None or len(bufs) < count:
+        if len(cache) > 64:  # a bounded number of block shapes
+            cache.clear()
+        bufs = cache[shape] = [np.empty(shape) for _ in range(count)]
+    return bufs[:count]
+
+
+def _ones(size: int) -> FloatArray:
+    ones = getattr(_LOCAL, "ones", None)
+    if ones is None or ones.size != size:
+        ones = _LOCAL.ones = np.ones(size)
+    return ones
 
 
 def follow_problem(
@@ -790,7 +827,9 @@ def _plan(
             okk = np.flatnonzero(ok)
             sol[okk], jsol[okk] = _minimise(prob.take(okk), lo[okk], top[okk])
         sol = np.where(ok, sol, -mg)
-        jsol = np.where(ok, jsol, prob.cost(sol))
+        if not np.all(ok):
+            bad = np.flatnonzero(~ok)
+            jsol[bad] = prob.take(bad).cost(sol[bad])
         tol = 1e-9 * (1.0 + np.abs(sol))
         at_end = (np.abs(sol - top) <= tol) | (np.abs(sol - lo) <= tol)
         accel[idx] = sol
