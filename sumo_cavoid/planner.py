@@ -41,7 +41,7 @@ _NEWTON_ITERS = 80
 _X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
 _CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
 _TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
-_ENUM_KINKS = 6  # a split cell with more kinks than this is halved first (branch and bound)
+_ENUM_KINKS = 8  # a split cell with more kinks than this is halved first (branch and bound)
 # Evaluations run in blocks of at most this many (a, t_i) pairs: 128 KiB temporaries stay in
 # cache, and below NumPy's 256 KiB temporary-elision threshold, whose stack check made every
 # chained product on a larger array ~10x slower here.
