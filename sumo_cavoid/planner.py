@@ -278,21 +278,21 @@ _LOCAL = threading.local()
 
 
 def _scratch(shape: tuple[int, ...], count: int) -> list[FloatArray]:
-    """``count`` reusable float arrays of ``shape`` for this thread (contents undefined).
+    """``count`` float arrays of ``shape`` for this thread's next evaluation (contents undefined).
 
-    The evaluations run thousands of times per plan() on blocks of ~128 KiB; fresh temporaries
-    that size were returned to the OS by malloc and page-faulted back in on every call, which
-    made an evaluation up to 3x slower than the arithmetic. Callers must not keep them.
+    The evaluations run thousands of times per plan() on blocks of up to ``_BLOCK_ELEMS``;
+    temporaries that size were handed back to the OS by malloc and page-faulted in afresh on
+    every call, which made an evaluation up to 3x slower than its arithmetic. Blocks reuse one
+    set of flat buffers per thread (views of them are returned: callers must not keep them);
+    larger one-off requests get new arrays.
     """
-    cache = getattr(_LOCAL, "scratch", None)
-    if cache is None:
-        cache = _LOCAL.scratch = {}
-    bufs = cache.get(shape)
-    if bufs is None or len(bufs) < count:
-        if len(cache) > 64:  # a bounded number of block shapes
-            cache.clear()
-        bufs = cache[shape] = [np.empty(shape) for _ in range(count)]
-    return bufs[:count]
+    size = math.prod(shape)
+    if size > _BLOCK_ELEMS:
+        return [np.empty(shape) for _ in range(count)]
+    flat = getattr(_LOCAL, "scratch", None)
+    if flat is None or len(flat) < count:
+        flat = _LOCAL.scratch = [np.empty(_BLOCK_ELEMS) for _ in range(max(count, 5))]
+    return [f[:size].reshape(shape) for f in flat[:count]]
 
 
 def _ones(size: int) -> FloatArray:
@@ -353,9 +353,8 @@ def follow_problem(
 def _blocked(prob: FollowProblem, rows: NDArray[np.intp] | None, x: FloatArray, fn: str) -> tuple:
     """``getattr(prob.take(rows), fn)(x)`` evaluated in cache-sized blocks of rows.
 
-    ``rows=None`` means all of ``prob``'s vehicles (blocks are then views, not copies). Large
-    ``(m, N)`` temporaries spill out of cache and are page-faulted in afresh on every call;
-    blocks of ``_BLOCK_ELEMS`` keep an evaluation several times cheaper per element.
+    ``rows=None`` means all of ``prob``'s vehicles (blocks are then views, not copies). Blocks
+    of ``_BLOCK_ELEMS`` stay in cache and in the reused buffers of :func:`_scratch`.
     """
     m = x.shape[0]
     per_row = max(1, (x.size // max(m, 1)) * prob.t_s.size)
