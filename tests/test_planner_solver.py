@@ -84,3 +84,17 @@ def test_near_cap_states_against_dense_grid():
     for i in np.flatnonzero(r.mode == Mode.FOLLOW):
         jg = grid_minimum(prob.take(np.array([i])), lo[i], hi[i], 1e-4)
         assert r.cost[i] <= jg * (1 + 1e-9), i
+
+
+def test_threads_do_not_share_scratch_buffers():
+    """plan() reuses per-thread evaluation buffers: two threads planning at once (as Dask's
+    threaded workers may) get exactly what each gets alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    states = [random_following_states(300, np.random.default_rng(s)) for s in (7, 8)]
+    alone = [pl.plan(params=P, **st).accel_mps2 for st in states]
+    with ThreadPoolExecutor(2) as pool:
+        for _ in range(3):
+            both = list(pool.map(lambda st: pl.plan(params=P, **st).accel_mps2, states))
+            for got, want in zip(both, alone, strict=True):
+                np.testing.assert_array_equal(got, want)
