@@ -477,12 +477,8 @@ def sumo_cost(n: int, sizes: Sizes = FULL) -> dict[str, Any]:
 
 def solver_cost(sizes: Sizes = FULL) -> dict[str, Any]:
     """:func:`sumo_cavoid.bench_solver.solver_benchmark`, with a summary of its per-state J."""
-    try:
-        from sumo_cavoid.bench_solver import solver_benchmark
-    except ImportError as err:  # bench_solver is another engineer's module, finished separately
-        raise RuntimeError(
-            f"the solver benchmark is not available (sumo_cavoid.bench_solver: {err})"
-        ) from err
+    from sumo_cavoid.bench_solver import solver_benchmark  # imports SciPy when called
+
     result = dict(solver_benchmark(**sizes.solver))
     j_plan = np.asarray(result.get("j_plan", []), dtype=float)
     j_slsqp = np.asarray(result.get("j_slsqp", []), dtype=float)
@@ -682,6 +678,10 @@ def format_table(out: dict[str, Any]) -> str:
         + ", ".join(f"n={k}: {_fmt(v)}" for k, v in plan_us.items())
         + f"; SciPy SLSQP per solve: {_fmt(sol.get('slsqp_us_per_solve'))} µs; "
         f"SLSQP / plan: {_fmt(sol.get('speedup'))}",
+        "",
+        f"One evaluation of J over the horizon: {_fmt(sol.get('eval_us_per_vehicle'))} µs per "
+        f"vehicle at n={max(plan_us, default='?')}, so plan() costs "
+        f"{_fmt(sol.get('plan_in_evaluations'))} evaluations' worth",
         "",
         f"J on {summary.get('states', 0)} FOLLOW states: SLSQP worse on "
         f"{_fmt(100 * sol.get('slsqp_worse_share', math.nan))} % "

@@ -8,7 +8,14 @@ from typing import Any
 import numpy as np
 
 from sumo_cavoid.comfort import comfort_limits
-from sumo_cavoid.planner import G_MPS2, FollowProblem, PlannerParams, follow_problem, plan
+from sumo_cavoid.planner import (
+    G_MPS2,
+    FollowProblem,
+    PlannerParams,
+    _blocked,
+    follow_problem,
+    plan,
+)
 
 
 def random_following_states(n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -62,6 +69,17 @@ def grid_minimum(prob: FollowProblem, lo: float, hi: float, step: float) -> floa
     return min(float(prob.cost(c[None, :]).min()) for c in np.array_split(g, 1 + g.size // 20000))
 
 
+def _best_us(fn: Any, repeats: int) -> float:
+    """Best wall time of ``fn()`` over ``repeats`` calls after one warm-up call, in µs."""
+    fn()
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e6
+
+
 def solver_benchmark(
     sizes: tuple[int, ...] = (1, 100, 1000),
     seed: int = 0,
@@ -79,7 +97,9 @@ def solver_benchmark(
     Returns
     -------
     dict
-        ``plan_us_per_vehicle`` (size -> best of ``repeats``, µs), ``slsqp_us_per_solve``,
+        ``plan_us_per_vehicle`` (size -> best of ``repeats``, µs), ``eval_us_per_vehicle`` (one
+        evaluation of J over the horizon per vehicle at the largest size, µs),
+        ``plan_in_evaluations`` (their ratio), ``slsqp_us_per_solve``,
         ``speedup`` (SLSQP per solve / plan per vehicle at the largest size), ``j_plan``,
         ``j_slsqp``, ``j_grid`` (per FOLLOW state), ``slsqp_worse_share`` (SLSQP's J above ours
         by more than 1e-9 relative), ``plan_worse_than_grid_share``, ``grid_step_mps2``.
@@ -91,13 +111,14 @@ def solver_benchmark(
     per_vehicle: dict[int, float] = {}
     for n in sizes:
         st = random_following_states(n, rng)
-        plan(params=params, **st)
-        best = np.inf
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            plan(params=params, **st)
-            best = min(best, time.perf_counter() - t0)
-        per_vehicle[n] = best / n * 1e6
+        per_vehicle[n] = _best_us(lambda st=st: plan(params=params, **st), repeats) / n
+        if n == max(sizes):
+            big = st
+    # the unit of the solver's work: J over the whole horizon once per vehicle, as plan()
+    # evaluates it (in cache-sized blocks); plan() / this = evaluations' worth per vehicle
+    prob, lo, hi = search_interval(big, params)
+    a = 0.5 * (lo + hi)
+    eval_us = _best_us(lambda: _blocked(prob, None, a, "terms"), repeats) / max(sizes)
 
     st = random_following_states(slsqp_states, rng)
     res = plan(params=params, **st)
@@ -131,6 +152,8 @@ def solver_benchmark(
     slsqp_us = t_total / max(follow.size, 1) * 1e6
     return {
         "plan_us_per_vehicle": per_vehicle,
+        "eval_us_per_vehicle": eval_us,
+        "plan_in_evaluations": per_vehicle[max(sizes)] / eval_us,
         "slsqp_us_per_solve": slsqp_us,
         "speedup": slsqp_us / per_vehicle[max(sizes)],
         "j_plan": j_plan.tolist(),

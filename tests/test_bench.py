@@ -25,7 +25,13 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     for s in out["sumo"].values():
         assert s["acc_vehicles"] == s["setspeed_vehicles"] == s["n"]
         assert s["acc_us_per_vehicle_step"] > 0 and s["setspeed_us_per_vehicle_step"] > 0
-    assert {"plan_us_per_vehicle", "slsqp_us_per_solve", "slsqp_worse_share"} <= set(out["solver"])
+    solver = out["solver"]
+    assert {"plan_us_per_vehicle", "slsqp_us_per_solve", "slsqp_worse_share"} <= set(solver)
+    assert solver["eval_us_per_vehicle"] > 0
+    largest = max(solver["plan_us_per_vehicle"])
+    assert solver["plan_in_evaluations"] == pytest.approx(
+        solver["plan_us_per_vehicle"][largest] / solver["eval_us_per_vehicle"]
+    )
     paper = out["closed_loop"]["paper"]
     assert paper and all(p["sim_s_per_wall_s"] > 0 and p["collisions"] == 0 for p in paper.values())
     many = out["closed_loop"]["many"]
@@ -36,4 +42,5 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert set(saved) == set(out)
     table = (tmp_path / "bench.md").read_text()
     assert "Controller cost" in table and "simulated seconds per wall second" in table
+    assert "evaluations' worth" in table
     assert "Controller cost" in capsys.readouterr().out
