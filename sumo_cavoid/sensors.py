@@ -95,32 +95,70 @@ class SensorParams:
 
 @dataclasses.dataclass(frozen=True)
 class Detections:
-    """One radar scan: ``(n, m)`` arrays, row = ego, column = object.
+    """One radar scan of ``n`` egos against ``m`` objects, kept as its detected pairs.
 
-    Entries where ``valid`` is False (out of range or field of view, the ego itself, a dropout,
-    a NaN input) hold NaN in the three measurement arrays.
+    A scan is mostly empty (a radar sees a few vehicles of a whole network), so only the
+    detections are stored, in row-major order (by ego, then object). The dense ``(n, m)``
+    views ``valid``, ``range_m``, ``bearing_rad`` and ``range_rate_mps`` (NaN where nothing was
+    detected: out of range or field of view, the ego itself, a dropout, a NaN input) are built
+    on access, for inspection and tests.
 
     Attributes
     ----------
-    valid : bool array
-    range_m : float array
+    shape : (n, m)
+    ego, obj : (k,) int arrays
+        Row (ego) and column (object) of each detection.
+    rho_m : (k,) float array
         Straight-line distance from the ego's front bumper centre to the nearest point of the
         object's body [m] (bumper to bumper for a vehicle straight ahead).
-    bearing_rad : float array
+    theta_rad : (k,) float array
         Direction of that point relative to the ego's heading, left positive [rad].
-    range_rate_mps : float array
+    rho_rate_mps : (k,) float array
         Relative velocity along the line of sight [m/s], negative while closing (paper's
         ``dv = v2 - v1`` for a leader straight ahead).
     """
 
-    valid: NDArray[np.bool_]
-    range_m: NDArray[np.float64]
-    bearing_rad: NDArray[np.float64]
-    range_rate_mps: NDArray[np.float64]
+    shape: tuple[int, int]
+    ego: NDArray[np.intp]
+    obj: NDArray[np.intp]
+    rho_m: NDArray[np.float64]
+    theta_rad: NDArray[np.float64]
+    rho_rate_mps: NDArray[np.float64]
+
+    @classmethod
+    def from_dense(
+        cls, valid: ArrayLike, range_m: ArrayLike, bearing_rad: ArrayLike, range_rate_mps: ArrayLike
+    ) -> Detections:
+        """The scan whose dense views are these ``(n, m)`` arrays (``valid`` picks the pairs)."""
+        ok = np.asarray(valid, dtype=bool)
+        i, j = np.nonzero(ok)
+        rho, theta, rate = (
+            np.asarray(a, dtype=float)[i, j] for a in (range_m, bearing_rad, range_rate_mps)
+        )
+        return cls((ok.shape[0], ok.shape[1]), i, j, rho, theta, rate)
+
+    def _dense(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = np.full(self.shape, np.nan)
+        out[self.ego, self.obj] = values
+        return out
 
     @property
-    def shape(self) -> tuple[int, int]:
-        return self.valid.shape  # type: ignore[return-value]
+    def valid(self) -> NDArray[np.bool_]:
+        out = np.zeros(self.shape, dtype=bool)
+        out[self.ego, self.obj] = True
+        return out
+
+    @property
+    def range_m(self) -> NDArray[np.float64]:
+        return self._dense(self.rho_m)
+
+    @property
+    def bearing_rad(self) -> NDArray[np.float64]:
+        return self._dense(self.theta_rad)
+
+    @property
+    def range_rate_mps(self) -> NDArray[np.float64]:
+        return self._dense(self.rho_rate_mps)
 
 
 def _wrap(angle_rad: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -201,8 +239,9 @@ def radar(
     Vehicles are treated as moving along their headings (no side slip; SUMO has none).
 
     Only pairs whose front bumpers are within ``radar_range_m + length + width / 2`` (no body
-    point can be nearer than that bound allows) go through the body geometry, so a large
-    network costs little more than one ``n x m`` distance computation.
+    point can be nearer than that bound allows) go through the body geometry, and those pairs
+    are found by a sorted search (:func:`_gated_pairs`), so a large network costs about the
+    vehicles each radar can reach, not ``n x m``.
 
     Noise (Gaussian, standard deviations in ``params``) and dropouts are drawn from ``rng``
     only for the terms that are switched on, one value per such pair in row-major order: range,
@@ -233,16 +272,11 @@ def radar(
     len_o = np.asarray(obj_length_m, dtype=float).reshape(m)
     half_w_o = np.asarray(obj_width_m, dtype=float).reshape(m) / 2.0
 
-    # Coarse gate on the front bumpers; NaN positions fail it and are never detected.
-    reach = params.radar_range_m + len_o + half_w_o
-    d2 = (obj_xy[None, :, 0] - ego_xy[:, None, 0]) ** 2
-    d2 += (obj_xy[None, :, 1] - ego_xy[:, None, 1]) ** 2
-    gate = d2 <= reach[None, :] ** 2
+    i, j = _gated_pairs(ego_xy, obj_xy, params.radar_range_m + len_o + half_w_o)
     if exclude is not None:
         ex_idx = np.asarray(exclude, dtype=int).reshape(n)
-        rows = np.flatnonzero((ex_idx >= 0) & (ex_idx < m))
-        gate[rows, ex_idx[rows]] = False
-    i, j = np.nonzero(gate)
+        keep = j != ex_idx[i]
+        i, j = i[keep], j[keep]
 
     px, py, h, v_ego = ego_xy[i, 0], ego_xy[i, 1], h_e[i], v_e[i]
     qx, qy, psi, v_obj, length = obj_xy[j, 0], obj_xy[j, 1], psi_o[j], v_o[j], len_o[j]
@@ -275,18 +309,40 @@ def radar(
     if params.dropout > 0.0:
         seen &= rng.random(k) >= params.dropout
 
-    valid = np.zeros((n, m), dtype=bool)
-    out_range = np.full((n, m), np.nan)
-    out_bearing = np.full((n, m), np.nan)
-    out_rate = np.full((n, m), np.nan)
-    i, j = i[seen], j[seen]
-    valid[i, j] = True
-    out_range[i, j] = rho[seen]
-    out_bearing[i, j] = bearing[seen]
-    out_rate[i, j] = range_rate[seen]
-    return Detections(
-        valid=valid, range_m=out_range, bearing_rad=out_bearing, range_rate_mps=out_rate
-    )
+    return Detections((n, m), i[seen], j[seen], rho[seen], bearing[seen], range_rate[seen])
+
+
+def _gated_pairs(
+    ego_xy: NDArray[np.float64], obj_xy: NDArray[np.float64], reach_m: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The (ego, object) pairs, row-major, whose front bumpers are within ``reach_m[object]``.
+
+    No ``n x m`` distance matrix: the objects are sorted along the axis they spread most along
+    and each ego takes the run of them within the largest reach on that axis (a sorted
+    search), then the exact distance test runs on those pairs only. NaN positions or reaches
+    are never within reach. Same pairs, in the same order, as ``np.nonzero`` of the dense test.
+    """
+    n = ego_xy.shape[0]
+    fin = np.flatnonzero(np.isfinite(obj_xy).all(axis=1) & np.isfinite(reach_m))
+    if n == 0 or fin.size == 0:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty
+    axis = int(np.ptp(obj_xy[fin, 1]) > np.ptp(obj_xy[fin, 0]))
+    order = fin[np.argsort(obj_xy[fin, axis], kind="stable")]
+    u = obj_xy[order, axis]
+    far = reach_m[fin].max()
+    first = np.searchsorted(u, ego_xy[:, axis] - far, "left")  # a NaN ego finds nothing
+    count = np.searchsorted(u, ego_xy[:, axis] + far, "right") - first
+    count = np.maximum(count, 0)
+    i = np.repeat(np.arange(n), count)
+    pos = np.repeat(first - (np.cumsum(count) - count), count) + np.arange(i.size)
+    j = order[pos]
+    row_major = np.argsort(i * obj_xy.shape[0] + j)
+    i, j = i[row_major], j[row_major]
+    d2 = (obj_xy[j, 0] - ego_xy[i, 0]) ** 2
+    d2 += (obj_xy[j, 1] - ego_xy[i, 1]) ** 2
+    near = d2 <= reach_m[j] ** 2
+    return i[near], j[near]
 
 
 class YawRateSensor:

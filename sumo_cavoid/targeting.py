@@ -27,14 +27,30 @@ def candidate_mask(
 ) -> NDArray[np.bool_]:
     """Following-target candidates: detected, ``|lateral| <= w/2`` and ``along > 0`` (DESIGN 1.2).
 
-    ``lane_width_m`` is a scalar or one width per ego row ``(n,)``. NaN coordinates (``"paper"``
-    mode without a chord, a faulty reading) are never candidates.
+    For ``(n, m)`` coordinates ``lane_width_m`` is a scalar or one width per ego row ``(n,)``;
+    for coordinates of single detections, one width per detection (or a scalar). NaN
+    coordinates (``"paper"`` mode without a chord, a faulty reading) are never candidates.
     """
     along = np.asarray(along_m, dtype=float)
     lateral = np.asarray(lateral_m, dtype=float)
     w = np.asarray(lane_width_m, dtype=float)
-    half_w = (w[:, None] if w.ndim == 1 else w) / 2.0
+    half_w = (w[:, None] if w.ndim == 1 and along.ndim == 2 else w) / 2.0
     return np.asarray(valid, dtype=bool) & (np.abs(lateral) <= half_w) & (along > 0.0)
+
+
+def nearest_per_row(rows: ArrayLike, score: ArrayLike, n: int) -> NDArray[np.int64]:
+    """For each of ``n`` rows, the position in ``rows`` of its smallest ``score`` (-1: none).
+
+    ``rows`` and ``score`` describe entries of a sparse ``(n, m)`` table in row-major order;
+    ties go to the earlier entry (the lower column), as ``argmin`` along a dense row does.
+    """
+    rows = np.asarray(rows, dtype=np.intp)
+    order = np.lexsort((np.asarray(score, dtype=float), rows))  # stable: ties keep their order
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = rows[order][1:] != rows[order][:-1]
+    out = np.full(n, -1, dtype=np.int64)
+    out[rows[order[first]]] = order[first]
+    return out
 
 
 def select_targets(
@@ -58,12 +74,9 @@ def select_targets(
         the lower column.
     """
     along = np.asarray(along_m, dtype=float)
-    cand = candidate_mask(along, lateral_m, valid, lane_width_m)
-    if along.shape[-1] == 0:
-        return np.full(along.shape[0], -1, dtype=np.int64)
-    score = np.where(cand, along, np.inf)
-    best = np.argmin(score, axis=-1)
-    return np.where(cand.any(axis=-1), best, -1).astype(np.int64)
+    i, j = np.nonzero(candidate_mask(along, lateral_m, valid, lane_width_m))
+    best = nearest_per_row(i, along[i, j], along.shape[0])
+    return np.append(j, -1)[best].astype(np.int64)  # -1 picks the appended "none"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,35 +202,28 @@ class TargetTracker:
         -------
         Selection
         """
-        n, m = detections.valid.shape
+        n, m = detections.shape
         if n != self.n:
             raise ValueError(f"detections have {n} egos, tracker has {self.n}")
         ids = None if object_ids is None else np.asarray(list(object_ids), dtype=str)
         if ids is not None and ids.shape != (m,):
             raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
 
-        # Path coordinates of the detected entries only (a scan is mostly empty), then dense.
-        i, j = np.nonzero(detections.valid)
-        x, y = ego_frame(detections.range_m[i, j], detections.bearing_rad[i, j])
+        # Path coordinates of the detections (the scan's pairs, row-major).
+        i, j = detections.ego, detections.obj
+        x, y = ego_frame(detections.rho_m, detections.theta_rad)
         c = np.broadcast_to(np.asarray(curvature_1pm, dtype=float), (n,))
         c = np.where(np.isfinite(c), c, 0.0)  # a bad curvature reads as a straight road
         along_f, lat_f = path_coordinates(x, y, c[i], mode)
         ok = np.isfinite(along_f) & np.isfinite(lat_f)
         w = np.broadcast_to(np.asarray(lane_width_m, dtype=float), (n,))
-        cand = ok & (np.abs(lat_f) <= w[i] / 2.0) & (along_f > 0.0)
-        valid = np.zeros((n, m), dtype=bool)
-        valid[i[ok], j[ok]] = True
-        score = np.full((n, m), np.inf)  # along-path distance of the candidates
-        score[i[cand], j[cand]] = along_f[cand]
-        lateral = np.full((n, m), np.nan)
-        lateral[i[ok], j[ok]] = lat_f[ok]
+        cand = np.flatnonzero(candidate_mask(along_f, lat_f, ok, w[i]))
 
         # The held target's predicted gap: a candidate only if it is not seen this step.
         prev = self._previous_column(m, ids)
-        rows = np.arange(n)
-        prev_seen = np.zeros(n, dtype=bool)
         has_prev = prev >= 0
-        prev_seen[has_prev] = valid[rows[has_prev], prev[has_prev]]
+        prev_seen = np.zeros(n, dtype=bool)
+        prev_seen[i[ok & (j == prev[i])]] = True
         unseen_s = self._unseen_s + self.dt_s
         # A small tolerance so that hold / dt steps are allowed despite float summation.
         can_hold = has_prev & ~prev_seen & (unseen_s <= self.params.target_hold_s + 1e-9)
@@ -234,18 +240,23 @@ class TargetTracker:
         can_hold &= np.isfinite(pred_gap)
 
         # The nearest of the measured candidates and the held prediction (a measured candidate
-        # wins a tie): the argmin over the stacked candidates, without copying them.
-        best = np.argmin(score, axis=1) if m else np.zeros(n, dtype=np.int64)
-        meas_gap = score[rows, best] if m else np.full(n, np.inf)
-        held = can_hold & (pred_gap < meas_gap)
-        measured = ~held & np.isfinite(meas_gap)
-        col = np.where(held, prev, np.where(measured, best, -1)).astype(np.int64)
+        # wins a tie). ``best`` is each ego's nearest candidate pair, or -1: the NaN appended.
+        k = nearest_per_row(i[cand], along_f[cand], n)
+        found = k >= 0
+        best = np.where(found, np.append(cand, -1)[k], -1)
         nan = np.float64(np.nan)
-        safe = np.where(measured, best, 0)
+
+        def pick(values: NDArray[np.float64]) -> NDArray[np.float64]:
+            return np.append(values, nan)[best]
+
+        meas_gap = np.where(found, pick(along_f), np.inf)
+        held = can_hold & (pred_gap < meas_gap)
+        measured = ~held & found
+        col = np.where(held, prev, np.where(measured, np.append(j, -1)[best], -1))
+        col = col.astype(np.int64)
         gap = np.where(held, pred_gap, np.where(measured, meas_gap, nan))
-        rate_meas = detections.range_rate_mps[rows, safe] if m else np.full(n, nan)
-        lat_meas = lateral[rows, safe] if m else np.full(n, nan)
-        rate = np.where(held, pred_rate, np.where(measured, rate_meas, nan))
+        rate = np.where(held, pred_rate, np.where(measured, pick(detections.rho_rate_mps), nan))
+        lat_meas = pick(lat_f)
         lat = np.where(held, self._lateral, np.where(measured, lat_meas, nan))
 
         # Remember for the next step.

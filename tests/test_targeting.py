@@ -27,13 +27,7 @@ def detections(ranges, bearings=None, rates=None, valid=None):
     theta = np.zeros_like(rho) if bearings is None else np.atleast_2d(np.asarray(bearings, float))
     rr = np.zeros_like(rho) if rates is None else np.atleast_2d(np.asarray(rates, dtype=float))
     ok = np.ones(rho.shape, bool) if valid is None else np.atleast_2d(np.asarray(valid, bool))
-    nan = np.nan
-    return Detections(
-        valid=ok,
-        range_m=np.where(ok, rho, nan),
-        bearing_rad=np.where(ok, theta, nan),
-        range_rate_mps=np.where(ok, rr, nan),
-    )
+    return Detections.from_dense(ok, rho, theta, rr)
 
 
 # --- select_targets -----------------------------------------------------------------------------
