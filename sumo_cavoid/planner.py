@@ -161,7 +161,8 @@ class FollowProblem:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Ego speed, distance and acting time, shape ``a.shape + (N,)`` (eqs. 10-11, clipped).
 
-        Written into ``buf[:3]`` when given (see :func:`_scratch`), else into new arrays.
+        Written into ``buf[:3]`` (``buf[3]`` is scratch) when given (see :func:`_scratch`), else
+        into new arrays.
         """
         v1 = self.v1_mps.reshape(self.v1_mps.shape + (1,) * (a.ndim - 1))
         vc = self.v_cap_mps.reshape(v1.shape)
@@ -170,14 +171,15 @@ class FollowProblem:
             t_lim = np.where(a > 0, vc - v1, -v1) / a
         t_lim = np.where(a == 0, np.inf, np.maximum(t_lim, 0.0))
         a3 = a[..., None]
-        shape = a.shape + self.t_s.shape
-        v, s1, tau = buf[:3] if buf is not None else (np.empty(shape) for _ in range(3))
+        if buf is None:
+            buf = [np.empty(a.shape + self.t_s.shape) for _ in range(4)]
+        v, s1, tau, vt = buf[:4]
         np.minimum(self.t_s, t_lim[..., None], out=tau)
         np.multiply(a3, tau, out=v)
         v += v1[..., None]
         np.multiply(tau, tau, out=s1)
         s1 *= -0.5 * a3
-        s1 += v * self.t_s if buf is None else np.multiply(v, self.t_s, out=buf[3])
+        s1 += np.multiply(v, self.t_s, out=vt)  # s1 = v t - a tau^2 / 2
         return v, s1, tau
 
     def terms(self, accel_mps2: ArrayLike) -> tuple[FloatArray, FloatArray]:
