@@ -622,6 +622,16 @@ def ratios(out: dict[str, Any]) -> dict[str, Any]:
     return r
 
 
+SOLVER_TARGET_US = 5.0  # plan() per vehicle at 1000 vehicles
+SLSQP_TARGET_RATIO = 100.0  # SLSQP per solve / plan() per vehicle
+
+
+def _verdict(x: float | None, ok: Callable[[float], bool]) -> str:
+    if x is None or not math.isfinite(x):
+        return "not measured"
+    return f"{_fmt(x)}, {'met' if ok(x) else 'not met'}"
+
+
 def _fmt(x: float | None, digits: int = 3) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "-"
@@ -670,6 +680,8 @@ def format_table(out: dict[str, Any]) -> str:
     sol = out["solver"]
     summary = sol.get("summary", {})
     plan_us = sol.get("plan_us_per_vehicle", {})
+    at_1000 = plan_us.get(1000)
+    ratio_1000 = sol.get("speedup") if at_1000 is not None else None  # speedup is at the largest
     lines += [
         "",
         "## Solver",
@@ -682,6 +694,10 @@ def format_table(out: dict[str, Any]) -> str:
         f"One evaluation of J over the horizon: {_fmt(sol.get('eval_us_per_vehicle'))} µs per "
         f"vehicle at n={max(plan_us, default='?')}, so plan() costs "
         f"{_fmt(sol.get('plan_in_evaluations'))} evaluations' worth",
+        "",
+        f"Targets (issue 3) at 1000 vehicles: plan() at most {SOLVER_TARGET_US:g} µs per vehicle: "
+        f"{_verdict(at_1000, lambda x: x <= SOLVER_TARGET_US)}; SLSQP / plan at least "
+        f"{SLSQP_TARGET_RATIO:g}: {_verdict(ratio_1000, lambda x: x >= SLSQP_TARGET_RATIO)}",
         "",
         f"J on {summary.get('states', 0)} FOLLOW states: SLSQP worse on "
         f"{_fmt(100 * sol.get('slsqp_worse_share', math.nan))} % "

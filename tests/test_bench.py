@@ -43,4 +43,5 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     table = (tmp_path / "bench.md").read_text()
     assert "Controller cost" in table and "simulated seconds per wall second" in table
     assert "evaluations' worth" in table
+    assert "plan() at most 5 µs per vehicle: not measured" in table  # quick: no 1000 vehicles
     assert "Controller cost" in capsys.readouterr().out
