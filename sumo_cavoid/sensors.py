@@ -330,7 +330,9 @@ def _gated_pairs(
     axis = int(np.ptp(obj_xy[fin, 1]) > np.ptp(obj_xy[fin, 0]))
     order = fin[np.argsort(obj_xy[fin, axis], kind="stable")]
     u = obj_xy[order, axis]
-    far = reach_m[fin].max()
+    # a little wider than the largest reach, so that no rounding (or underflow) of the exact
+    # squared-distance test below can pass a pair the window left out
+    far = reach_m[fin].max() * (1.0 + 1e-12) + 1e-150
     first = np.searchsorted(u, ego_xy[:, axis] - far, "left")  # a NaN ego finds nothing
     count = np.searchsorted(u, ego_xy[:, axis] + far, "right") - first
     count = np.maximum(count, 0)

@@ -7,9 +7,19 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from sumo_cavoid import config
-from sumo_cavoid.sensors import SensorParams, YawRateSensor, curvature, nearest_body_point, radar
+from sumo_cavoid.sensors import (
+    SensorParams,
+    YawRateSensor,
+    _gated_pairs,
+    curvature,
+    nearest_body_point,
+    radar,
+)
 
 IDEAL = SensorParams()
 
@@ -135,6 +145,27 @@ def test_the_distance_gate_loses_no_detection():
     assert expected.sum() > 20
     np.testing.assert_array_equal(d.valid, expected)
     np.testing.assert_allclose(d.range_m[expected], rho[expected], rtol=1e-12)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    n=st.integers(0, 8),
+    m=st.integers(0, 12),
+    data=st.data(),
+)
+def test_pair_search_finds_the_dense_gate_pairs_in_row_major_order(n, m, data):
+    """The sorted search over one axis returns exactly ``np.nonzero`` of the n x m distance
+    test, whatever the layout: clusters, repeated coordinates, NaN positions or reaches."""
+    coord = st.sampled_from([0.0, 50.0, 100.0]) | st.floats(-300, 300) | st.just(math.nan)
+    ego = data.draw(hnp.arrays(float, (n, 2), elements=coord))
+    obj = data.draw(hnp.arrays(float, (m, 2), elements=coord))
+    reach = data.draw(hnp.arrays(float, (m,), elements=st.floats(0, 200) | st.just(math.nan)))
+    i, j = _gated_pairs(ego, obj, reach)
+    with np.errstate(invalid="ignore"):
+        d2 = ((obj[None, :, :] - ego[:, None, :]) ** 2).sum(axis=-1)
+        want = np.nonzero(d2 <= reach[None, :] ** 2)
+    np.testing.assert_array_equal(i, want[0])
+    np.testing.assert_array_equal(j, want[1])
 
 
 def test_range_rate_is_negative_closing_and_positive_opening():
