@@ -243,7 +243,7 @@ class TargetTracker:
         # wins a tie). ``best`` is each ego's nearest candidate pair, or -1: the NaN appended.
         k = nearest_per_row(i[cand], along_f[cand], n)
         found = k >= 0
-        best = np.where(found, np.append(cand, -1)[k], -1)
+        best = np.append(cand, -1)[k]
         nan = np.float64(np.nan)
 
         def pick(values: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -256,8 +256,7 @@ class TargetTracker:
         col = col.astype(np.int64)
         gap = np.where(held, pred_gap, np.where(measured, meas_gap, nan))
         rate = np.where(held, pred_rate, np.where(measured, pick(detections.rho_rate_mps), nan))
-        lat_meas = pick(lat_f)
-        lat = np.where(held, self._lateral, np.where(measured, lat_meas, nan))
+        lat = np.where(held, self._lateral, np.where(measured, pick(lat_f), nan))
 
         # Remember for the next step.
         self._index = col
