@@ -312,17 +312,29 @@ def radar(
     return Detections((n, m), i[seen], j[seen], rho[seen], bearing[seen], range_rate[seen])
 
 
+_DENSE_PAIRS = 4096  # below this many (ego, object) pairs the plain n x m test is cheaper
+
+
 def _gated_pairs(
-    ego_xy: NDArray[np.float64], obj_xy: NDArray[np.float64], reach_m: NDArray[np.float64]
+    ego_xy: NDArray[np.float64],
+    obj_xy: NDArray[np.float64],
+    reach_m: NDArray[np.float64],
+    dense_below: int = _DENSE_PAIRS,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """The (ego, object) pairs, row-major, whose front bumpers are within ``reach_m[object]``.
 
-    No ``n x m`` distance matrix: the objects are sorted along the axis they spread most along
-    and each ego takes the run of them within the largest reach on that axis (a sorted
-    search), then the exact distance test runs on those pairs only. NaN positions or reaches
-    are never within reach. Same pairs, in the same order, as ``np.nonzero`` of the dense test.
+    No ``n x m`` distance matrix (unless there are fewer than ``dense_below`` pairs): the
+    objects are sorted along the axis they spread most along and each ego takes the run of
+    them within the largest reach on that axis (a sorted search), then the exact distance test
+    runs on those pairs only. NaN positions or reaches are never within reach. Same pairs, in
+    the same order, as ``np.nonzero`` of the dense test.
     """
     n = ego_xy.shape[0]
+    if n * obj_xy.shape[0] < dense_below:
+        d2 = (obj_xy[None, :, 0] - ego_xy[:, None, 0]) ** 2
+        d2 += (obj_xy[None, :, 1] - ego_xy[:, None, 1]) ** 2
+        i, j = np.nonzero(d2 <= reach_m[None, :] ** 2)
+        return i, j
     fin = np.flatnonzero(np.isfinite(obj_xy).all(axis=1) & np.isfinite(reach_m))
     if n == 0 or fin.size == 0:
         empty = np.zeros(0, dtype=np.intp)

@@ -154,16 +154,16 @@ def test_the_distance_gate_loses_no_detection():
     data=st.data(),
 )
 def test_pair_search_finds_the_dense_gate_pairs_in_row_major_order(n, m, data):
-    """The sorted search over one axis returns exactly ``np.nonzero`` of the n x m distance
-    test, whatever the layout: clusters, repeated coordinates, NaN positions or reaches."""
+    """The sorted search over one axis returns exactly the pairs of the plain n x m distance
+    test, in its order, whatever the layout: clusters, repeated coordinates, NaN positions or
+    reaches."""
     coord = st.sampled_from([0.0, 50.0, 100.0]) | st.floats(-300, 300) | st.just(math.nan)
     ego = data.draw(hnp.arrays(float, (n, 2), elements=coord))
     obj = data.draw(hnp.arrays(float, (m, 2), elements=coord))
     reach = data.draw(hnp.arrays(float, (m,), elements=st.floats(0, 200) | st.just(math.nan)))
-    i, j = _gated_pairs(ego, obj, reach)
     with np.errstate(invalid="ignore"):
-        d2 = ((obj[None, :, :] - ego[:, None, :]) ** 2).sum(axis=-1)
-        want = np.nonzero(d2 <= reach[None, :] ** 2)
+        want = _gated_pairs(ego, obj, reach, dense_below=n * m + 1)  # the plain n x m test
+        i, j = _gated_pairs(ego, obj, reach, dense_below=0)  # the sorted search
     np.testing.assert_array_equal(i, want[0])
     np.testing.assert_array_equal(j, want[1])
 
