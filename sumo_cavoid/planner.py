@@ -39,6 +39,7 @@ _GRID_POINTS = 9
 _MAX_LEVELS = 40
 _NEWTON_ITERS = 80
 _X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
+_GAIN_RTOL = 1e-14  # a Newton step that would lower J by less than this (relative) is not taken
 _CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
 _TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
 _ENUM_KINKS = 8  # a split cell with more kinks than this is halved first (branch and bound)
@@ -404,7 +405,10 @@ def _refine(
         newton = (hha > 0) & ~fl & (c > la) & (c < ha)
         c = np.where(newton, c, 0.5 * (xa + far))
         tol = _X_TOL * (1.0 + np.abs(xa))
-        done = (np.abs(c - xa) <= tol) | (ha - la <= tol) | (ga == 0)
+        # converged: the step is below tolerance, or a Newton step could lower J only by a
+        # negligible g^2 / 2h (J(x) is then within _GAIN_RTOL of the local minimum)
+        gain = np.where(newton, 0.5 * ga * (xa - c), np.inf)
+        done = (np.abs(c - xa) <= tol) | (ha - la <= tol) | (ga == 0) | (gain <= _GAIN_RTOL * fa)
         if np.all(done):
             break
         keep = ~done
@@ -435,12 +439,11 @@ def _refine_one(
     fa, ga, ha = (float(r[0]) for r in prob.derivatives(np.array([x])))
     failed = False
     for _ in range(_NEWTON_ITERS):
-        far = hi if ga < 0 else lo
-        c = x - ga / ha if ha > 0 and not failed else math.nan
-        if not (lo < c < hi):
-            c = 0.5 * (x + far)
+        newton = ha > 0 and not failed and lo < x - ga / ha < hi
+        c = x - ga / ha if newton else 0.5 * (x + (hi if ga < 0 else lo))
         tol = _X_TOL * (1.0 + abs(x))
-        if abs(c - x) <= tol or hi - lo <= tol or ga == 0:
+        gain = 0.5 * ga * (x - c) if newton else math.inf
+        if abs(c - x) <= tol or hi - lo <= tol or ga == 0 or gain <= _GAIN_RTOL * fa:
             break
         fc, gc, hc = (float(r[0]) for r in prob.derivatives(np.array([c])))
         better = fc <= fa
