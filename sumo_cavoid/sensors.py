@@ -323,36 +323,34 @@ def _gated_pairs(
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """The (ego, object) pairs, row-major, whose front bumpers are within ``reach_m[object]``.
 
-    No ``n x m`` distance matrix (unless there are fewer than ``dense_below`` pairs): the
-    objects are sorted along the axis they spread most along and each ego takes the run of
-    them within the largest reach on that axis (a sorted search), then the exact distance test
-    runs on those pairs only. NaN positions or reaches are never within reach. Same pairs, in
-    the same order, as ``np.nonzero`` of the dense test.
+    Below ``dense_below`` pairs every pair is tested; above, no ``n x m`` work: the objects
+    are sorted along the axis they spread most along and each ego takes the run of them within
+    the largest reach on that axis (a sorted search). The exact distance test then runs on the
+    candidates only. NaN positions or reaches are never within reach. Same pairs, in the same
+    order, either way.
     """
-    n = ego_xy.shape[0]
-    if n * obj_xy.shape[0] < dense_below:
-        d2 = (obj_xy[None, :, 0] - ego_xy[:, None, 0]) ** 2
-        d2 += (obj_xy[None, :, 1] - ego_xy[:, None, 1]) ** 2
-        i, j = np.nonzero(d2 <= reach_m[None, :] ** 2)
-        return i, j
+    n, m = ego_xy.shape[0], obj_xy.shape[0]
     fin = np.flatnonzero(np.isfinite(obj_xy).all(axis=1) & np.isfinite(reach_m))
     if n == 0 or fin.size == 0:
         empty = np.zeros(0, dtype=np.intp)
         return empty, empty
-    axis = int(np.ptp(obj_xy[fin, 1]) > np.ptp(obj_xy[fin, 0]))
-    order = fin[np.argsort(obj_xy[fin, axis], kind="stable")]
-    u = obj_xy[order, axis]
-    # a little wider than the largest reach, so that no rounding (or underflow) of the exact
-    # squared-distance test below can pass a pair the window left out
-    far = reach_m[fin].max() * (1.0 + 1e-12) + 1e-150
-    first = np.searchsorted(u, ego_xy[:, axis] - far, "left")  # a NaN ego finds nothing
-    count = np.searchsorted(u, ego_xy[:, axis] + far, "right") - first
-    count = np.maximum(count, 0)
-    i = np.repeat(np.arange(n), count)
-    pos = np.repeat(first - (np.cumsum(count) - count), count) + np.arange(i.size)
-    j = order[pos]
-    row_major = np.argsort(i * obj_xy.shape[0] + j)
-    i, j = i[row_major], j[row_major]
+    if n * m < dense_below:  # every pair is a candidate
+        i, j = np.divmod(np.arange(n * m), m)
+    else:  # the objects within the largest reach along one axis
+        axis = int(np.ptp(obj_xy[fin, 1]) > np.ptp(obj_xy[fin, 0]))
+        order = fin[np.argsort(obj_xy[fin, axis], kind="stable")]
+        u = obj_xy[order, axis]
+        # a little wider than the largest reach, so that no rounding (or underflow) of the
+        # exact squared-distance test below can pass a pair the window left out
+        far = reach_m[fin].max() * (1.0 + 1e-12) + 1e-150
+        first = np.searchsorted(u, ego_xy[:, axis] - far, "left")  # a NaN ego finds nothing
+        count = np.searchsorted(u, ego_xy[:, axis] + far, "right") - first
+        count = np.maximum(count, 0)
+        i = np.repeat(np.arange(n), count)
+        pos = np.repeat(first - (np.cumsum(count) - count), count) + np.arange(i.size)
+        j = order[pos]
+        row_major = np.argsort(i * m + j)
+        i, j = i[row_major], j[row_major]
     d2 = (obj_xy[j, 0] - ego_xy[i, 0]) ** 2
     d2 += (obj_xy[j, 1] - ego_xy[i, 1]) ** 2
     near = d2 <= reach_m[j] ** 2
