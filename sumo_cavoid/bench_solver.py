@@ -13,6 +13,7 @@ from sumo_cavoid.planner import (
     FollowProblem,
     PlannerParams,
     _blocked,
+    follow_interval,
     follow_problem,
     plan,
 )
@@ -51,16 +52,13 @@ def search_interval(
     prob, _, a_feas = follow_problem(
         st["ego_speed_mps"], st["set_speed_mps"], st["gap_m"], st["leader_speed_mps"], params
     )
-    mg = np.asarray(st["mu"]) * G_MPS2
-    v1 = np.asarray(st["ego_speed_mps"])
-    v_max = params.v_max_factor * np.asarray(st["set_speed_mps"])
-    hi_v = np.where(
-        v1 <= v_max,
-        (v_max - v1) / params.dt_s,
-        np.maximum(params.cruise_gain_per_s * (v_max - v1), -comfort_limits(v1).decel_mps2),
-    )
-    hi = np.minimum(np.maximum(np.minimum(mg, hi_v), -mg), a_feas)
-    return prob, -mg, hi
+    mg = np.asarray(st["mu"], dtype=float) * G_MPS2
+    v1 = np.asarray(st["ego_speed_mps"], dtype=float)
+    lo, hi = follow_interval(
+        v1, np.asarray(st["set_speed_mps"], dtype=float), mg, mg, -mg,
+        comfort_limits(v1).decel_mps2, a_feas, params,
+    )  # fmt: skip
+    return prob, lo, hi
 
 
 def grid_minimum(prob: FollowProblem, lo: float, hi: float, step: float) -> float:

@@ -667,6 +667,59 @@ def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> F
     return np.broadcast_to(np.asarray(value, dtype=float), shape).astype(float)
 
 
+def _accel_limits(
+    v1: FloatArray, mu_g: FloatArray, params: PlannerParams, prev: FloatArray, dt_s: float | None
+):
+    """Comfort limits at ``v1``, and the acceleration bounds ``(a_hi, c_lo)`` of every mode.
+
+    ``a_hi`` is ``mu g`` (eq. 22) and, with ``comfort = "iso15622"``, the comfort acceleration
+    and jerk limits; ``c_lo`` is ``-mu g`` or the comfort deceleration and jerk limits (which
+    :func:`follow_interval` drops where they would leave no feasible point).
+    """
+    lim = comfort_limits(v1)
+    a_hi = mu_g.copy()
+    c_lo = -mu_g.copy()
+    if params.comfort == "iso15622":
+        step = params.dt_s if dt_s is None else float(dt_s)
+        jerk = lim.jerk_mps3 * step
+        a_hi = np.minimum(a_hi, lim.accel_mps2)
+        c_lo = np.maximum(c_lo, -lim.decel_mps2)
+        jerk_ok = np.isfinite(prev)
+        a_hi = np.where(jerk_ok, np.minimum(a_hi, prev + jerk), a_hi)
+        c_lo = np.where(jerk_ok, np.maximum(c_lo, prev - jerk), c_lo)
+        c_lo = np.minimum(c_lo, a_hi)  # the acceleration limit beats the jerk limit
+    return lim, a_hi, c_lo
+
+
+def follow_interval(
+    v1: FloatArray,
+    v_des: FloatArray,
+    mu_g: FloatArray,
+    a_hi: FloatArray,
+    c_lo: FloatArray,
+    decel_mps2: FloatArray,
+    a_feas: FloatArray,
+    params: PlannerParams,
+) -> tuple[FloatArray, FloatArray]:
+    """The interval ``[lo, top]`` the FOLLOW mode searches (empty, ``top < lo``, means RISK).
+
+    ``top`` is the smallest of ``a_hi``, the speed cap (eq. 21: ``v1 + a dt <= v_max``; above
+    ``v_max`` a comfortable deceleration ``decel_mps2`` back toward it) and ``a_feas`` (eq. 20);
+    ``lo`` is ``c_lo`` where that still leaves a feasible point, else ``-mu g`` (safety beats
+    comfort).
+    """
+    v_max = params.v_max_factor * v_des
+    hi_v = np.where(
+        v1 <= v_max,
+        (v_max - v1) / params.dt_s,
+        np.maximum(params.cruise_gain_per_s * (v_max - v1), -decel_mps2),
+    )
+    hi = np.maximum(np.minimum(a_hi, hi_v), -mu_g)
+    top = np.minimum(hi, a_feas)
+    lo = np.where(c_lo <= top, c_lo, -mu_g)
+    return lo, top
+
+
 def plan(
     ego_speed_mps: ArrayLike,
     set_speed_mps: ArrayLike,
@@ -778,19 +831,7 @@ def _plan(
     )
     prev = np.clip(prev, -mu_g, mu_g)  # NaN stays NaN: no jerk limit
 
-    # Acceleration bounds: eq. 22 and, optionally, the ISO 15622 comfort profile.
-    lim = comfort_limits(v1)
-    a_hi = mu_g.copy()
-    c_lo = -mu_g.copy()
-    if params.comfort == "iso15622":
-        step = params.dt_s if dt_s is None else float(dt_s)
-        jerk = lim.jerk_mps3 * step
-        a_hi = np.minimum(a_hi, lim.accel_mps2)
-        c_lo = np.maximum(c_lo, -lim.decel_mps2)
-        jerk_ok = np.isfinite(prev)
-        a_hi = np.where(jerk_ok, np.minimum(a_hi, prev + jerk), a_hi)
-        c_lo = np.where(jerk_ok, np.maximum(c_lo, prev - jerk), c_lo)
-        c_lo = np.minimum(c_lo, a_hi)  # the acceleration limit beats the jerk limit
+    lim, a_hi, c_lo = _accel_limits(v1, mu_g, params, prev, dt_s)
     a_max = a_hi  # the largest command any mode may give
 
     accel = np.zeros(n)
@@ -812,18 +853,10 @@ def _plan(
         prob, dd, a_feas = follow_problem(v1[idx], v_des[idx], s0[idx], v2[idx], params, a2[idx])
         d_des[idx] = dd
         mg = mu_g[idx]
-        # eq. 21: no overshoot of v_max within the first step; above it, back off comfortably
-        v_max = params.v_max_factor * v_des[idx]
-        vi = v1[idx]
-        hi_v = np.where(
-            vi <= v_max,
-            (v_max - vi) / params.dt_s,
-            np.maximum(params.cruise_gain_per_s * (v_max - vi), -lim.decel_mps2[idx]),
+        lo, top = follow_interval(
+            v1[idx], v_des[idx], mg, a_hi[idx], c_lo[idx], lim.decel_mps2[idx], a_feas, params
         )
-        hi = np.maximum(np.minimum(a_hi[idx], hi_v), -mg)
-        top = np.minimum(hi, a_feas)
         no_way = a_feas < -mg
-        lo = np.where(c_lo[idx] <= top, c_lo[idx], -mg)
         ok = ~no_way
         sol = np.full(idx.size, np.nan)
         jsol = np.full(idx.size, np.nan)
@@ -831,23 +864,24 @@ def _plan(
             okk = np.flatnonzero(ok)
             sol[okk], jsol[okk] = _minimise(prob.take(okk), lo[okk], top[okk])
         sol = np.where(ok, sol, -mg)
-        if not np.all(ok):
-            bad = np.flatnonzero(~ok)
-            jsol[bad] = prob.take(bad).cost(sol[bad])
+        # Standstill hold, as every stop-and-go ACC has: J1's 1 / max(v, v_eps)^2 rewards a
+        # stopped ego for moving at all, so behind a standing target the optimum creeps toward
+        # it, brakes hard and creeps again (a limit cycle). A stopped ego stays stopped until its
+        # target moves (a = 0 is feasible: a stopped ego that does not move keeps its gap).
+        held = np.zeros(idx.size, dtype=bool)
+        if params.standstill_hold:
+            held = ok & (v1[idx] <= STANDSTILL_MPS) & (v2[idx] <= STANDSTILL_MPS) & (sol > 0.0)
+            sol[held] = 0.0
+        again = np.flatnonzero(~ok | held)  # J at a command that is not the solver's
+        if again.size:
+            jsol[again] = prob.take(again).cost(sol[again])
         tol = 1e-9 * (1.0 + np.abs(sol))
         at_end = (np.abs(sol - top) <= tol) | (np.abs(sol - lo) <= tol)
         accel[idx] = sol
         cost[idx] = jsol
         mode[idx] = np.where(ok, Mode.FOLLOW, Mode.RISK)
-        active[idx] = ~ok | at_end
+        active[idx] = ~ok | at_end | held
         risk[idx] = no_way
-    # Standstill hold, as every stop-and-go ACC has: J1's 1 / max(v, v_eps)^2 rewards a stopped
-    # ego for moving at all, so behind a standing target the optimum creeps toward it, brakes
-    # hard and creeps again (a limit cycle). A stopped ego stays stopped until its target moves.
-    if params.standstill_hold:
-        hold = follow & (v1 <= STANDSTILL_MPS) & (v2 <= STANDSTILL_MPS) & (accel > 0.0)
-        accel[hold] = 0.0
-        active[hold] = True
     accel[risk] = -mu_g[risk]
     mode[risk] = Mode.RISK
     active[risk] = True

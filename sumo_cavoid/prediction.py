@@ -135,7 +135,7 @@ def _max_accel(v1: FloatArray, vc: FloatArray, t: FloatArray, L: FloatArray) -> 
     s_stop = 0.5 * v1 * t  # s1 at a = -v1 / t: stops exactly at t
     s_cap = 0.5 * (v1 + vc) * t  # s1 at a = (vc - v1) / t: reaches the cap exactly at t
     with np.errstate(divide="ignore", invalid="ignore"):
-        a_stop = -(v1 * v1) / (2.0 * L)
+        a_stop = -v1 * (v1 / (2.0 * L))  # not v1^2 / 2L: v1^2 underflows to 0, and 0 / 0 at L = 0
         a_lin = 2.0 * (L - v1 * t) / (t * t)
         a_cap = (vc - v1) ** 2 / (2.0 * (vc * t - L))
     a = np.where(L < s_stop, a_stop, np.where(L <= s_cap, a_lin, a_cap))

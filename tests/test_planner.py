@@ -54,22 +54,78 @@ def test_cruise_toward_set_speed_within_comfort():
 
 
 @pytest.mark.parametrize(
-    "state",
+    ("state", "mode", "accel"),
     [
-        (np.nan, 20.0, 50.0, 10.0, 0.9),  # ego speed fault with a target -> brake
-        (np.inf, 20.0, np.nan, 10.0, 0.9),  # ego speed fault, no target -> hold
-        (20.0, np.nan, 50.0, np.nan, 0.9),  # set speed and leader speed faults
-        (20.0, 20.0, -np.inf, 10.0, 0.9),  # contact
-        (20.0, 20.0, np.inf, 10.0, np.nan),  # no target, mu fault
-        (-5.0, -3.0, 1e-300, -np.inf, 50.0),
+        ((np.nan, 20.0, 50.0, 10.0, 0.9), Mode.RISK, -0.9 * G_MPS2),  # ego fault, target: brake
+        ((np.inf, 20.0, np.nan, 10.0, 0.9), Mode.CRUISE, 0.0),  # ego fault, no target: hold
+        ((20.0, np.nan, 50.0, np.nan, 0.9), Mode.FOLLOW, None),  # see the next test
+        ((20.0, 20.0, -np.inf, 10.0, 0.9), Mode.RISK, -0.9 * G_MPS2),  # contact
+        ((20.0, 20.0, 0.0, 10.0, np.nan), Mode.RISK, -0.5 * G_MPS2),  # contact, mu fault: 0.5
+        ((20.0, 20.0, np.inf, 10.0, np.nan), Mode.CRUISE, 0.0),  # no target, at the set speed
+        ((-5.0, -3.0, 1e-300, -np.inf, 50.0), Mode.RISK, -1.5 * G_MPS2),  # mu held to 1.5
     ],
 )
-def test_faults_give_finite_in_range_commands(state):
+def test_faults_give_the_documented_fallbacks(state, mode, accel):
     r = plan(*state, P, leader_accel_mps2=np.nan, prev_accel_mps2=np.inf)
-    mu = state[4] if np.isfinite(state[4]) else 0.5
-    mu = min(max(mu, 0.05), 1.5)
-    assert np.all(np.isfinite(r.accel_mps2))
-    assert -mu * G_MPS2 - 1e-12 <= r.accel_mps2[0] <= mu * G_MPS2 + 1e-12
+    assert r.mode[0] == mode
+    if accel is not None:
+        assert r.accel_mps2[0] == pytest.approx(accel)
+
+
+def test_set_and_leader_speed_faults_fall_back_to_hand_values():
+    """NaN v_des is the current speed, NaN leader speed a standing leader (the worst case)."""
+    faulty = plan(20.0, np.nan, 50.0, np.nan, 0.9, P)
+    # 20 m/s behind a standing car 50 m ahead: s1 <= 50 - 5 needs a <= -400 / 90 = -4.444
+    assert faulty.accel_mps2[0] <= -400.0 / 90.0 + 1e-9
+    assert faulty.accel_mps2[0] == plan(20.0, 20.0, 50.0, 0.0, 0.9, P).accel_mps2[0]
+
+
+def test_collision_risk_boundary_by_hand():
+    """30 m/s toward a standing car, mu 0.9: the smallest gap that braking can keep >= d_s.
+
+    Stopping from 30 m/s at -mu g = -8.829 m/s^2 takes 900 / 17.658 = 50.968 m, so eq. 20 can
+    be met only with a gap of at least 50.968 + d_s = 55.968 m.
+    """
+    r = plan([30.0, 30.0], 30.0, [55.5, 56.5], 0.0, 0.9, P)
+    assert list(r.mode) == [Mode.RISK, Mode.FOLLOW]
+    assert r.accel_mps2[0] == pytest.approx(-0.9 * G_MPS2)
+    # the feasible interval is [-8.829, -900 / (2 * 51.5)] = [-8.829, -8.738]
+    assert -0.9 * G_MPS2 - 1e-12 <= r.accel_mps2[1] <= -900.0 / 103.0 + 1e-9
+
+
+def test_speed_cap_by_hand():
+    """eq. 21: above v_max = 1.1 v_des the ego backs off at cruise_gain (v_max - v)."""
+    above = plan(30.0, 25.0, 200.0, 30.0, 0.9, P)  # v_max = 27.5: 0.5 * (27.5 - 30) = -1.25
+    at = plan(27.5, 25.0, 200.0, 27.5, 0.9, P)  # at v_max: no acceleration at all
+    assert above.accel_mps2[0] == pytest.approx(-1.25) and above.constraint_active[0]
+    assert at.accel_mps2[0] == pytest.approx(0.0, abs=1e-12) and at.constraint_active[0]
+
+
+def test_comfort_profile_by_hand():
+    """ISO 15622 at 25 m/s: 2.0 m/s^2, 3.5 m/s^2, 2.5 m/s^3; safety beats comfort."""
+    iso = PlannerParams(comfort="iso15622")
+    free = plan(25.0, 25.0, 80.0, 25.0, 0.9, iso, prev_accel_mps2=0.0, dt_s=0.1)
+    assert free.accel_mps2[0] == pytest.approx(2.5 * 0.1)  # the jerk limit from a = 0
+    # a standing car 80 m ahead: s1 <= 75 m needs a <= -625 / 150 = -4.167, beyond both the
+    # comfort deceleration (3.5) and the jerk limit (-0.25): the gap constraint wins
+    urgent = plan(25.0, 25.0, 80.0, 0.0, 0.9, iso, prev_accel_mps2=0.0, dt_s=0.1)
+    assert urgent.mode[0] == Mode.FOLLOW
+    assert -0.9 * G_MPS2 - 1e-12 <= urgent.accel_mps2[0] <= -625.0 / 150.0 + 1e-9
+
+
+def test_constant_accel_leader_prediction_by_hand():
+    """A leader at 15 m/s braking at 3 m/s^2 stops after 5 s and 37.5 m.
+
+    Ego at 20 m/s, 40 m behind: under the constant-acceleration prediction it may travel at
+    most 40 + 37.5 - 5 = 72.5 m, so eq. 20 needs a <= -400 / 145 = -2.759; the paper's
+    constant-speed prediction sees a leader that keeps going and brakes far less.
+    """
+    args = (20.0, 20.0, 40.0, 15.0, 0.9)
+    paper = plan(*args, P, leader_accel_mps2=-3.0)  # the measurement is ignored
+    measured = plan(*args, PlannerParams(leader_model="constant_accel"), leader_accel_mps2=-3.0)
+    assert measured.mode[0] == paper.mode[0] == Mode.FOLLOW
+    assert measured.accel_mps2[0] <= -400.0 / 145.0 + 1e-9
+    assert paper.accel_mps2[0] > -400.0 / 145.0 + 1.0
 
 
 def test_params_build_and_problems():
@@ -177,5 +233,9 @@ def test_standstill_hold():
     held = plan(0.0, 20.0, 18.0, 0.0, 0.9, P)
     assert free.accel_mps2[0] > 0.1  # the objective's optimum creeps toward the car
     assert held.accel_mps2[0] == 0.0 and held.mode[0] == Mode.FOLLOW
+    # the cost is J at the held command: J1 = 100 / 0.25 = 400 (stopped, v_eps = 0.5), d_des = 5
+    # and a constant 18 m gap: J2 = 5 * 100 / (1 + e^(18 - 15)) = 23.713
+    assert held.cost[0] == pytest.approx(400.0 + 500.0 / (1.0 + np.exp(3.0)))
+    assert held.constraint_active[0]
     moving_off = plan(0.0, 20.0, 18.0, 1.0, 0.9, P)  # the target drives off: follow it
     assert moving_off.accel_mps2[0] > 0.0

@@ -69,3 +69,18 @@ def test_max_accel_within_reach_is_the_feasibility_boundary():
     assert np.all(s <= reach[fin] + 1e-7)  # at the boundary every point is within reach
     _, s = ego_motion(v1[fin, None], a[fin, None] + 1e-6, T, vc[fin, None])
     assert np.all(np.any(s > reach[fin], axis=1))  # just above, one point is not
+    # +inf: even the fastest motion (at v_c from the start) stays within reach at every t_i;
+    # -inf: some reach is negative (the ego is already too close, whatever it does)
+    up, down = a == np.inf, a == -np.inf
+    assert up.sum() > 20 and down.sum() > 0  # the draw covers both ends
+    assert np.all(vc[up, None] * T <= reach[up] + 1e-9)
+    assert np.all(np.any(reach[down] < 0, axis=1))
+    assert np.all(np.any(reach[~up & ~down] < vc[~up & ~down, None] * T, axis=1))
+
+
+def test_max_accel_within_reach_never_nan():
+    """A speed whose square underflows, at a reach of exactly 0: stopping at once is -inf."""
+    t = np.array([1.0, 2.0])
+    a = max_accel_within_reach([1e-308, 0.0], [1e-308, 1.0], t, [[0.0, 1.0], [0.5, 1.0]])
+    assert a[0] == -np.inf
+    assert a[1] == pytest.approx(0.5)  # from rest: 0.5 m in 1 s allows a = 1, 1 m in 2 s a = 0.5
