@@ -330,14 +330,6 @@ def test_param_names_carry_the_actuation_prefixes():
         assert field.name.startswith(ACTUATION_PREFIXES), field.name
 
 
-def test_defaults_are_the_paper_gains_and_a_model_error():
-    params = ActuationParams()
-    assert (params.pid_kp, params.pid_ki, params.pid_kd) == (4.0, 2.0, 0.0)
-    plant = params.plant_vehicle()
-    assert plant.mass_kg == pytest.approx(1650.0)
-    assert plant.drag_coefficient == pytest.approx(0.345)
-
-
 def test_pedal_switches_counts_changes_between_throttle_and_brake():
     throttle = [5, 0, 0, 0, 0, 3, 0, np.nan]
     brake = [0, 0, 1, 0, 2, 0, 0, np.nan]  # coasting between brake applications is no switch

@@ -27,11 +27,9 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
         assert s["acc_us_per_vehicle_step"] > 0 and s["setspeed_us_per_vehicle_step"] > 0
     solver = out["solver"]
     assert {"plan_us_per_vehicle", "slsqp_us_per_solve", "slsqp_worse_share"} <= set(solver)
-    assert solver["eval_us_per_vehicle"] > 0
-    largest = max(solver["plan_us_per_vehicle"])
-    assert solver["plan_in_evaluations"] == pytest.approx(
-        solver["plan_us_per_vehicle"][largest] / solver["eval_us_per_vehicle"]
-    )
+    # the one result of the solver section that is not a timing: never worse than the grid
+    assert solver["plan_worse_than_grid_share"] == 0.0
+    assert 0.0 <= solver["slsqp_worse_share"] <= 1.0
     paper = out["closed_loop"]["paper"]
     assert paper and all(p["sim_s_per_wall_s"] > 0 and p["collisions"] == 0 for p in paper.values())
     many = out["closed_loop"]["many"]

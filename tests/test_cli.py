@@ -20,14 +20,22 @@ def test_report_of_a_missing_directory_is_bad_input(tmp_path, capsys):
 @pytest.mark.sumo
 def test_report_rebuilds_from_a_run_directory(tmp_path, capsys):
     out = tmp_path / "out"
-    path = straight_scenario(tmp_path, "s51_straight_const_ego72", duration_s=40.0)
-    assert cli.main(["run", str(path), "--out", str(out), "--no-figures"]) == 0
+    paths = [
+        straight_scenario(tmp_path, f"s51_straight_const_ego{kmh}", duration_s=40.0, ego_kmh=kmh)
+        for kmh in (72, 108)
+    ]
+    assert cli.main(["run", *map(str, paths), "--out", str(out), "--no-figures"]) == 0
+    capsys.readouterr()
     assert cli.main(["report", str(out)]) == 0
-    assert "claims hold" in capsys.readouterr().out
+    printed = capsys.readouterr().out
     assert (out / "report.html").read_text().count("data:image/png;base64") >= 1
     claims = json.loads((out / "claims.json").read_text())
-    no_collision = next(c for c in claims if c["id"] == "5.1-no-collision")
-    assert "missing run(s)" in no_collision["measured"]  # the 108 km/h run was not made
+    held = {c["id"] for c in claims if c["passed"]}
+    assert "5.1-no-collision" in held and "5.1-settles" in held  # the 5.1 runs are there
+    assert not any(i.startswith(("5.2", "5.3", "5.4")) for i in held)  # the rest are not
+    assert f": {len(held)}/{len(claims)} claims hold" in printed
+    no_collision = next(c for c in claims if c["id"] == "5.2-no-collision")
+    assert "missing run(s)" in no_collision["measured"]
 
 
 @pytest.mark.sumo

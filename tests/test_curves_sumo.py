@@ -224,16 +224,15 @@ def test_same_lane_leader_lateral_offset_is_near_zero_with_exact_compensation(cu
 @pytest.mark.parametrize("radius_m", RADII_M)
 def test_same_lane_leader_lateral_offset_is_explained_by_the_geometry(curve_run, radius_m):
     # What the exact mode's offset of leader 1 is made of (module docstring): toward the curve's
-    # centre, at most the body corner plus the chord-heading term, and nothing else beyond
-    # the yaw-rate filter's error (< 0.1 m).
+    # centre, at most the body's half width (the nearest point is its inner rear corner), and
+    # nothing else beyond the yaw-rate filter's error (< 0.1 m). Turning the radar frame from
+    # SUMO's chord heading to the front bumper's motion removed a term gap L / 2R (0.55 m at
+    # R = 250 m), which this bound would catch if it came back.
     ego = metrics.ego_series(curve_run(radius_m, "exact").timeseries)
     rows = ego["target"] == LEADER
     lateral = ego.loc[rows, "target_lateral_m"].to_numpy(dtype=float)
-    gap = ego.loc[rows, "gap_m"].to_numpy(dtype=float)
     inward = np.sign(radius_m) * lateral
-    lane_radius = abs(radius_m) - LANE_WIDTH_M / 2.0
-    bound = BODY_HALF_WIDTH_M + gap * EGO_LENGTH_M / (2.0 * lane_radius)
     assert lateral.size > 200
     assert (inward > 0.0).all()
-    assert (inward <= bound + 0.1).all()
+    assert (inward <= BODY_HALF_WIDTH_M + 0.1).all()
     assert np.abs(lateral).max() < LANE_WIDTH_M / 2.0  # well inside the corridor

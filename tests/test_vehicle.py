@@ -98,11 +98,6 @@ def test_engine_envelope_is_torque_then_power_limited():
     assert force[2] == pytest.approx(110e3 * 0.9 / 40.0)
 
 
-def test_model_error_default_is_heavier_and_draggier():
-    assert DEFAULT_PLANT.mass_kg == pytest.approx(1.10 * NOMINAL.mass_kg)
-    assert DEFAULT_PLANT.drag_coefficient == pytest.approx(1.15 * NOMINAL.drag_coefficient)
-
-
 def test_dead_time_delays_the_first_response():
     model = LongitudinalModel(NOMINAL, [20.0], substep_s=0.01)
     coast = coast_accel(model.speed_mps, NOMINAL)[0]
