@@ -27,6 +27,7 @@ import itertools
 import multiprocessing
 import os
 import re
+import socket
 import threading
 import tomllib
 import traceback
@@ -62,11 +63,15 @@ def expand(grid_file: Path) -> list[Job]:
     """The jobs of a grid file, each validated (raises :class:`ScenarioError`)."""
     where = str(grid_file)
     try:
-        data = tomllib.loads(grid_file.read_text())
+        data = tomllib.loads(grid_file.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError(where, "file", "not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(where, "toml", f"not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(where, "file", f"not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise ScenarioError(where, "file", f"cannot be read ({e.strerror})") from None
     try:
         config.check_keys(data, GRID_KEYS, "")
         files = data.get("scenarios")
@@ -143,9 +148,14 @@ def run_batch(
     resume: bool = False,
     on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> pd.DataFrame:
-    """Run ``jobs`` and write ``out_dir/summary.csv``; rows in the order of ``jobs``."""
+    """Run ``jobs`` and write ``out_dir/summary.csv``; rows in the order of ``jobs``.
+
+    Raises :class:`ScenarioError` before anything is written when ``scheduler`` cannot be
+    reached.
+    """
     from sumo_cavoid.results import write_csv
 
+    client = connect(scheduler) if scheduler else None
     out_dir.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict[str, Any]] = {}
     todo = []
@@ -163,8 +173,9 @@ def run_batch(
             on_row(row)
 
     try:
-        if scheduler:
-            _run_dask(todo, out_dir, scheduler, take)
+        if client is not None:
+            with client:
+                _run_dask(todo, out_dir, client, take)
         else:
             _run_local(todo, out_dir, workers or os.cpu_count() or 1, take)
     finally:
@@ -188,18 +199,36 @@ def _run_local(jobs: list[Job], out_dir: Path, workers: int, take) -> None:
                 take({"scenario": job.name, "status": "failed", "error": f"worker died: {e}"})
 
 
-def _run_dask(jobs: list[Job], out_dir: Path, scheduler: str, take) -> None:
+def connect(scheduler: str, timeout_s: float = 10.0):
+    """A Dask client of ``scheduler``; :class:`ScenarioError` when it cannot be had."""
     try:
-        from distributed import Client, as_completed
+        from distributed import Client
     except ImportError:
-        raise RuntimeError("--scheduler needs Dask: pip install 'sumo-cavoid[dask]'") from None
-    with Client(scheduler) as client:
-        futures = [client.submit(run_job, job, str(out_dir), key=f"run-{job.name}", pure=False)
-                   for job in jobs]  # fmt: skip
-        by_key = {f.key: j for f, j in zip(futures, jobs, strict=True)}
-        for fut in as_completed(futures):
-            try:
-                take(fut.result())
-            except Exception as e:  # a lost worker fails that run only
-                take({"scenario": by_key[fut.key].name, "status": "failed",
-                      "error": f"{type(e).__name__}: {e}"})  # fmt: skip
+        raise ScenarioError(
+            scheduler, "--scheduler", "needs Dask: pip install 'sumo-cavoid[dask]'"
+        ) from None
+    from distributed.comm import parse_address, parse_host_port
+
+    try:
+        scheme, location = parse_address(scheduler)
+        if scheme in ("tcp", "tls"):
+            # probe first: a Client that fails to connect complains again when it is collected
+            socket.create_connection(parse_host_port(location), timeout=timeout_s).close()
+        return Client(scheduler, timeout=timeout_s)
+    except (OSError, ValueError, TypeError) as e:  # bad address, refused, timed out
+        message = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ScenarioError(scheduler, "--scheduler", f"cannot connect: {message}") from None
+
+
+def _run_dask(jobs: list[Job], out_dir: Path, client, take) -> None:
+    from distributed import as_completed
+
+    futures = [client.submit(run_job, job, str(out_dir), key=f"run-{job.name}", pure=False)
+               for job in jobs]  # fmt: skip
+    by_key = {f.key: j for f, j in zip(futures, jobs, strict=True)}
+    for fut in as_completed(futures):
+        try:
+            take(fut.result())
+        except Exception as e:  # a lost worker fails that run only
+            take({"scenario": by_key[fut.key].name, "status": "failed",
+                  "error": f"{type(e).__name__}: {e}"})  # fmt: skip

@@ -71,6 +71,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         return _fail(f"{', '.join(sorted(dup))}: name: two scenarios would write the same output")
     from sumo_cavoid import loop, results
 
+    problem = results.out_dir_problem(Path(args.out), names)
+    if problem:
+        return _fail(problem)
+
     status = EXIT_OK
     backend = "traci" if args.gui else args.backend
     for sc in scenarios:
@@ -94,13 +98,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
-    from sumo_cavoid import batch
+    from sumo_cavoid import batch, results
 
     try:
         jobs = batch.expand(Path(args.grid))
     except ScenarioError as e:
         return _fail(str(e))
     out = Path(args.out)
+    problem = results.out_dir_problem(out, [j.name for j in jobs])
+    if problem:
+        return _fail(problem)
     done = 0
 
     def on_row(row: dict) -> None:
@@ -114,6 +121,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
             jobs, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
             on_row=on_row,
         )  # fmt: skip
+    except ScenarioError as e:  # the scheduler cannot be reached: nothing was written
+        return _fail(str(e))
     except KeyboardInterrupt:
         print("interrupted: finished runs are kept; --resume runs the rest", file=sys.stderr)
         return 130
@@ -123,8 +132,12 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from sumo_cavoid import reproduce
-    from sumo_cavoid.report import claims_markdown
+    from sumo_cavoid import reproduce, results
+    from sumo_cavoid.report import PAPER_RUNS, claims_markdown
+
+    problem = results.out_dir_problem(Path(args.out), PAPER_RUNS)
+    if problem:
+        return _fail(problem)
 
     def progress(outcome, done: int, total: int) -> None:
         state = "ok" if outcome.ok else f"failed: {outcome.error}"
@@ -143,14 +156,19 @@ def cmd_report(args: argparse.Namespace) -> int:
     out = Path(args.dir)
     if not out.is_dir():
         return _fail(f"{out}: not a directory of run outputs")
+    if not any((p / "summary.json").is_file() for p in out.iterdir() if p.is_dir()):
+        return _fail(f"{out}: holds no run outputs (no NAME/summary.json); nothing was written")
     claims = report.write_report(out)
     print(f"{out / 'report.html'}: {sum(c.passed for c in claims)}/{len(claims)} claims hold")
     return EXIT_OK
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from sumo_cavoid import bench
+    from sumo_cavoid import bench, results
 
+    problem = results.out_dir_problem(Path(args.out)) if args.out else None
+    if problem:
+        return _fail(problem)
     bench.run_bench(Path(args.out) if args.out else None, quick=args.quick)
     return EXIT_OK
 

@@ -83,12 +83,12 @@ def resolve(name: str) -> Factory:
 
 
 def is_plugin_name(name: str) -> bool:
-    """Whether ``name`` resolves to an importable plug-in (checked when a scenario is loaded)."""
+    """Whether ``name`` resolves to a callable factory (checked when a scenario is loaded)."""
     try:
-        resolve(name)
+        factory = resolve(name)
     except (KeyError, ImportError, AttributeError, ValueError):
         return False
-    return True
+    return callable(factory)
 
 
 class ConstantSpeed:

@@ -434,11 +434,22 @@ def load_dir(out_dir: Path) -> RunSet:
 
     Runs that ``reproduce.json`` lists as failed are reported failed even if an older directory
     of the same name is there: stale results must not stand in for a run that just failed.
+    Without it (a batch's directory) the failed rows of the batch's ``summary.csv`` are kept.
     """
     out_dir = Path(out_dir)
     meta_path = out_dir / META_FILE
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     failed: dict[str, str] = dict(meta.get("failed", {}))
+    table = out_dir / "summary.csv"
+    if not meta and table.exists():
+        try:
+            rows = pd.read_csv(table, usecols=["scenario", "status", "error"], dtype=str,
+                               keep_default_na=False)  # fmt: skip
+        except (ValueError, pd.errors.ParserError):  # not a batch's table
+            rows = pd.DataFrame(columns=["scenario", "status", "error"])
+        for row in rows.itertuples():
+            if not str(row.status).startswith("ok") and not (out_dir / row.scenario).is_dir():
+                failed[str(row.scenario)] = str(row.error)
     summaries: dict[str, dict[str, Any]] = {}
     series: dict[str, pd.DataFrame] = {}
     for sub in sorted(p for p in out_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):

@@ -6,7 +6,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -43,8 +43,56 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
     os.replace(tmp, path)
 
 
+RUN_FILES = frozenset(("timeseries.csv", "summary.json", "run.png"))  # what write_run writes
+
+
+def out_dir_problem(out: Path, names: Iterable[str] = ()) -> str | None:
+    """Why the runs ``names`` cannot be written under ``out`` (one line), or None.
+
+    Checked before any run starts: ``out`` must be (or be creatable as) a writable directory,
+    and an existing ``out/NAME`` may be replaced only if it is a run directory of this tool.
+    """
+    if out.exists() and not out.is_dir():
+        return f"{out}: --out: exists and is not a directory"
+    base = out
+    while not base.exists():
+        base = base.parent
+    if not base.is_dir():
+        return f"{out}: --out: {base} is not a directory"
+    if not os.access(base, os.W_OK | os.X_OK):
+        return f"{out}: --out: {base} is not writable"
+    for name in names:
+        problem = run_dir_problem(out / name)
+        if problem:
+            return problem
+    return None
+
+
+def run_dir_problem(path: Path) -> str | None:
+    """Why ``path`` must not be replaced by a run's outputs (one line), or None."""
+    if not path.exists() and not path.is_symlink():
+        return None
+    if path.is_symlink() or not path.is_dir():
+        return f"{path}: name: exists and is not a run directory (it is left as it is)"
+    foreign = sorted(p.name for p in path.iterdir() if p.name not in RUN_FILES)
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        return (
+            f"{path}: name: holds files this tool did not write ({shown}); "
+            "move them or choose another --out"
+        )
+    return None
+
+
 def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
-    """Fill a temporary sibling of ``final`` with ``fill(tmp)``, then move it into place."""
+    """Fill a temporary sibling of ``final`` with ``fill(tmp)``, then move it into place.
+
+    An existing ``final`` is replaced only if it is a run directory (:func:`run_dir_problem`):
+    nothing the user put there is lost.
+    """
+    problem = run_dir_problem(final)
+    if problem:
+        raise FileExistsError(problem)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.parent))
     try:

@@ -10,6 +10,7 @@ road (SUMO's lane positions), bumper to bumper.
 from __future__ import annotations
 
 import dataclasses
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -210,6 +211,14 @@ class Scenario:
 
 
 TOP_KEYS = ("name", "duration_s", "step_s", "mu", "seed")
+NAME_MAX = 200  # the run directory's name, with room for the temporary prefix of a file name
+NAME_PATTERN = re.compile(rf"[A-Za-z0-9_+=][A-Za-z0-9._+=-]{{0,{NAME_MAX - 1}}}")
+# what the commands write beside the run directories: a run may not be named like them
+RESERVED_NAMES = frozenset(
+    ("summary.csv", "figures", "report.md", "report.html", "claims.json", "reproduce.json",
+     "bench.json", "bench.md")
+)  # fmt: skip
+VEHICLE_ID_PATTERN = re.compile(r"[A-Za-z0-9_.:+#-]{1,100}")  # a safe subset of SUMO's ids
 TABLES = ("road", "ego", "controller", "sensors", "vehicle", "traffic")
 
 
@@ -232,6 +241,8 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
         raise ScenarioError(str(path), "file", "not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(str(path), "toml", f"not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(str(path), "file", f"not UTF-8 text (byte {e.start})") from None
     except OSError as e:
         raise ScenarioError(str(path), "file", f"cannot be read ({e.strerror})") from None
     try:
@@ -259,7 +270,9 @@ def _override(data: dict[str, Any], dotted: str, value: Any) -> None:
         last = depth == len(parts) - 1
         if index:
             items = node.get(name)
-            i = int(index.rstrip("]"))
+            if not (index.endswith("]") and index[:-1].isdigit()):
+                raise ConfigError(dotted, f"{part!r}: write an index as {name}[0], {name}[1], ...")
+            i = int(index[:-1])
             if not isinstance(items, list) or not 0 <= i < len(items):
                 raise ConfigError(dotted, f"the scenario has no {name}[{i}] to override")
             if last:
@@ -302,21 +315,30 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     """Validate parsed TOML ``data``; raises :class:`ConfigError` naming the field."""
     config.check_keys(data, TOP_KEYS + TABLES, "")
     name = data.get("name", path.stem)
-    if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
-        raise ConfigError("name", f"must be a non-empty file-name-safe string, got {name!r}")
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise ConfigError(
+            "name",
+            f"must be 1-{NAME_MAX} letters, digits and . _ + = - (not first: . or -), got {name!r}",
+        )
+    if name in RESERVED_NAMES:
+        raise ConfigError("name", f"{name!r} is the name of an output file; choose another")
     duration_s = _number(data, "duration_s", 40.0, 0.1, 86400.0)
     step_s = _number(data, "step_s", 0.1, 0.001, 1.0)
     if abs(duration_s / step_s - round(duration_s / step_s)) > 1e-6:
         raise ConfigError("duration_s", f"must be a whole number of steps of {step_s:g} s")
     mu = _number(data, "mu", 0.9, 0.05, 1.2)
     seed = config.coerce(data.get("seed", 0), int, "seed")
+    if not 0 <= seed < 2**31:
+        raise ConfigError("seed", f"must be between 0 and {2**31 - 1}, got {seed}")
 
     road = config.build(Road, data.get("road"), "road")
     net_path = None
+    lanes, max_lanes, length = road.lanes, road.lanes, road.route_length_m
     if road.kind == "net":
         net_path = (path.parent / road.net_file).resolve()
         if not net_path.is_file():
             raise ConfigError("road.net_file", f"no such file: {road.net_file}")
+        lanes, max_lanes, length = _net_route(net_path, road)
     ego = config.build(Ego, data.get("ego"), "ego")
     _check_controller(ego.controller, "ego.controller")
     raw_vehicles = data.get("vehicle", [])
@@ -333,7 +355,7 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
         raise ConfigError("traffic.flow_veh_h", "needs a built-in road (straight or curved)")
     vehicles += traffic.vehicles(road, ego, vehicles, duration_s, seed)
 
-    _check_placement(road, ego, vehicles)
+    _check_placement(lanes, max_lanes, length, ego, vehicles)
     return Scenario(
         name=name, path=path, duration_s=duration_s, step_s=step_s, mu=mu, seed=seed, road=road,
         ego=ego, vehicles=vehicles, planner=planner, actuation=actuation, sensors=sensors,
@@ -341,30 +363,62 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     )  # fmt: skip
 
 
-def _check_placement(road: Road, ego: Ego, vehicles: tuple[Vehicle, ...]) -> None:
-    """Lanes exist, ids are unique, and every vehicle fits on the road without overlapping."""
-    lanes = road.lanes if road.kind != "net" else 64
+def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
+    """Check a ``kind = "net"`` route against its network.
+
+    Every edge must exist and lead to the next. Vehicles depart on the first edge, so its lane
+    count and length bound where they start; returns those and the most lanes of any edge.
+    """
+    import sumolib
+
+    try:
+        net = sumolib.net.readNet(str(net_path))
+    except Exception as e:  # sumolib raises whatever its XML parser does
+        raise ConfigError("road.net_file", f"not a SUMO network ({type(e).__name__})") from None
+    edges = []
+    for i, edge_id in enumerate(road.route):
+        if not net.hasEdge(edge_id):
+            raise ConfigError(f"road.route[{i}]", f"no edge {edge_id!r} in {road.net_file}")
+        edges.append(net.getEdge(edge_id))
+        if i and edges[-1] not in edges[-2].getOutgoing():
+            raise ConfigError(
+                f"road.route[{i}]", f"edge {edge_id!r} does not follow {road.route[i - 1]!r}"
+            )
+    most = max(e.getLaneNumber() for e in edges)
+    return edges[0].getLaneNumber(), most, edges[0].getLength()
+
+
+def _check_placement(
+    lanes: int, max_lanes: int, length: float, ego: Ego, vehicles: tuple[Vehicle, ...]
+) -> None:
+    """Lanes exist, ids are valid and unique, every vehicle is on the road and none overlap.
+
+    Vehicles start on ``lanes`` lanes and within ``length`` m; they may change to any of
+    ``max_lanes`` later.
+    """
     if ego.lane >= lanes:
-        raise ConfigError(
-            "ego.lane", f"must be below the road's {road.lanes} lanes, got {ego.lane}"
-        )
+        raise ConfigError("ego.lane", f"must be below the road's {lanes} lanes, got {ego.lane}")
     seen = {"ego"}
-    length = road.route_length_m
     if not ego.length_m <= ego.start_m <= length:
         raise ConfigError(
             "ego.start_m", f"must be between the ego's length and the {length:g} m road's end"
         )
+    bodies = [(ego.lane, ego.start_m - ego.length_m, ego.start_m, "ego")]
     for i, v in enumerate(vehicles):
         where = f"vehicle[{i}]"
+        if not VEHICLE_ID_PATTERN.fullmatch(v.id):
+            raise ConfigError(
+                f"{where}.id", f"must be 1-100 letters, digits and _ . : + # -, got {v.id!r}"
+            )
         if v.id in seen:
             raise ConfigError(f"{where}.id", f"duplicate id {v.id!r}")
         seen.add(v.id)
         if v.lane >= lanes:
             raise ConfigError(
-                f"{where}.lane", f"must be below the road's {road.lanes} lanes, got {v.lane}"
+                f"{where}.lane", f"must be below the road's {lanes} lanes, got {v.lane}"
             )
         for j, (_, lane) in enumerate(v.lane_changes):
-            if lane >= lanes:
+            if lane >= max_lanes:
                 raise ConfigError(f"{where}.lane_changes[{j}]", f"lane {int(lane)} does not exist")
         front = front_position_m(ego, v)
         if front > length:
@@ -373,3 +427,7 @@ def _check_placement(road: Road, ego: Ego, vehicles: tuple[Vehicle, ...]) -> Non
             )
         if front - v.length_m < 0:
             raise ConfigError(f"{where}.gap_m", "places the vehicle before the start of the road")
+        for lane, rear, ahead, other in bodies:
+            if lane == v.lane and front - v.length_m < ahead and rear < front:
+                raise ConfigError(f"{where}.gap_m", f"places the vehicle on top of {other!r}")
+        bodies.append((v.lane, front - v.length_m, front, v.id))

@@ -27,6 +27,12 @@ def test_grid_expands_to_the_cartesian_product(tmp_path):
     assert len(jobs) == 8
     assert jobs[0].name == "base__speed_kmh=72.0__t_h_s=1.2__seed=0"
     assert len({j.name for j in jobs}) == 8
+    # each job's overrides reach the scenario it runs
+    from sumo_cavoid.scenario import load
+
+    sc = load(jobs[-1].path, dict(jobs[-1].overrides))
+    assert (sc.ego.speed_kmh, sc.planner.t_h_s, sc.seed) == (108.0, 2.0, 1)
+    assert sc.name == jobs[-1].name == "base__speed_kmh=108.0__t_h_s=2.0__seed=1"
 
 
 def test_a_bad_variant_is_named_before_anything_runs(tmp_path, capsys):
@@ -67,6 +73,12 @@ def test_local_batch_keeps_failed_runs_and_resumes(tmp_path, capsys):
         "ok (resumed)",
         "failed",
     ]
+    # `report` on the batch's directory keeps the failed run and its error in summary.csv
+    assert cli.main(["report", str(out)]) == 0
+    table = pd.read_csv(out / "summary.csv").set_index("scenario")
+    assert table.loc["base__controller=tests.plugins-Exploding", "status"] == "failed"
+    assert "RuntimeError: boom" in table.loc["base__controller=tests.plugins-Exploding", "error"]
+    assert set(table.index) == {j.name for j in batch.expand(g)}
 
 
 @pytest.mark.sumo
@@ -80,6 +92,51 @@ def test_dask_cluster_runs_the_batch(tmp_path):
         table = batch.run_batch(jobs, tmp_path / "out", scheduler=cluster.scheduler_address)
     assert list(table["status"]) == ["ok", "ok"]
     assert (table["collisions"] == 0).all()
+
+
+@pytest.mark.parametrize(
+    ("address", "message"),
+    [
+        ("not a url", "missing port number"),
+        ("foo://x:1", "unknown address scheme 'foo'"),
+        ("tcp://127.0.0.1:1", "Connection refused"),
+    ],
+)
+def test_an_unreachable_scheduler_is_one_line_and_writes_nothing(
+    tmp_path, capsys, address, message
+):
+    pytest.importorskip("distributed")
+    base = straight_scenario(tmp_path, "base", duration_s=5.0)
+    g = grid_file(tmp_path, base)
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(g), "--out", str(out), "--scheduler", address]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {address}: --scheduler: cannot connect: ") and message in err
+    assert err.count("\n") == 1, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("grid", "expected"),
+    [
+        ('"vehicle[x].gap_m" = [40.0]', "vehicle[x].gap_m: 'vehicle[x]': write an index as"),
+        ('"vehicle[0.gap_m" = [40.0]', "vehicle[0.gap_m: 'vehicle[0': write an index as"),
+    ],
+)
+def test_bad_grid_keys_are_one_line(tmp_path, capsys, grid, expected):
+    base = straight_scenario(tmp_path, "base", duration_s=5.0)
+    g = grid_file(tmp_path, base, grid)
+    assert cli.main(["batch", str(g), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and err.count("\n") == 1, err
+
+
+def test_unreadable_grid_files_are_one_line(tmp_path, capsys):
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes('scenarios = ["caf\u00e9.toml"]\n'.encode("latin-1"))
+    for path, expected in ((latin, "file: not UTF-8 text"), (tmp_path, "file: cannot be read")):
+        assert cli.main(["batch", str(path), "--out", str(tmp_path / "out")]) == 2
+        assert capsys.readouterr().err.startswith(f"error: {path}: {expected}")
 
 
 def test_workers_must_be_a_positive_whole_number(tmp_path, capsys):

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +13,7 @@ from sumo_cavoid import cli, scenario
 from tests.conftest import BASE, DEFAULTS, straight_scenario
 
 VALID = BASE.format(**DEFAULTS)
+NETWORKS = Path(__file__).resolve().parents[1] / "networks"
 
 
 def test_valid_file_loads_with_defaults(tmp_path):
@@ -147,6 +150,29 @@ BAD = [
         _replace('kind = "straight"', 'kind = "net"\nnet_file = "nope.net.xml"\nroute = ["a"]'),
         "road.net_file: no such file: nope.net.xml",
     ),
+    ("name_space", 'name = "my run"\n' + VALID, "name: must be 1-200 letters"),
+    ("name_null", 'name = "a\\u0000b"\n' + VALID, "name: must be 1-200 letters"),
+    ("name_long", f'name = "{"x" * 201}"\n' + VALID, "name: must be 1-200 letters"),
+    ("name_reserved", 'name = "summary.csv"\n' + VALID, "name: 'summary.csv' is the name of"),
+    ("seed_negative", "seed = -1\n" + VALID, "seed: must be between 0 and 2147483647"),
+    ("seed_huge", "seed = 99999999999999\n" + VALID, "seed: must be between 0 and 2147483647"),
+    ("vehicle_id_chars", _replace('id = "lead"', 'id = "le ad"'), "vehicle[0].id: must be 1-100"),
+    (
+        "overlap",
+        VALID + '\n[[vehicle]]\nid = "b"\nlane = 0\ngap_m = 66.0\n',
+        "vehicle[1].gap_m: places the vehicle on top of 'lead'",
+    ),
+    (
+        "overlap_behind",
+        VALID
+        + "".join(f'\n[[vehicle]]\nid = "{i}"\ngap_m = {g}\n' for i, g in (("b", -2), ("c", -4))),
+        "vehicle[2].gap_m: places the vehicle on top of 'b'",
+    ),
+    (
+        "plugin_not_callable",
+        _replace('controller = "cavoid"', 'controller = "os:path"'),
+        "ego.controller: unknown controller 'os:path'",
+    ),
 ]
 
 
@@ -170,6 +196,50 @@ def test_one_bad_file_stops_the_whole_run_before_sumo(tmp_path, capsys):
     out = tmp_path / "out"
     assert cli.main(["run", str(good), str(bad), "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_not_utf8(tmp_path, capsys):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(('name = "caf\u00e9"\n' + VALID).encode("latin-1"))
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == f"error: {path}: file: not UTF-8 text (byte 11)\n"
+    assert not (tmp_path / "out").exists()
+
+
+NET_BASE = """\
+duration_s = 5.0
+[road]
+kind = "net"
+net_file = "{net}"
+route = {route}
+[ego]
+lane = {lane}
+[[vehicle]]
+id = "lead"
+gap_m = {gap}
+"""
+
+
+@pytest.mark.parametrize(
+    ("fields", "expected"),
+    [
+        ({"route": '["nosuchedge"]'}, "road.route[0]: no edge 'nosuchedge' in my.net.xml"),
+        ({"route": '["road", "road"]'}, "road.route[1]: edge 'road' does not follow 'road'"),
+        ({"net": "bad.toml"}, "road.net_file: not a SUMO network"),
+        ({"lane": 2}, "ego.lane: must be below the road's 2 lanes, got 2"),
+        ({"gap": 99999.0}, "vehicle[0].gap_m: places the vehicle beyond the end of the 3000 m"),
+    ],
+)
+def test_net_roads_are_checked_against_the_network(tmp_path, capsys, fields, expected):
+    """A ``kind = "net"`` route is read with sumolib: edges, their order, lanes and length."""
+    shutil.copy(NETWORKS / "straight.net.xml", tmp_path / "my.net.xml")
+    values = {"net": "my.net.xml", "route": '["road"]', "lane": 0, "gap": 40.0, **fields}
+    path = tmp_path / "bad.toml"
+    path.write_text(NET_BASE.format(**values))
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: {expected}") and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()
 
 
 def test_missing_file(tmp_path, capsys):

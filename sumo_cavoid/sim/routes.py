@@ -55,7 +55,7 @@ def route_xml(scenario: Scenario, ssm_file: str) -> str:
             type_ids[key] = f"other{len(type_ids)}"
             lines.append(_vtype(type_ids[key], v.controller, v.length_m, v.width_m, v_des))
         type_ids[v.id] = type_ids[key]
-    lines.append(f'    <route id="main" edges="{" ".join(road.route_edges)}"/>')
+    lines.append(f'    <route id="main" edges={quoteattr(" ".join(road.route_edges))}/>')
     placed = [
         (ego.start_m, "ego", "ego", ego.lane, ego.speed_kmh / 3.6, True),
         *(

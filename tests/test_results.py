@@ -1,0 +1,114 @@
+"""Writing outputs: checked before any run, atomic, and never at the cost of the user's files."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from sumo_cavoid import cli, results
+from tests.conftest import straight_scenario
+
+
+def run_cli(*args: str) -> int:
+    return cli.main(list(args))
+
+
+def one_line(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    return err
+
+
+def test_out_that_is_a_file_stops_every_command_before_it_runs(tmp_path, capsys):
+    scenario = straight_scenario(tmp_path, "s", duration_s=5.0)
+    grid = tmp_path / "grid.toml"
+    grid.write_text('scenarios = ["s.toml"]\n')
+    afile = tmp_path / "afile"
+    afile.write_text("mine\n")
+    for command in (
+        ["run", str(scenario), "--out", str(afile)],
+        ["batch", str(grid), "--out", str(afile)],
+        ["reproduce", "--out", str(afile)],
+        ["bench", "--quick", "--out", str(afile)],
+    ):
+        assert run_cli(*command) == 2, command
+        assert one_line(capsys) == f"error: {afile}: --out: exists and is not a directory\n"
+        assert afile.read_text() == "mine\n"
+    assert run_cli("run", str(scenario), "--out", str(afile / "sub")) == 2
+    assert one_line(capsys) == f"error: {afile / 'sub'}: --out: {afile} is not a directory\n"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
+def test_out_that_cannot_be_written(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    scenario = straight_scenario(tmp_path, "s", duration_s=5.0)
+    assert run_cli("run", str(scenario), "--out", str(locked / "out")) == 2
+    assert one_line(capsys) == f"error: {locked / 'out'}: --out: {locked} is not writable\n"
+
+
+def test_a_directory_with_the_users_files_is_never_replaced(tmp_path, capsys):
+    scenario = straight_scenario(tmp_path, "s", duration_s=5.0)
+    out = tmp_path / "out"
+    (out / "s").mkdir(parents=True)
+    (out / "s" / "thesis.tex").write_text("chapter 1\n")
+    assert run_cli("run", str(scenario), "--out", str(out)) == 2
+    err = one_line(capsys)
+    assert err.startswith(f"error: {out / 's'}: name: holds files this tool did not write")
+    assert "thesis.tex" in err
+    assert (out / "s" / "thesis.tex").read_text() == "chapter 1\n"
+    assert sorted(p.name for p in (out / "s").iterdir()) == ["thesis.tex"]
+
+
+def test_a_run_named_like_a_users_file_leaves_it_alone(tmp_path, capsys):
+    # the scenario's name is that of a file in the output directory (here: the file itself)
+    scenario = straight_scenario(tmp_path, "s", duration_s=5.0)
+    text = 'name = "s.toml"\n' + scenario.read_text()
+    scenario.write_text(text)
+    assert run_cli("run", str(scenario), "--out", str(tmp_path)) == 2
+    assert one_line(capsys) == (
+        f"error: {scenario}: name: exists and is not a run directory (it is left as it is)\n"
+    )
+    assert scenario.read_text() == text
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_publish_dir_refuses_to_replace_foreign_files(tmp_path):
+    """The same guard inside the writer, for runs that race (batch workers)."""
+    final = tmp_path / "run"
+    final.mkdir()
+    (final / "notes.txt").write_text("keep\n")
+    with pytest.raises(FileExistsError, match=r"notes\.txt"):
+        results.publish_dir(final, lambda tmp: (tmp / "summary.json").write_text("{}"))
+    assert (final / "notes.txt").read_text() == "keep\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary left
+
+
+def test_publish_dir_replaces_an_earlier_run_whole(tmp_path):
+    final = tmp_path / "run"
+    results.publish_dir(final, lambda tmp: (tmp / "run.png").write_text("old"))
+    results.publish_dir(final, lambda tmp: (tmp / "summary.json").write_text("{}"))
+    assert sorted(p.name for p in final.iterdir()) == ["summary.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_report_of_a_directory_without_runs_writes_nothing(tmp_path, capsys):
+    (tmp_path / "report.md").write_text("my notes\n")
+    assert run_cli("report", str(tmp_path)) == 2
+    assert one_line(capsys) == (
+        f"error: {tmp_path}: holds no run outputs (no NAME/summary.json); nothing was written\n"
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.md"]
+    assert (tmp_path / "report.md").read_text() == "my notes\n"
+
+
+@pytest.mark.sumo
+def test_rerunning_replaces_the_earlier_run(tmp_path, capsys):
+    scenario = straight_scenario(tmp_path, "s", duration_s=2.0, controller="sumo:ACC")
+    out = tmp_path / "out"
+    assert run_cli("run", str(scenario), "--out", str(out), "--no-figures") == 0
+    first = (out / "s" / "timeseries.csv").stat().st_mtime_ns
+    assert run_cli("run", str(scenario), "--out", str(out)) == 0
+    assert (out / "s" / "timeseries.csv").stat().st_mtime_ns != first
+    assert sorted(p.name for p in (out / "s").iterdir()) == sorted(results.RUN_FILES)
