@@ -82,6 +82,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         try:
             result = loop.run(sc, backend=backend, gui=args.gui, progress=progress)
             summary = results.write_run(result, Path(args.out), figures=not args.no_figures)
+        except KeyboardInterrupt:  # outputs are published whole or not at all
+            progress.done()
+            print(f"{sc.name}: interrupted; its outputs were not written", file=sys.stderr)
+            return 130
         except Exception as e:  # one failed run must not stop the others
             progress.done()
             print(f"{sc.name}: failed: {type(e).__name__}: {e}", file=sys.stderr)
@@ -177,16 +181,31 @@ def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.1f}"
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("sumo-cavoid")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="sumo-cavoid",
         description="Longitudinal predictive collision avoidance (Yin et al. 2022) in SUMO.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     run = sub.add_parser("run", help="run scenario files and write time series and summaries")
-    run.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml")
-    run.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    run.add_argument("--backend", choices=("libsumo", "traci"), default="libsumo")
+    run.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml", help="scenario files")
+    run.add_argument("--out", required=True, metavar="DIR", help="writes DIR/NAME/ per scenario")
+    run.add_argument(
+        "--backend",
+        choices=("libsumo", "traci"),
+        default="libsumo",
+        help="libsumo (in process, default) or traci (a SUMO process over a socket)",
+    )
     run.add_argument("--gui", action="store_true", help="watch the run in sumo-gui (TraCI)")
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.set_defaults(func=cmd_run)
@@ -199,8 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=cmd_reproduce)
 
     bat = sub.add_parser("batch", help="run a grid of scenario variants (local processes or Dask)")
-    bat.add_argument("grid", metavar="GRID.toml")
-    bat.add_argument("--out", required=True, metavar="DIR")
+    bat.add_argument("grid", metavar="GRID.toml", help="base scenarios, seeds and a [grid]")
+    bat.add_argument("--out", required=True, metavar="DIR", help="DIR/NAME/ per run, summary.csv")
     bat.add_argument(
         "--workers", type=_workers, default=None, help="local processes (default: CPUs)"
     )
@@ -214,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     ben.set_defaults(func=cmd_bench)
 
     rpt = sub.add_parser("report", help="rebuild figures, claims and report from a DIR")
-    rpt.add_argument("dir", metavar="DIR")
+    rpt.add_argument("dir", metavar="DIR", help="an output directory of run, batch or reproduce")
     rpt.set_defaults(func=cmd_report)
     return parser
 

@@ -194,7 +194,7 @@ def _rows(t: float, world: sim.World, parts) -> dict[str, np.ndarray]:
         )
         closing = -rate
         with np.errstate(divide="ignore", invalid="ignore"):
-            ttc = np.where(closing > 0, gap / closing, np.inf)
+            ttc = np.where(closing > 0, np.maximum(gap, 0.0) / closing, np.inf)  # <= 0: contact
         ttc = np.where(np.isnan(gap), np.inf, ttc)
         control = {**log, "gap_m": gap, "range_rate_mps": rate, "ttc_s": ttc}
         control.setdefault("target", np.array(leaders, dtype=object))

@@ -53,7 +53,8 @@ def summary(result: RunResult) -> dict[str, Any]:
         leader_speed = joined["lead_v"].to_numpy(dtype=float)
     closing = speed - leader_speed
     with np.errstate(divide="ignore", invalid="ignore"):
-        ttc = np.where(closing > 0, truth_gap / closing, np.inf)
+        # a gap at or below 0 is contact (after a collision SUMO lets bodies overlap): TTC 0
+        ttc = np.where(closing > 0, np.maximum(truth_gap, 0.0) / closing, np.inf)
     ttc = ttc[np.isfinite(ttc)]
     jerk = np.abs(np.diff(accel)) / dt if accel.size > 1 else np.zeros(1)
     targets = [None if t is None or (isinstance(t, float) and math.isnan(t)) else t

@@ -458,8 +458,16 @@ def load_dir(out_dir: Path) -> RunSet:
         if not (sub / "timeseries.csv").exists():
             failed[sub.name] = "timeseries.csv missing"
             continue
-        summaries[sub.name] = json.loads((sub / "summary.json").read_text())
-        series[sub.name] = pd.read_csv(sub / "timeseries.csv", low_memory=False)
+        try:
+            summary = json.loads((sub / "summary.json").read_text())
+            frame = pd.read_csv(sub / "timeseries.csv", low_memory=False)
+        except (ValueError, pd.errors.EmptyDataError) as e:  # a damaged file: that run fails
+            failed[sub.name] = f"unreadable output ({type(e).__name__})"
+            continue
+        if not isinstance(summary, dict) or not {"time_s", "vehicle"} <= set(frame.columns):
+            failed[sub.name] = "unreadable output (not this tool's files)"
+            continue
+        summaries[sub.name], series[sub.name] = summary, frame
     for name in meta.get("runs", ()):
         if name not in summaries and name not in failed:
             failed[name] = "no output found"

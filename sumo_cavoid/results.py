@@ -84,6 +84,12 @@ def run_dir_problem(path: Path) -> str | None:
     return None
 
 
+def _umask() -> int:
+    mask = os.umask(0o22)
+    os.umask(mask)
+    return mask
+
+
 def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
     """Fill a temporary sibling of ``final`` with ``fill(tmp)``, then move it into place.
 
@@ -97,6 +103,7 @@ def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.parent))
     try:
         fill(tmp)
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp's 0700 would hide the results from others
         if final.exists():
             old = final.with_name(f".{final.name}.old-{os.getpid()}")
             os.replace(final, old)

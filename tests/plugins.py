@@ -18,6 +18,18 @@ class Sine:
         return Command(a, {"a_des_mps2": a})
 
 
+class Dying:
+    """Kills its worker process in its first step: a run whose process dies inside a batch."""
+
+    def __init__(self, scenario, ids) -> None:
+        pass
+
+    def step(self, obs: Observation) -> Command:
+        import os
+
+        os._exit(3)
+
+
 class Exploding:
     """Raises in its first step: a run that fails inside a batch."""
 

@@ -50,15 +50,20 @@ def test_a_bad_variant_is_named_before_anything_runs(tmp_path, capsys):
 def test_local_batch_keeps_failed_runs_and_resumes(tmp_path, capsys):
     base = straight_scenario(tmp_path, "base", duration_s=5.0, controller="sumo:ACC")
     # tests.plugins:Exploding raises in its first step: that run fails, the others finish.
+    # tests.plugins:Dying kills its worker process: that run fails, and only that one.
     g = grid_file(
-        tmp_path, base, '"ego.controller" = ["sumo:ACC", "never_brake", "tests.plugins:Exploding"]'
+        tmp_path,
+        base,
+        '"ego.controller" = ["sumo:ACC", "never_brake", "tests.plugins:Exploding", '
+        '"tests.plugins:Dying"]',
     )
     out = tmp_path / "out"
     assert cli.main(["batch", str(g), "--out", str(out), "--workers", "2"]) == 1
     table = pd.read_csv(out / "summary.csv")
     assert list(table["scenario"]) == [j.name for j in batch.expand(g)]
-    assert list(table["status"]) == ["ok", "ok", "failed"]
+    assert list(table["status"]) == ["ok", "ok", "failed", "failed"]
     assert "RuntimeError: boom" in table["error"].iloc[2]
+    assert "worker died" in table["error"].iloc[3]
     assert (
         json.loads((out / "base__controller=sumo-ACC" / "summary.json").read_text())["collisions"]
         == 0
@@ -71,6 +76,7 @@ def test_local_batch_keeps_failed_runs_and_resumes(tmp_path, capsys):
     assert list(pd.read_csv(out / "summary.csv")["status"]) == [
         "ok (resumed)",
         "ok (resumed)",
+        "failed",
         "failed",
     ]
     # `report` on the batch's directory keeps the failed run and its error in summary.csv

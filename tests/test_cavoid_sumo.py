@@ -92,3 +92,46 @@ def test_cavoid_avoids_collision_with_dropouts_and_range_noise(straight_run, ego
     error = (ego["gap_m"] - ego["leader_gap_m"]).to_numpy(dtype=float)
     assert np.isfinite(error).all()  # the tracker held the leader through every dropout
     assert 0.25 < np.std(error) < 1.0
+
+
+CUT_IN = """\
+duration_s = 15.0
+mu = 0.9
+[road]
+kind = "straight"
+lanes = 2
+length_m = 3000.0
+[ego]
+speed_kmh = 72.0
+controller = "{controller}"
+actuation = "ideal"
+[[vehicle]]
+id = "cut"
+lane = 1
+gap_m = 30.0
+speed_kmh = 54.0
+lane_changes = [[2.0, 0]]
+"""
+
+
+@pytest.mark.parametrize("controller", ["cavoid", "never_brake"])
+def test_a_close_cut_in_is_avoided_where_a_naive_controller_crashes(tmp_path, controller):
+    """A car 30 m ahead in the next lane, 5 m/s slower, cuts in at t = 2 s, 20 m ahead.
+
+    Keeping 72 km/h, the ego hits it 20 / 5 = 4 s later; the cavoid controller takes it as its
+    target once it is in the lane, brakes and keeps the predicted gap above d_s.
+    """
+    path = tmp_path / f"cut_{controller}.toml"
+    path.write_text(CUT_IN.format(controller=controller))
+    result = loop.run(scenario.load(path))
+    s = metrics.summary(result)
+    if controller == "never_brake":
+        assert s["collisions"] == 1
+        assert result.collisions[0].time_s == pytest.approx(2.0 + 20.0 / 5.0, abs=0.5)
+        return
+    ego = metrics.ego_series(result.timeseries)
+    assert s["collisions"] == 0 and s["min_gap_m"] > D_S_M
+    before, after = ego[ego["time_s"] < 1.9], ego[ego["time_s"] > 2.5]
+    assert before["target"].isna().all()  # the car in the next lane is not a target
+    assert (after["target"] == "cut").all()
+    assert after["a_des_mps2"].min() < -1.0  # it braked for the cut-in

@@ -91,6 +91,9 @@ def test_publish_dir_replaces_an_earlier_run_whole(tmp_path):
     results.publish_dir(final, lambda tmp: (tmp / "summary.json").write_text("{}"))
     assert sorted(p.name for p in final.iterdir()) == ["summary.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+    mask = os.umask(0o22)
+    os.umask(mask)
+    assert final.stat().st_mode & 0o777 == 0o777 & ~mask  # not mkdtemp's private 0700
 
 
 def test_report_of_a_directory_without_runs_writes_nothing(tmp_path, capsys):
@@ -112,3 +115,21 @@ def test_rerunning_replaces_the_earlier_run(tmp_path, capsys):
     assert run_cli("run", str(scenario), "--out", str(out)) == 0
     assert (out / "s" / "timeseries.csv").stat().st_mtime_ns != first
     assert sorted(p.name for p in (out / "s").iterdir()) == sorted(results.RUN_FILES)
+
+
+def test_report_marks_damaged_runs_failed(tmp_path, capsys):
+    for name, summary, series in (
+        ("bad_json", "{not json", "time_s,vehicle\n0,ego\n"),
+        ("empty_csv", "{}", ""),
+        ("wrong_csv", "{}", "a,b\n1,2\n"),
+    ):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(summary)
+        (tmp_path / name / "timeseries.csv").write_text(series)
+    assert run_cli("report", str(tmp_path)) == 0
+    import pandas as pd
+
+    table = pd.read_csv(tmp_path / "summary.csv").set_index("scenario")
+    assert set(table.index) == {"bad_json", "empty_csv", "wrong_csv"}
+    assert (table["status"] == "failed").all()
+    assert table["error"].str.startswith("unreadable output").all()

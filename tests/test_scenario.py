@@ -27,6 +27,14 @@ def test_valid_file_loads_with_defaults(tmp_path):
         sc.ego.lane = 1  # type: ignore[misc]
 
 
+def test_front_positions_by_gap_ahead_and_behind():
+    ego = scenario.Ego(start_m=100.0)  # front bumper at 100 m, rear at 95.5 m
+    ahead = scenario.Vehicle(id="a", gap_m=10.0)  # its rear 10 m ahead of the ego's front
+    behind = scenario.Vehicle(id="b", gap_m=-10.0)  # its front 10 m behind the ego's rear
+    assert scenario.front_position_m(ego, ahead) == pytest.approx(100.0 + 10.0 + 4.5)
+    assert scenario.front_position_m(ego, behind) == pytest.approx(100.0 - 4.5 - 10.0)
+
+
 def test_speed_profile_is_linear_between_breakpoints(tmp_path):
     text = VALID + "speed_profile = [[0, 36], [10, 36], [14, 20]]\n"
     path = tmp_path / "p.toml"

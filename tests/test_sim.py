@@ -38,6 +38,23 @@ def test_a_controller_that_never_brakes_really_crashes(tmp_path):
     assert s["collisions"] == 1
     assert s["first_collision_s"] == pytest.approx(6.5, abs=0.15)
     assert result.collisions[0].collider == "ego" and result.collisions[0].victim == "lead"
+    # the summary's figures by hand: it never brakes, and at contact the time to collision is 0
+    # (not negative, though SUMO lets the bodies overlap after a collision)
+    assert s["max_decel_mps2"] == pytest.approx(0.0, abs=1e-9)
+    assert s["min_ttc_s"] == 0.0
+    assert s["min_gap_m"] <= 0.0
+
+
+def test_a_vehicle_that_leaves_the_road_ends_the_run_early(tmp_path):
+    """A 300 m road: the ego (20 m/s from 20 m, no leader in reach) leaves it after ~14 s."""
+    path = straight_scenario(tmp_path, controller="never_brake", duration_s=40.0, gap_m=150.0)
+    path.write_text(path.read_text().replace("length_m = 3000.0", "length_m = 300.0"))
+    result = run(path)
+    assert result.ended_early and metrics.summary(result)["ended_early"]
+    ego = metrics.ego_series(result.timeseries)
+    # the last row is the last step the ego was on the road: front at x <= 300 m, ~14 s
+    assert 12.0 < ego["time_s"].iloc[-1] < 14.5
+    assert ego["x_m"].iloc[-1] <= 300.0
 
 
 @pytest.mark.parametrize("step_s", [0.1, 0.05])
@@ -165,8 +182,11 @@ def test_existing_network_and_route(tmp_path):
         gap_m = 40.0
         """,
     )
-    s = metrics.summary(run(path))
+    result = run(path)
+    s = metrics.summary(result)
     assert s["collisions"] == 0 and s["final_gap_m"] is not None
+    first = metrics.ego_series(result.timeseries).iloc[0]
+    assert first["leader"] == "lead" and first["leader_gap_m"] == pytest.approx(40.0, abs=1e-6)
 
 
 def test_ssm_device_reports_the_conflict_of_a_crash(tmp_path):
