@@ -351,6 +351,8 @@ class AccelerationPID:
     unless configured).
     """
 
+    VEHICLE_STATE = ("integral_mps2", "previous_error_mps2")
+
     def __init__(self, kp: float, ki: float, kd: float, output_limit_mps2: float, n: int) -> None:
         self.kp, self.ki, self.kd = kp, ki, kd
         self.output_limit_mps2 = output_limit_mps2
@@ -493,6 +495,8 @@ def _bounded_command(a_des_mps2: ArrayLike, mode: ArrayLike, limit_mps2: FloatAr
 class _KinematicActuator:
     """Shared integration of the ideal and lag actuators: speed clipped at 0, accel realised."""
 
+    VEHICLE_STATE: tuple[str, ...] = ("speed_mps",)
+
     def __init__(self, n: int, dt_s: float, speed_mps: ArrayLike) -> None:
         if not dt_s > 0:
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
@@ -525,6 +529,8 @@ class LagActuator(_KinematicActuator):
     ``1 - exp(-k dt / tau)`` of its size after ``k`` steps (63 % at one time constant).
     """
 
+    VEHICLE_STATE = ("speed_mps", "accel_mps2")
+
     def __init__(self, n: int, dt_s: float, speed_mps: ArrayLike, time_constant_s: float) -> None:
         super().__init__(n, dt_s, speed_mps)
         self.alpha = 1.0 - math.exp(-self.dt_s / time_constant_s)
@@ -548,6 +554,11 @@ class PlantActuator:
     over the previous substep (the acceleration sensor), the compensated command is bounded by
     ``+-mu g``, the switching logic picks the pedal and the tables give its value.
     """
+
+    VEHICLE_STATE = (
+        "pedal", "previous_mode", "measured_accel_mps2", "_blocked_up", "_blocked_down",
+    )  # fmt: skip
+    VEHICLE_PARTS = ("model", "pid")
 
     def __init__(
         self,

@@ -23,6 +23,7 @@ simulation at a time.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import hashlib
 import itertools
 import multiprocessing
 import os
@@ -40,7 +41,7 @@ import pandas as pd
 
 from sumo_cavoid import config
 from sumo_cavoid.config import ConfigError
-from sumo_cavoid.scenario import ScenarioError, load
+from sumo_cavoid.scenario import NAME_MAX, ScenarioError, load
 
 GRID_KEYS = ("scenarios", "seeds", "grid")
 _LIBSUMO_LOCK = threading.Lock()
@@ -57,6 +58,14 @@ class Job:
 
 def _slug(value: Any) -> str:
     return re.sub(r"[^A-Za-z0-9._+-]+", "-", str(value))
+
+
+def _short(name: str) -> str:
+    """``name`` if it is short enough for a run name, else its start and a digest of all of it."""
+    if len(name) <= NAME_MAX:
+        return name
+    digest = hashlib.sha1(name.encode()).hexdigest()[:12]
+    return f"{name[: NAME_MAX - 14]}__{digest}"
 
 
 def expand(grid_file: Path) -> list[Job]:
@@ -102,8 +111,8 @@ def expand(grid_file: Path) -> list[Job]:
                 if seed is not None:
                     overrides.append(("seed", seed))
                 base = load(path).name  # validates the base file on its own first
-                parts = [base, *(f"{k.split('.')[-1]}={_slug(v)}" for k, v in overrides)]
-                name = "__".join(parts)
+                parts = [base, *(f"{_slug(k.split('.')[-1])}={_slug(v)}" for k, v in overrides)]
+                name = _short("__".join(parts))
                 try:
                     load(path, {**dict(overrides), "name": name})
                 except ScenarioError as e:
@@ -187,16 +196,31 @@ def run_batch(
 
 
 def _run_local(jobs: list[Job], out_dir: Path, workers: int, take) -> None:
+    """Run ``jobs`` on ``workers`` spawned processes, one run per process.
+
+    A run that kills its process (a crash in SUMO or in a plug-in) breaks the whole pool, and
+    every run then in flight or waiting fails with it; those are run again one by one, each in a
+    process of its own, so only the run that really kills its process is reported dead.
+    """
+    broken = _run_pool(jobs, out_dir, workers, take)
+    for job in broken:
+        for again in _run_pool([job], out_dir, 1, take):
+            take({"scenario": again.name, "status": "failed",
+                  "error": "worker died: the run's process ended abruptly"})  # fmt: skip
+
+
+def _run_pool(jobs: list[Job], out_dir: Path, workers: int, take) -> list[Job]:
+    """The jobs whose process pool broke under them (the others are taken)."""
     ctx = multiprocessing.get_context("spawn")  # libsumo state must never be forked
-    # One run per worker process: a run that kills its process takes no other run with it.
+    broken = []
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
         futures = {pool.submit(run_job, job, str(out_dir)): job for job in jobs}
         for fut in cf.as_completed(futures):
-            job = futures[fut]
             try:
                 take(fut.result())
-            except cf.process.BrokenProcessPool as e:
-                take({"scenario": job.name, "status": "failed", "error": f"worker died: {e}"})
+            except cf.process.BrokenProcessPool:
+                broken.append(futures[fut])
+    return sorted(broken, key=jobs.index)
 
 
 def connect(scheduler: str, timeout_s: float = 10.0):

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from sumo_cavoid.actuation import make_actuator
-from sumo_cavoid.controllers import Command, Observation
+from sumo_cavoid.controllers import Command, Observation, reindex_state
 from sumo_cavoid.modes import Mode
 from sumo_cavoid.planner import plan
 from sumo_cavoid.scenario import Scenario
@@ -27,6 +27,9 @@ LEADER_ACCEL_TIME_CONSTANT_S = 0.5  # smoothing of the range-rate derivative (co
 
 class CavoidController:
     """Plug-in controller (``controller = "cavoid"``) built from a scenario's parameters."""
+
+    VEHICLE_STATE = ("prev_a_des", "prev_rate", "leader_accel")
+    VEHICLE_PARTS = ("curvature", "tracker", "actuator")
 
     def __init__(self, scenario: Scenario, ids: tuple[str, ...]) -> None:
         self.scenario = scenario
@@ -41,6 +44,22 @@ class CavoidController:
         self.prev_a_des = np.zeros(n)
         self.prev_rate = np.full(n, np.nan)
         self.leader_accel = np.zeros(n)
+
+    def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
+        """Drive ``ids`` from now on: kept vehicles keep their state (filters, targets, PID,
+        pedals, powertrain), new ones start as at a run's start, at ``speed_mps``."""
+        where = {vid: k for k, vid in enumerate(self.ids)}
+        rows = np.array([where.get(vid, -1) for vid in ids], dtype=np.intp)
+        added = rows < 0
+        fresh = CavoidController(self.scenario, tuple(np.array(ids, dtype=object)[added]))
+        if self.actuator is not None:
+            sc = self.scenario
+            speed = np.asarray(speed_mps, dtype=float)[added]
+            fresh.actuator = make_actuator(
+                sc.ego.actuation, sc.actuation, fresh.n, sc.step_s, speed
+            )
+        reindex_state(self, rows, fresh)
+        self.ids = tuple(ids)
 
     def step(self, obs: Observation) -> Command:
         sc, world, i = self.scenario, obs.world, obs.index

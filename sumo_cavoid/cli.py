@@ -1,7 +1,7 @@
 """The ``sumo-cavoid`` command line (DESIGN section 4).
 
 Exit status: 0 done; 2 bad input (one line ``error: FILE: FIELD: what is wrong``, nothing written);
-1 a run failed (the others still finish).
+1 a run failed (the others still finish); 130 interrupted (finished runs are kept).
 """
 
 from __future__ import annotations
@@ -240,7 +240,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:  # every output is published whole or not at all
+        print("interrupted: finished outputs are kept", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -52,11 +52,48 @@ class Command:
 
 
 class Controller(Protocol):
+    """Drives a set of vehicles; ``reindex`` (optional) lets the set change during a run."""
+
     def step(self, obs: Observation) -> Command: ...
+
+
+def can_reindex(controller: Controller) -> bool:
+    """Whether ``controller`` takes ``reindex(ids, speed_mps)``: vehicles joining and leaving.
+
+    ``reindex`` gets the new ids (kept vehicles keep their state, new ones start fresh at the
+    speeds given); a controller without it drives a fixed set, and a run ends when one of its
+    vehicles leaves the road.
+    """
+    return callable(getattr(controller, "reindex", None))
 
 
 Factory = Callable[["Scenario", tuple[str, ...]], Controller]
 _REGISTRY: dict[str, Factory] = {}
+
+
+def reindex_state(obj: object, rows: np.ndarray, fresh: object) -> None:
+    """Re-form ``obj``'s per-vehicle state in place for a new set of vehicles.
+
+    Vehicle ``i`` of the result is ``obj``'s vehicle ``rows[i]``, or, where ``rows[i] < 0``, the
+    next vehicle of ``fresh`` (an object of the same class built for the new vehicles alone).
+    Classes name their per-vehicle arrays in ``VEHICLE_STATE`` (the vehicle is the last axis)
+    and their stateful parts in ``VEHICLE_PARTS``; everything else (parameters, the random
+    generator, a ring buffer's head) is shared and kept.
+    """
+    rows = np.asarray(rows, dtype=np.intp)
+    new = rows < 0
+    for name in type(obj).VEHICLE_STATE:  # type: ignore[attr-defined]
+        old, add = getattr(obj, name), getattr(fresh, name)
+        out = np.empty(old.shape[:-1] + rows.shape, dtype=np.result_type(old, add))
+        out[..., ~new] = old[..., rows[~new]]
+        out[..., new] = add
+        setattr(obj, name, out)
+    for name in getattr(type(obj), "VEHICLE_PARTS", ()):
+        part = getattr(obj, name)
+        if part is not None:  # a part built lazily may not exist yet
+            reindex_state(part, rows, getattr(fresh, name))
+    if "n" in vars(obj):
+        obj.n = rows.size  # type: ignore[attr-defined]
 
 
 def register(name: str, factory: Factory) -> None:

@@ -70,63 +70,107 @@ def run(
     )
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Group:
-    """Vehicles driven by one controller (one vectorised instance), or by one SUMO model."""
+    """Vehicles driven by one controller (one vectorised instance), or by one SUMO model.
 
-    ids: tuple[str, ...]
-    set_speed_mps: np.ndarray
+    ``members`` are all the vehicles the group will ever drive, with their v_des; ``ids`` those
+    it drives now. A vehicle joins once SUMO has inserted it and leaves when it has left the
+    road (``[traffic] inflow``, or a ``[[vehicle]]`` with ``depart_s``).
+    """
+
+    members: dict[str, float]
     controller: controllers.Controller | None  # None: SUMO's own model drives them
+    ids: tuple[str, ...]
+
+    @property
+    def set_speed_mps(self) -> np.ndarray:
+        return np.array([self.members[v] for v in self.ids])
+
+    def update(self, simulation: sim.Simulation, world: sim.World) -> bool:
+        """Take on the members SUMO inserted and let go of those that left the road.
+
+        Returns False when the run must end: the ego left, or a vehicle of a controller that
+        cannot change its set of vehicles (no ``reindex``) did.
+        """
+        present = set(world.ids)
+        kept = tuple(vid for vid in self.ids if vid in present)
+        joined = tuple(vid for vid in self.members if vid in present and vid not in self.ids)
+        if len(kept) == len(self.ids) and not joined:
+            return True
+        if EGO_ID in self.ids and EGO_ID not in present:
+            return False
+        for vid in joined:
+            if self.controller is None:
+                simulation.hold_lane(vid)
+            else:
+                simulation.take_control(vid)
+        ids = kept + joined
+        if self.controller is not None:
+            if not controllers.can_reindex(self.controller):
+                return False
+            self.controller.reindex(ids, world.speed_mps[world.index(ids)])
+        self.ids = ids
+        return True
 
 
 def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
-    """The ego's group first, then the other driven vehicles, grouped by controller name."""
-    drivers: dict[str, list[tuple[str, float]]] = {}
-    drivers.setdefault(scenario.ego.controller, []).append((EGO_ID, scenario.ego.set_speed_mps))
+    """The ego's group first, then the other driven vehicles, grouped by controller name.
+
+    Called after SUMO's first step: the vehicles departing at t = 0 are on the road.
+    """
+    drivers: dict[str, dict[str, float]] = {
+        scenario.ego.controller: {EGO_ID: scenario.ego.set_speed_mps}
+    }
     for v in scenario.vehicles:
         if v.controller:
-            drivers.setdefault(v.controller, []).append((v.id, v.set_speed_mps))
+            drivers.setdefault(v.controller, {})[v.id] = v.set_speed_mps
+    starting = {EGO_ID} | {v.id for v in scenario.vehicles if v.depart_s == 0.0}
     groups = []
     for name, members in drivers.items():
-        ids = tuple(vid for vid, _ in members)
+        ids = tuple(vid for vid in members if vid in starting)
         for vid in ids:
             if name in SUMO_MODELS:
                 simulation.hold_lane(vid)
             else:
                 simulation.take_control(vid)
+        # the ground truth the selection is scored against: SUMO's lane leader within radar
+        # range (subscribed when each vehicle first appears, so later arrivals get it too)
+        simulation.watch_leaders(tuple(members), scenario.sensors.radar_range_m)
         factory = None if name in SUMO_MODELS else controllers.resolve(name)
-        # the ground truth the selection is scored against: SUMO's lane leader within radar range
-        simulation.watch_leaders(ids, scenario.sensors.radar_range_m)
-        groups.append(_Group(ids, np.array([v for _, v in members]),
-                             factory(scenario, ids) if factory else None))  # fmt: skip
+        groups.append(_Group(members, factory(scenario, ids) if factory else None, ids))
     return groups
 
 
 def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
-    simulation.step()  # SUMO inserts every vehicle: this state is t = 0
+    simulation.step()  # SUMO inserts every vehicle departing at t = 0: this state is t = 0
     t0 = simulation.time_s
     profiled = {v.id: v for v in scenario.vehicles if not v.controller}
-    for vid in profiled:
-        simulation.take_control(vid)
     groups = _groups(simulation, scenario)
     pending = sorted((t, v.id, int(lane)) for v in scenario.vehicles for t, lane in v.lane_changes)
     rows: list[dict[str, np.ndarray]] = []
     collisions: dict[tuple[str, str], sim.Collision] = {}
     dt = scenario.step_s
     ended_early = False
+    seen: set[str] = set()
     for k in range(scenario.steps + 1):
         t = k * dt
         world = simulation.world()
+        for vid in set(world.ids) - seen:  # arrivals: this package drives the profiled ones
+            if vid in profiled:
+                simulation.take_control(vid)
+            seen.add(vid)
+        if not all(g.update(simulation, world) for g in groups):
+            ended_early = True
+            break
         parts = []
         for g in groups:
-            index = world.index(g.ids)
-            if (index < 0).any():  # a driven vehicle left the road: the run ends here
-                break
+            if not g.ids:
+                continue
             leaders, leader_gaps = simulation.leaders(g.ids)
             obs = Observation(
-                time_s=t, step_s=dt, mu=scenario.mu, ids=g.ids, index=index, world=world,
-                set_speed_mps=g.set_speed_mps,
-                leader_gap_m=leader_gaps,
+                time_s=t, step_s=dt, mu=scenario.mu, ids=g.ids, index=world.index(g.ids),
+                world=world, set_speed_mps=g.set_speed_mps, leader_gap_m=leader_gaps,
                 leader_speed_mps=_speeds(world, leaders),
             )  # fmt: skip
             if g.controller is not None:
@@ -135,11 +179,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
             else:
                 accel, log = None, {"target": np.array(leaders, dtype=object)}
             parts.append((obs, log, leaders, accel))
-        else:
-            rows.append(_rows(t, world, parts))
-        if len(parts) < len(groups):
-            ended_early = True
-            break
+        rows.append(_rows(t, world, parts))
         if progress is not None:
             progress(t / scenario.duration_s)
         if k == scenario.steps:

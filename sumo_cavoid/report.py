@@ -121,7 +121,7 @@ def _num(x: Any) -> float | None:
 
 
 def _mu(summary: Mapping[str, Any]) -> float:
-    # summary.json does not record mu (yet); the paper's runs all use 0.9.
+    # summary.json records mu; outputs of older versions did not (the paper's runs use 0.9)
     return float(summary["mu"]) if "mu" in summary else PAPER_MU
 
 
@@ -448,7 +448,7 @@ def load_dir(out_dir: Path) -> RunSet:
         except (ValueError, pd.errors.ParserError):  # not a batch's table
             rows = pd.DataFrame(columns=["scenario", "status", "error"])
         for row in rows.itertuples():
-            if not str(row.status).startswith("ok") and not (out_dir / row.scenario).is_dir():
+            if not str(row.status).startswith("ok"):  # an older NAME/ must not stand in for it
                 failed[str(row.scenario)] = str(row.error)
     summaries: dict[str, dict[str, Any]] = {}
     series: dict[str, pd.DataFrame] = {}

@@ -52,7 +52,7 @@ def out_dir_problem(out: Path, names: Iterable[str] = ()) -> str | None:
     Checked before any run starts: ``out`` must be (or be creatable as) a writable directory,
     and an existing ``out/NAME`` may be replaced only if it is a run directory of this tool.
     """
-    if out.exists() and not out.is_dir():
+    if (out.exists() or out.is_symlink()) and not out.is_dir():
         return f"{out}: --out: exists and is not a directory"
     base = out
     while not base.exists():
@@ -90,6 +90,9 @@ def _umask() -> int:
     return mask
 
 
+_UMASK = _umask()  # read once: setting it to read it is not thread-safe
+
+
 def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
     """Fill a temporary sibling of ``final`` with ``fill(tmp)``, then move it into place.
 
@@ -103,10 +106,10 @@ def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.parent))
     try:
         fill(tmp)
-        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp's 0700 would hide the results from others
+        os.chmod(tmp, 0o777 & ~_UMASK)  # mkdtemp's 0700 would hide the results from others
         if final.exists():
-            old = final.with_name(f".{final.name}.old-{os.getpid()}")
-            os.replace(final, old)
+            old = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=final.parent))
+            os.replace(final, old)  # onto the empty directory just made: a unique name
             os.replace(tmp, final)
             shutil.rmtree(old, ignore_errors=True)
         else:

@@ -10,6 +10,7 @@ road (SUMO's lane positions), bumper to bumper.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 import tomllib
 from collections.abc import Mapping
@@ -81,6 +82,7 @@ class Vehicle:
     width_m: float = VEHICLE_WIDTH_M
     controller: str = ""  # "": follows speed_profile; else driven like the ego ("cavoid", ...)
     set_speed_kmh: float | None = None  # v_des of a driven vehicle; default: speed_kmh
+    depart_s: float = 0.0  # > 0: enters at the road's start then (gap_m is not used)
 
     @property
     def set_speed_mps(self) -> float:
@@ -96,7 +98,7 @@ class Vehicle:
         if self.set_speed_kmh is not None:
             out += config.within(self, "set_speed_kmh", 1.0, 200.0)
         out += config.non_negative(self, "lane") + config.within(self, "speed_kmh", 0.0, 200.0)
-        out += config.positive(self, "length_m", "width_m")
+        out += config.positive(self, "length_m", "width_m") + config.non_negative(self, "depart_s")
         for i, point in enumerate(self.speed_profile):
             if len(point) != 2:
                 out.append((f"speed_profile[{i}]", "must be a pair [time_s, speed_kmh]"))
@@ -130,19 +132,25 @@ class Traffic:
 
     The road is filled at t = 0, every lane, with vehicles at the ego's speed spaced for
     ``flow_veh_h`` per lane (spacing = speed * 3600 / flow), from the road's start to as far as
-    none of them can reach the road's end within the run. A ``cavoid_share`` of them (chosen
-    with the scenario's seed) is driven by the cavoid controller, the rest by
-    ``other_controller`` (one of SUMO's models). No vehicle is placed within 10 m of the ego or
-    of a ``[[vehicle]]`` in its lane, nor alongside the ego.
+    none of them can reach the road's end within the run. With ``inflow = true`` the fill runs
+    to the road's end instead, and during the run vehicles keep entering at the road's start,
+    every lane, one per ``3600 / flow_veh_h`` s (lanes staggered), at the same speed, as soon as
+    there is room (SUMO's insertion checks), and leave at its end. A ``cavoid_share`` of the
+    fill and of the inflow (chosen with the scenario's seed) is driven by the cavoid controller,
+    the rest by ``other_controller`` (one of SUMO's models). No vehicle is placed within 10 m
+    of the ego or of a ``[[vehicle]]`` in its lane, nor alongside the ego.
     """
 
     flow_veh_h: float = 0.0  # per lane
     cavoid_share: float = 0.0
     other_controller: Literal[SUMO_MODELS] = "sumo:Krauss"  # type: ignore[valid-type]
+    inflow: bool = False
 
     def problems(self) -> list[tuple[str, str]]:
         out = config.within(self, "flow_veh_h", 0.0, 5000.0)
         out += config.within(self, "cavoid_share", 0.0, 1.0)
+        if self.inflow and self.flow_veh_h <= 0:
+            out.append(("inflow", "needs flow_veh_h > 0"))
         return out
 
     def vehicles(
@@ -153,9 +161,17 @@ class Traffic:
             return ()
         v = max(ego.speed_kmh / 3.6, 1.0)
         spacing = max(v * 3600.0 / self.flow_veh_h, VEHICLE_LENGTH_M + 5.0)
-        reach = 1.1 * max(ego.speed_kmh, ego.set_speed_kmh or 0.0) / 3.6 * duration_s
-        end = road.route_length_m - reach - 50.0
-        taken = [(ego.lane, ego.start_m), *((o.lane, front_position_m(ego, o)) for o in placed)]
+        if self.inflow:
+            end = road.route_length_m - 50.0
+        else:
+            reach = 1.1 * max(ego.speed_kmh, ego.set_speed_kmh or 0.0) / 3.6 * duration_s
+            end = road.route_length_m - reach - 50.0
+        # (lane, rear, front) of the bodies already on the road at t = 0
+        taken = [(ego.lane, ego.start_m - ego.length_m, ego.start_m)]
+        for o in placed:
+            if o.depart_s == 0.0:
+                front = front_position_m(ego, o)
+                taken.append((o.lane, front - o.length_m, front))
         slots = []
         for lane in range(road.lanes):
             for front in np.arange(VEHICLE_LENGTH_M + lane * spacing / road.lanes, end, spacing):
@@ -165,14 +181,20 @@ class Traffic:
                     < ego.start_m + VEHICLE_LENGTH_M + 10.0
                 )
                 clash = any(
-                    ln == lane and abs(front - f) < VEHICLE_LENGTH_M + 10.0 for ln, f in taken
+                    ln == lane and front - VEHICLE_LENGTH_M - 10.0 < f and r < front + 10.0
+                    for ln, r, f in taken
                 )
                 if not (beside or clash):
-                    slots.append((lane, float(front)))
+                    slots.append((lane, float(front), 0.0))
+        if self.inflow:
+            headway = spacing / v
+            for lane in range(road.lanes):
+                first = headway * (1.0 + lane / road.lanes)
+                slots += [(lane, 0.0, float(t)) for t in np.arange(first, duration_s, headway)]
         rng = np.random.default_rng(seed)
         cavoid = set(rng.permutation(len(slots))[: round(self.cavoid_share * len(slots))].tolist())
         out = []
-        for k, (lane, front) in enumerate(slots):
+        for k, (lane, front, depart) in enumerate(slots):
             ahead = front > ego.start_m
             gap = (
                 front - ego.start_m - VEHICLE_LENGTH_M
@@ -180,7 +202,7 @@ class Traffic:
                 else front - ego.start_m + ego.length_m
             )
             out.append(Vehicle(
-                id=f"traffic{k}", lane=lane, gap_m=gap, speed_kmh=v * 3.6,
+                id=f"traffic{k}", lane=lane, gap_m=gap, speed_kmh=v * 3.6, depart_s=depart,
                 controller="cavoid" if k in cavoid else self.other_controller,
             ))  # fmt: skip
         return tuple(out)
@@ -270,9 +292,9 @@ def _override(data: dict[str, Any], dotted: str, value: Any) -> None:
         last = depth == len(parts) - 1
         if index:
             items = node.get(name)
-            if not (index.endswith("]") and index[:-1].isdigit()):
+            if not re.fullmatch(r"[0-9]+\]", index):
                 raise ConfigError(dotted, f"{part!r}: write an index as {name}[0], {name}[1], ...")
-            i = int(index[:-1])
+            i = int(index[:-1])  # ASCII digits only (isdigit() would take "²")
             if not isinstance(items, list) or not 0 <= i < len(items):
                 raise ConfigError(dotted, f"the scenario has no {name}[{i}] to override")
             if last:
@@ -355,12 +377,21 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
         raise ConfigError("traffic.flow_veh_h", "needs a built-in road (straight or curved)")
     vehicles += traffic.vehicles(road, ego, vehicles, duration_s, seed)
 
-    _check_placement(lanes, max_lanes, length, ego, vehicles)
+    first = f"first edge ({road.route[0]!r})" if road.kind == "net" else "road"
+    _check_placement(lanes, max_lanes, length, ego, vehicles, first)
     return Scenario(
         name=name, path=path, duration_s=duration_s, step_s=step_s, mu=mu, seed=seed, road=road,
         ego=ego, vehicles=vehicles, planner=planner, actuation=actuation, sensors=sensors,
         traffic=traffic, net_path=net_path,
     )  # fmt: skip
+
+
+@functools.lru_cache(maxsize=8)
+def _read_net(path: str, mtime_ns: int):
+    """A network read once per file version: a batch validates every variant against it."""
+    import sumolib
+
+    return sumolib.net.readNet(path)
 
 
 def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
@@ -369,10 +400,8 @@ def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
     Every edge must exist and lead to the next. Vehicles depart on the first edge, so its lane
     count and length bound where they start; returns those and the most lanes of any edge.
     """
-    import sumolib
-
     try:
-        net = sumolib.net.readNet(str(net_path))
+        net = _read_net(str(net_path), net_path.stat().st_mtime_ns)
     except Exception as e:  # sumolib raises whatever its XML parser does
         raise ConfigError("road.net_file", f"not a SUMO network ({type(e).__name__})") from None
     edges = []
@@ -389,7 +418,12 @@ def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
 
 
 def _check_placement(
-    lanes: int, max_lanes: int, length: float, ego: Ego, vehicles: tuple[Vehicle, ...]
+    lanes: int,
+    max_lanes: int,
+    length: float,
+    ego: Ego,
+    vehicles: tuple[Vehicle, ...],
+    road_name: str = "road",
 ) -> None:
     """Lanes exist, ids are valid and unique, every vehicle is on the road and none overlap.
 
@@ -420,10 +454,13 @@ def _check_placement(
         for j, (_, lane) in enumerate(v.lane_changes):
             if lane >= max_lanes:
                 raise ConfigError(f"{where}.lane_changes[{j}]", f"lane {int(lane)} does not exist")
+        if v.depart_s > 0.0:  # enters at the road's start when there is room (SUMO checks)
+            continue
         front = front_position_m(ego, v)
         if front > length:
             raise ConfigError(
-                f"{where}.gap_m", f"places the vehicle beyond the end of the {length:g} m road"
+                f"{where}.gap_m",
+                f"places the vehicle beyond the end of the {length:g} m {road_name}",
             )
         if front - v.length_m < 0:
             raise ConfigError(f"{where}.gap_m", "places the vehicle before the start of the road")

@@ -380,6 +380,8 @@ class YawRateSensor:
     leaves that vehicle's state untouched and returns its last output.
     """
 
+    VEHICLE_STATE = ("_heading", "_stages", "_seeded")  # per vehicle on the last axis
+
     def __init__(
         self,
         n: int,
@@ -453,6 +455,9 @@ class CurvatureEstimator:
     ``min_speed_for_curvature_mps`` the quotient is ill-conditioned and the last curvature is
     held: a car that stops on a curve is still on it.
     """
+
+    VEHICLE_STATE = ("_speed", "_seeded", "_c")
+    VEHICLE_PARTS = ("yaw",)
 
     def __init__(
         self, n: int, params: SensorParams, dt_s: float, rng: np.random.Generator | None = None

@@ -136,6 +136,8 @@ class TargetTracker:
     assumed to be the same object from step to step.
     """
 
+    VEHICLE_STATE = ("_index", "_id", "_gap", "_rate", "_lateral", "_target_speed", "_unseen_s")
+
     def __init__(self, n: int, params: SensorParams, dt_s: float) -> None:
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")

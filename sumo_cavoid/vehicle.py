@@ -185,6 +185,8 @@ def coast_accel(speed_mps: ArrayLike, params: VehicleParams) -> FloatArray:
 class DeadTime:
     """A pure delay of ``steps`` calls: a ring buffer of past commands, one row per call."""
 
+    VEHICLE_STATE = ("buffer",)  # (steps, n); the head is shared by all vehicles
+
     def __init__(self, initial: FloatArray, steps: int) -> None:
         self.buffer = np.tile(initial, (steps, 1))
         self.head = 0
@@ -219,6 +221,9 @@ class LongitudinalModel:
         Initial pedal state: the lags and the dead-time buffers start settled at these values
         (a car already cruising with its throttle held, rather than one that lifts off at t = 0).
     """
+
+    VEHICLE_STATE = ("speed_mps", "throttle_lag_pct", "brake_lag_mpa")
+    VEHICLE_PARTS = ("_throttle_delay", "_brake_delay")
 
     def __init__(
         self,

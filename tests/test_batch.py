@@ -153,3 +153,16 @@ def test_workers_must_be_a_positive_whole_number(tmp_path, capsys):
     assert stop.value.code == 2
     assert "--workers: must be a whole number >= 1, got '0'" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_grid_keys_that_index_a_table_and_long_names_give_valid_run_names(tmp_path):
+    base = straight_scenario(tmp_path, "base", duration_s=5.0)
+    g = grid_file(tmp_path, base, '"vehicle[0]" = [{id = "lead", gap_m = 40.0}]')
+    (job,) = batch.expand(g)
+    assert job.name.startswith("base__vehicle-0-=")
+    long_base = straight_scenario(tmp_path, "b" * 190, duration_s=5.0)
+    (job,) = batch.expand(grid_file(tmp_path, long_base, '"controller.t_h_s" = [2.0]'))
+    assert len(job.name) == 200 and job.name.startswith("b" * 180)
+    from sumo_cavoid.scenario import load
+
+    assert load(job.path, dict(job.overrides)).planner.t_h_s == 2.0

@@ -68,3 +68,62 @@ def test_nan_readings_never_give_a_non_finite_or_out_of_range_command(tmp_path, 
         assert np.isfinite(cmd.log["a_des_mps2"]).all(), (k, fault)
     # with clean readings the leader 65 m ahead is the target again
     assert cmd.log["target"][0] == "lead"
+
+
+def fleet_world(t: float, names: tuple[str, ...]) -> World:
+    """Egos ``names`` on parallel lanes 10 m apart, each 65 m behind its own slower leader."""
+    k = len(names)
+    lane_y = 10.0 * np.arange(k)
+    ego_x = 20.0 + 20.0 * t - 3.0 * np.arange(k)  # slightly different states per ego
+    lead_x = 89.5 + 10.0 * t + np.zeros(k)
+    x = np.concatenate([ego_x, lead_x])
+    return World(
+        time_s=t,
+        ids=(*names, *(f"lead_{v}" for v in names)),
+        x_m=x,
+        y_m=np.concatenate([lane_y, lane_y]),
+        heading_rad=np.zeros(2 * k),
+        speed_mps=np.concatenate([np.full(k, 20.0) - 0.5 * np.arange(k), np.full(k, 10.0)]),
+        accel_mps2=np.zeros(2 * k),
+        lane=np.zeros(2 * k, dtype=int),
+        lane_pos_m=x,
+        length_m=np.full(2 * k, 4.5),
+        width_m=np.full(2 * k, 1.8),
+    )
+
+
+def observe(t: float, world: World, ids: tuple[str, ...]) -> Observation:
+    return Observation(
+        time_s=t, step_s=0.1, mu=MU, ids=ids, index=world.index(ids), world=world,
+        set_speed_mps=np.full(len(ids), 25.0), leader_gap_m=np.full(len(ids), np.nan),
+        leader_speed_mps=np.full(len(ids), np.nan),
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("actuation", ["plant", "lag", "ideal"])
+def test_reindexed_vehicles_continue_exactly_as_before(tmp_path, actuation):
+    """Vehicles that stay keep their whole state: their commands are bit-identical to those of
+    a controller that never changed its set; a new vehicle starts like one at a run's start."""
+    sc = scenario.load(straight_scenario(tmp_path, "s", actuation=actuation, mu=MU))
+    names = ("a", "b", "c", "d")
+    steady, changing, newcomer = (
+        CavoidController(sc, ids) for ids in (("a", "b", "c"), ("a", "b", "c"), ("d",))
+    )
+    for k in range(30):
+        t = 0.1 * k
+        w = fleet_world(t, names)
+        if k == 15:  # b leaves, d joins (in front of a), and the order changes
+            changing.reindex(("c", "d", "a"), w.speed_mps[w.index(("c", "d", "a"))])
+        ids = changing.ids
+        out_steady = steady.step(observe(t, w, ("a", "b", "c")))
+        out_changing = changing.step(observe(t, w, ids))
+        by_id = dict(zip(ids, out_changing.accel_mps2, strict=True))
+        for vid, a in zip(("a", "b", "c"), out_steady.accel_mps2, strict=True):
+            if vid in by_id:
+                assert by_id[vid] == a, (k, vid)
+        if k >= 15:
+            # d joined at step 15: it matches a controller that started with d at step 15
+            out_new = newcomer.step(observe(t, w, ("d",)))
+            assert by_id["d"] == out_new.accel_mps2[0], k
+            assert out_changing.log["target"][ids.index("d")] == "lead_d"
+    assert changing.n == 3 and changing.ids == ("c", "d", "a")

@@ -175,7 +175,7 @@ def test_global_minimum_against_dense_grid(count, step, seed):
 def test_never_worse_than_slsqp():
     scipy = pytest.importorskip("scipy.optimize")
     st = broad_states(300, 4)
-    r = plan(params=P, **st)
+    r = plan(params=P_OBJECTIVE, **st)
     prob, lo, hi = search_interval(st, P)
     worse = 0
     for i in np.flatnonzero(r.mode == Mode.FOLLOW):

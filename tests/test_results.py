@@ -133,3 +133,28 @@ def test_report_marks_damaged_runs_failed(tmp_path, capsys):
     assert set(table.index) == {"bad_json", "empty_csv", "wrong_csv"}
     assert (table["status"] == "failed").all()
     assert table["error"].str.startswith("unreadable output").all()
+
+
+def test_a_batch_run_that_failed_is_not_stood_in_for_by_an_older_directory(tmp_path, capsys):
+    for name in ("good", "stale"):  # outputs of an earlier batch
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text('{"collisions": 0}')
+        (tmp_path / name / "timeseries.csv").write_text("time_s,vehicle\n0,ego\n")
+    (tmp_path / "summary.csv").write_text(
+        "scenario,status,error\ngood,ok,\nstale,failed,RuntimeError: boom\n"
+    )
+    assert run_cli("report", str(tmp_path)) == 0
+    import pandas as pd
+
+    table = pd.read_csv(tmp_path / "summary.csv", keep_default_na=False).set_index("scenario")
+    assert table.loc["good", "status"] == "ok"
+    assert table.loc["stale", "status"] == "failed"
+    assert table.loc["stale", "error"] == "RuntimeError: boom"
+
+
+def test_a_dangling_link_as_out_is_bad_input(tmp_path, capsys):
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "nowhere")
+    scenario = straight_scenario(tmp_path, "s", duration_s=5.0)
+    assert run_cli("run", str(scenario), "--out", str(link)) == 2
+    assert one_line(capsys) == f"error: {link}: --out: exists and is not a directory\n"

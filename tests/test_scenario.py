@@ -176,6 +176,12 @@ BAD = [
         + "".join(f'\n[[vehicle]]\nid = "{i}"\ngap_m = {g}\n' for i, g in (("b", -2), ("c", -4))),
         "vehicle[2].gap_m: places the vehicle on top of 'b'",
     ),
+    ("depart_negative", VALID + "depart_s = -1.0\n", "vehicle[0].depart_s: must be >= 0"),
+    (
+        "inflow_without_flow",
+        VALID + "\n[traffic]\ninflow = true\n",
+        "traffic.inflow: needs flow_veh_h > 0",
+    ),
     (
         "plugin_not_callable",
         _replace('controller = "cavoid"', 'controller = "os:path"'),
@@ -204,6 +210,19 @@ def test_one_bad_file_stops_the_whole_run_before_sumo(tmp_path, capsys):
     out = tmp_path / "out"
     assert cli.main(["run", str(good), str(bad), "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_traffic_keeps_clear_of_a_long_vehicle(tmp_path):
+    """The fill keeps 10 m clear of every listed body, however long (here an 18 m truck)."""
+    text = VALID.replace("gap_m = 65.0", "gap_m = 221.0") + "length_m = 18.0\n"
+    path = tmp_path / "truck.toml"
+    path.write_text(text + "\n[traffic]\nflow_veh_h = 1200.0\n")
+    sc = scenario.load(path)
+    truck_front = scenario.front_position_m(sc.ego, sc.vehicles[0])
+    for v in sc.vehicles[1:]:
+        if v.lane == 0:
+            front = scenario.front_position_m(sc.ego, v)
+            assert front + 10.0 <= truck_front - 18.0 or front - 4.5 >= truck_front + 10.0, v
 
 
 def test_not_utf8(tmp_path, capsys):

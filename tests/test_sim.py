@@ -277,6 +277,55 @@ def test_background_traffic_with_a_cavoid_share_runs_without_collision(tmp_path)
     assert ts[~ts["vehicle"].isin(driven)]["mode"].isna().all()
 
 
+def test_continuous_inflow_joins_and_leaves_the_controlled_set(tmp_path):
+    """``[traffic] inflow``: vehicles keep entering at the road's start and leave at its end.
+
+    2 lanes of 900 veh/h at 72 km/h (80 m apart, one per 4 s and lane), half of them cavoid-
+    driven: the controller takes each on when SUMO inserts it and lets go when it leaves.
+    """
+    path = write(
+        tmp_path,
+        "inflow",
+        """
+        duration_s = 60.0
+        seed = 5
+        [road]
+        kind = "straight"
+        length_m = 2000.0
+        [ego]
+        speed_kmh = 72.0
+        start_m = 300.0
+        actuation = "ideal"
+        [traffic]
+        flow_veh_h = 900.0
+        cavoid_share = 0.5
+        inflow = true
+        """,
+    )
+    sc = scenario.load(path)
+    later = [v for v in sc.vehicles if v.depart_s > 0]
+    # one per 4 s and lane, the second lane staggered by 2 s: 4, 8, ..., 56 s and 6, ..., 58 s
+    assert len(later) == 28 and min(v.depart_s for v in later) == pytest.approx(4.0)
+    result = loop.run(sc)
+    assert result.collisions == () and not result.ended_early
+    ts = result.timeseries
+    first = set(ts.loc[ts["time_s"] == 0.0, "vehicle"])
+    last = set(ts.loc[ts["time_s"] == ts["time_s"].max(), "vehicle"])
+    entered = {v.id for v in later} & set(ts["vehicle"])
+    assert len(entered) >= 26  # SUMO inserted (nearly) all of them, on time or soon after
+    assert len(first - last) >= 10  # the front of the fill drove off the road's end
+    cavoid_in = {v.id for v in later if v.controller == "cavoid"} & entered
+    assert len(cavoid_in) >= 10
+    rows = ts[ts["vehicle"].isin(cavoid_in)]
+    assert rows["mode"].notna().all() and rows["a_des_mps2"].notna().all()
+    # each has the car ahead in its lane as its target and drives within v_max = 1.1 v_des
+    end = ts[ts["time_s"] == ts["time_s"].max()].set_index("vehicle")
+    followers = [v for v in cavoid_in if v in end.index and isinstance(end.loc[v, "target"], str)]
+    assert len(followers) >= 5
+    assert (end.loc[followers, "target"] == end.loc[followers, "leader"]).all()
+    assert (rows["speed_mps"] <= 1.1 * 20.0 + 1e-6).all()
+
+
 @pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs xvfb-run for a display")
 def test_gui_run_through_sumo_gui_gives_the_libsumo_result(tmp_path):
     path = straight_scenario(tmp_path, "gui", controller="sumo:ACC", duration_s=5.0)

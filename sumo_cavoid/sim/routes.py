@@ -57,17 +57,32 @@ def route_xml(scenario: Scenario, ssm_file: str) -> str:
         type_ids[v.id] = type_ids[key]
     lines.append(f'    <route id="main" edges={quoteattr(" ".join(road.route_edges))}/>')
     placed = [
-        (ego.start_m, "ego", "ego", ego.lane, ego.speed_kmh / 3.6, True),
+        (0.0, ego.start_m, "ego", "ego", ego.lane, ego.speed_kmh / 3.6, True),
         *(
-            (front_position_m(ego, v), v.id, type_ids[v.id], v.lane, v.speed_mps_at(0.0), False)
+            (
+                v.depart_s,
+                front_position_m(ego, v),
+                v.id,
+                type_ids[v.id],
+                v.lane,
+                v.speed_mps_at(v.depart_s),
+                False,
+            )
             for v in scenario.vehicles
         ),
     ]
-    for front_m, vid, vtype, lane, speed, is_ego in placed:
+    # SUMO reads a route file in order of departure; the stable sort keeps the ego first
+    for depart, front_m, vid, vtype, lane, speed, is_ego in sorted(placed, key=lambda p: p[0]):
+        # at t = 0 exactly where the scenario puts them; later arrivals enter at the road's
+        # start once SUMO's insertion checks find room (a queue forms, as on a real on-ramp)
+        where = (
+            f'depart="0" departLane="{lane}" departPos="{front_m:.6f}" insertionChecks="none"'
+            if depart == 0.0
+            else f'depart="{depart:.3f}" departLane="{lane}" departPos="base"'
+        )
         lines.append(
-            f'    <vehicle id={quoteattr(vid)} type="{vtype}" route="main" depart="0" '
-            f'departLane="{lane}" departPos="{front_m:.6f}" departSpeed="{speed:.6f}" '
-            'insertionChecks="none">'
+            f'    <vehicle id={quoteattr(vid)} type="{vtype}" route="main" {where} '
+            f'departSpeed="{speed:.6f}">'
         )
         if is_ego:
             params = {**SSM_PARAMS, "device.ssm.file": ssm_file}
