@@ -93,10 +93,14 @@ class _Group:
         Returns False when the run must end: the ego left, or a vehicle of a controller that
         cannot change its set of vehicles (no ``reindex``) did.
         """
-        present = set(world.ids)
+        present = world.id_set
+        driving = len(self.ids)
+        if driving == len(self.members) and present.issuperset(self.ids):
+            return True  # the usual step: everyone is here (no per-vehicle work)
         kept = tuple(vid for vid in self.ids if vid in present)
-        joined = tuple(vid for vid in self.members if vid in present and vid not in self.ids)
-        if len(kept) == len(self.ids) and not joined:
+        now = set(self.ids)
+        joined = tuple(vid for vid in self.members if vid in present and vid not in now)
+        if len(kept) == driving and not joined:
             return True
         if EGO_ID in self.ids and EGO_ID not in present:
             return False
@@ -156,7 +160,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
     for k in range(scenario.steps + 1):
         t = k * dt
         world = simulation.world()
-        for vid in set(world.ids) - seen:  # arrivals: this package drives the profiled ones
+        for vid in world.id_set - seen:  # arrivals: this package drives the profiled ones
             if vid in profiled:
                 simulation.take_control(vid)
             seen.add(vid)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import re
 import tomllib
 from collections.abc import Mapping
@@ -437,7 +438,8 @@ def _check_placement(
         raise ConfigError(
             "ego.start_m", f"must be between the ego's length and the {length:g} m road's end"
         )
-    bodies = [(ego.lane, ego.start_m - ego.length_m, ego.start_m, "ego")]
+    # (lane, rear, front, file order, id) of every body on the road at t = 0
+    bodies = [(ego.lane, ego.start_m - ego.length_m, ego.start_m, -1, "ego")]
     for i, v in enumerate(vehicles):
         where = f"vehicle[{i}]"
         if not VEHICLE_ID_PATTERN.fullmatch(v.id):
@@ -464,7 +466,12 @@ def _check_placement(
             )
         if front - v.length_m < 0:
             raise ConfigError(f"{where}.gap_m", "places the vehicle before the start of the road")
-        for lane, rear, ahead, other in bodies:
-            if lane == v.lane and front - v.length_m < ahead and rear < front:
-                raise ConfigError(f"{where}.gap_m", f"places the vehicle on top of {other!r}")
-        bodies.append((v.lane, front - v.length_m, front, v.id))
+        bodies.append((v.lane, front - v.length_m, front, i, v.id))
+    # sorted along each lane, a body overlaps another iff it starts before the previous ends
+    bodies.sort()
+    for (lane_a, _, front_a, i_a, id_a), (lane_b, rear_b, _, i_b, id_b) in itertools.pairwise(
+        bodies
+    ):
+        if lane_a == lane_b and rear_b < front_a:
+            i, other = (i_b, id_a) if i_b > i_a else (i_a, id_b)  # name the later entry
+            raise ConfigError(f"vehicle[{i}].gap_m", f"places the vehicle on top of {other!r}")

@@ -10,6 +10,7 @@ Reads are bulk: every vehicle is subscribed once to the variables the controller
 
 from __future__ import annotations
 
+import functools
 import itertools
 import tempfile
 from dataclasses import dataclass
@@ -60,8 +61,17 @@ class World:
     length_m: np.ndarray
     width_m: np.ndarray
 
+    @functools.cached_property
+    def id_set(self) -> frozenset[str]:
+        return frozenset(self.ids)
+
+    @functools.cached_property
+    def _where(self) -> dict[str, int]:
+        return {vid: i for i, vid in enumerate(self.ids)}
+
     def index(self, ids: list[str] | tuple[str, ...]) -> np.ndarray:
-        where = {vid: i for i, vid in enumerate(self.ids)}
+        """Rows of ``ids`` (-1 where a vehicle is not on the road)."""
+        where = self._where
         return np.array([where.get(v, -1) for v in ids], dtype=int)
 
 
