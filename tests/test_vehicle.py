@@ -105,3 +105,49 @@ def test_dead_time_delays_the_first_response():
     # 30 ms of brake dead time: three substeps of coasting before any pressure arrives.
     np.testing.assert_allclose(first, coast, rtol=1e-2)
     assert model.step(0.0, 10.0, 0.9, 0.01)[0] < coast - 0.5
+
+
+def test_throttle_dead_time_then_first_order_lag_by_hand():
+    """Full throttle from a settled 0 %: 50 ms (5 substeps) of nothing, then 1 - (1 - alpha)^k.
+
+    alpha = 1 - exp(-0.01 / 0.30) per 10 ms substep, so after the dead time and k substeps the
+    throttle the engine sees is 100 (1 - exp(-0.01 k / 0.30)) %.
+    """
+    model = LongitudinalModel(NOMINAL, [10.0], substep_s=0.01)
+    seen = []
+    for _ in range(20):
+        model.substep(np.array([100.0]), np.array([0.0]), np.array([0.9]))
+        seen.append(model.throttle_lag_pct[0])
+    assert seen[:5] == [0.0] * 5  # the dead time: nothing yet
+    k = np.arange(1, 16)
+    np.testing.assert_allclose(seen[5:], 100.0 * (1.0 - np.exp(-0.01 * k / 0.30)), rtol=1e-12)
+
+
+def test_substep_is_step_over_one_substep():
+    a, b = (LongitudinalModel(NOMINAL, [15.0, 0.0], substep_s=0.01) for _ in range(2))
+    for throttle, brake in ((40.0, 0.0), (0.0, 3.0), (100.0, 0.0)):
+        ra = a.step([throttle] * 2, [brake] * 2, 0.8, 0.01)
+        rb = b.substep(np.full(2, throttle), np.full(2, brake), np.full(2, 0.8))
+        np.testing.assert_array_equal(ra, rb)
+        np.testing.assert_array_equal(a.speed_mps, b.speed_mps)
+
+
+def test_coasting_up_a_10_percent_grade_by_hand():
+    """At 20 m/s, no pedals, 10 % uphill (theta = atan 0.1):
+
+    drag = 0.5 * 1.225 * 0.30 * 2.2 * 20^2 = 161.70 N; rolling = 0.012 * 1500 * 9.81 * cos(theta)
+    = 175.70 N; grade = 1500 * 9.81 * sin(theta) = 1464.2 N; a = -(sum) / 1500 = -1.2011 m/s^2.
+    """
+    hill = VehicleParams(grade_pct=10.0)
+    theta = math.atan(0.1)
+    by_hand = (
+        -(
+            0.5 * 1.225 * 0.30 * 2.2 * 20.0**2
+            + 0.012 * 1500 * 9.81 * math.cos(theta)
+            + 1500 * 9.81 * math.sin(theta)
+        )
+        / 1500
+    )
+    assert by_hand == pytest.approx(-1.2011, abs=1e-4)
+    assert coast_accel(np.array([20.0]), hill)[0] == pytest.approx(by_hand, rel=1e-12)
+    assert steady_accel(np.array([20.0]), 0.0, 0.0, hill, 0.9)[0] == pytest.approx(by_hand)
