@@ -140,10 +140,15 @@ def run_job(job: Job, out_dir: str) -> dict[str, Any]:
     return {"scenario": job.name, "status": "ok", "error": "", **summary}
 
 
+def finished(out_dir: Path, job: Job) -> bool:
+    """Whether ``job`` has finished outputs in ``out_dir`` (``--resume`` skips it)."""
+    return (out_dir / job.name / "summary.json").exists()
+
+
 def _done(out_dir: Path, job: Job) -> dict[str, Any] | None:
-    path = out_dir / job.name / "summary.json"
-    if not path.exists():
+    if not finished(out_dir, job):
         return None
+    path = out_dir / job.name / "summary.json"
     import json
 
     return {"scenario": job.name, "status": "ok", "error": "", **json.loads(path.read_text())}

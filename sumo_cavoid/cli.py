@@ -113,12 +113,14 @@ def cmd_batch(args: argparse.Namespace) -> int:
     if problem:
         return _fail(problem)
     done = 0
+    # with --resume the finished runs are not run again: count only the others
+    total = sum(not (args.resume and batch.finished(out, j)) for j in jobs)
 
     def on_row(row: dict) -> None:
         nonlocal done
         done += 1
         state = row["status"] if row["status"] != "ok" else f"collisions {row['collisions']}"
-        print(f"[{done}/{len(jobs)}] {row['scenario']}: {state} {row.get('error', '')}".rstrip())
+        print(f"[{done}/{total}] {row['scenario']}: {state} {row.get('error', '')}".rstrip())
 
     try:
         table = batch.run_batch(

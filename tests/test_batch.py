@@ -71,8 +71,11 @@ def test_local_batch_keeps_failed_runs_and_resumes(tmp_path, capsys):
     # Resume: the finished runs are not run again (their outputs stay untouched).
     done = out / "base__controller=never_brake" / "summary.json"
     mtime = done.stat().st_mtime_ns
+    capsys.readouterr()
     assert cli.main(["batch", str(g), "--out", str(out), "--resume"]) == 1
     assert done.stat().st_mtime_ns == mtime
+    printed = capsys.readouterr().out.splitlines()
+    assert [line.split("]")[0] for line in printed[:-1]] == ["[1/2", "[2/2"]  # 2 runs left
     assert list(pd.read_csv(out / "summary.csv")["status"]) == [
         "ok (resumed)",
         "ok (resumed)",
