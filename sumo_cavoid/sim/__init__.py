@@ -27,6 +27,8 @@ from sumo_cavoid.sim.routes import route_xml
 
 Backend = Literal["libsumo", "traci"]
 
+# What changes every step is subscribed; a vehicle's body (its type's length, width and minGap)
+# is read once when it appears: a third fewer values to fetch for every vehicle and step.
 _VARS = (
     tc.VAR_POSITION,
     tc.VAR_ANGLE,
@@ -34,9 +36,6 @@ _VARS = (
     tc.VAR_ACCELERATION,
     tc.VAR_LANE_INDEX,
     tc.VAR_LANEPOSITION,
-    tc.VAR_LENGTH,
-    tc.VAR_WIDTH,
-    tc.VAR_MINGAP,
 )
 SPEED_MODE_UNCHECKED = 32  # all of SUMO's safety checks off: a bad controller really crashes
 LANE_CHANGE_MODE_NONE = 0  # SUMO changes no lane by itself; scripted changes happen as asked
@@ -93,7 +92,7 @@ class Simulation:
         self.step_s = step_s
         self.ssm_file = ssm_file
         self._tmp = tmp
-        self._subscribed: set[str] = set()
+        self._body: dict[str, tuple[float, float, float]] = {}  # length, width, minGap
         self._watched: dict[str, float] = {}  # vehicles whose lane leader is subscribed too
         self._results: dict = {}
         self.time_s = float(api.simulation.getTime())
@@ -106,15 +105,17 @@ class Simulation:
         """Every vehicle's state now, from the subscriptions (new vehicles are subscribed here)."""
         vehicle = self.api.vehicle
         ids = tuple(vehicle.getIDList())
+        body = self._body
         for vid in ids:
-            if vid not in self._subscribed:
+            if vid not in body:
                 vehicle.subscribe(vid, _VARS)
                 if vid in self._watched:  # merges into the same subscription
                     vehicle.subscribeLeader(vid, self._watched[vid])
-                self._subscribed.add(vid)
+                body[vid] = (vehicle.getLength(vid), vehicle.getWidth(vid), vehicle.getMinGap(vid))
         res = self._results = vehicle.getAllSubscriptionResults()
         rows = [res[v] for v in ids]
         xy = np.array([r[tc.VAR_POSITION] for r in rows], dtype=float).reshape(-1, 2)
+        size = np.array([body[v][:2] for v in ids], dtype=float).reshape(-1, 2)
 
         def col(var: int) -> np.ndarray:
             return np.array([r[var] for r in rows], dtype=float)
@@ -129,8 +130,8 @@ class Simulation:
             accel_mps2=col(tc.VAR_ACCELERATION),
             lane=col(tc.VAR_LANE_INDEX).astype(int),
             lane_pos_m=col(tc.VAR_LANEPOSITION),
-            length_m=col(tc.VAR_LENGTH),
-            width_m=col(tc.VAR_WIDTH),
+            length_m=size[:, 0],
+            width_m=size[:, 1],
         )
 
     def watch_leaders(self, ids: tuple[str, ...], dist_m: float) -> None:
@@ -146,7 +147,7 @@ class Simulation:
             leader, gap = row.get(tc.VAR_LEADER) or ("", -1.0)
             found.append(leader or None)
             if leader:
-                gaps[k] = gap + row[tc.VAR_MINGAP]  # SUMO's leader gap excludes the minGap
+                gaps[k] = gap + self._body[vid][2]  # SUMO's leader gap excludes the minGap
         return found, gaps
 
     def take_control(self, vid: str) -> None:
