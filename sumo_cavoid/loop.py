@@ -43,6 +43,7 @@ class RunResult:
     ssm: dict[str, float]
     wall_s: float
     ended_early: bool  # the ego left the road (or the network) before duration_s
+    driven: tuple[str, ...] = (EGO_ID,)  # every vehicle a controller or SUMO's model drove
 
 
 def run(
@@ -55,7 +56,7 @@ def run(
     wall = time.perf_counter()
     simulation = sim.start(scenario, backend=backend, gui=gui)
     try:
-        rows, collisions, ended_early = _loop(simulation, scenario, progress)
+        rows, collisions, ended_early, driven = _loop(simulation, scenario, progress)
     finally:
         simulation.close()
     ssm = read_ssm(simulation.ssm_file)
@@ -67,6 +68,7 @@ def run(
         ssm=ssm,
         wall_s=time.perf_counter() - wall,
         ended_early=ended_early,
+        driven=driven,
     )
 
 
@@ -206,7 +208,8 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
                 collisions[key] = sim.Collision(
                     simulation.time_s - t0, c.collider, c.victim, c.kind
                 )
-    return rows, list(collisions.values()), ended_early
+    driven = tuple(vid for g in groups for vid in g.members if vid in seen)
+    return rows, list(collisions.values()), ended_early, driven
 
 
 def _speeds(world: sim.World, ids: list[str | None]) -> np.ndarray:

@@ -34,6 +34,44 @@ def time_to_speed(ego: pd.DataFrame, target_mps: float, tol_mps: float = 0.5) ->
     return float(ego["time_s"].iloc[hit[0]]) if hit.size else math.nan
 
 
+TET_TTC_S = 3.0  # time-exposed TTC threshold, as the SSM device's TTC threshold
+
+
+def _leader_speed(rows: pd.DataFrame, ts: pd.DataFrame) -> np.ndarray:
+    """Speed of each row's ground-truth lane leader at the same instant (NaN: none)."""
+    others = ts[["time_s", "vehicle", "speed_mps"]].rename(
+        columns={"vehicle": "leader", "speed_mps": "lead_v"}
+    )
+    joined = rows[["time_s", "leader"]].merge(others, on=["time_s", "leader"], how="left")
+    return joined["lead_v"].to_numpy(dtype=float)
+
+
+def fleet_summary(ts: pd.DataFrame, driven: tuple[str, ...], dt_s: float) -> dict[str, Any]:
+    """Traffic-level safety over every driven vehicle (the ego, the other controlled ones and
+    those SUMO's models drive), from SUMO's ground truth.
+
+    ``fleet_tet_s`` is the time-exposed TTC (Minderhoud and Bovy, 2001): vehicle-seconds spent
+    with a time to collision below ``TET_TTC_S`` to the lane leader.
+    """
+    rows = ts[ts["vehicle"].isin(driven)]
+    if rows.empty:
+        return {"fleet_vehicles": 0, "fleet_min_gap_m": None, "fleet_min_ttc_s": None,
+                "fleet_tet_s": 0.0, "fleet_max_decel_mps2": 0.0}  # fmt: skip
+    gap = rows["leader_gap_m"].to_numpy(dtype=float)
+    closing = rows["speed_mps"].to_numpy(dtype=float) - _leader_speed(rows, ts)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ttc = np.where(closing > 0, np.maximum(gap, 0.0) / closing, np.inf)
+    ttc = ttc[np.isfinite(ttc)]
+    accel = rows["accel_mps2"].to_numpy(dtype=float)
+    return {
+        "fleet_vehicles": int(rows["vehicle"].nunique()),
+        "fleet_min_gap_m": _finite_or_none(np.nanmin(gap)) if np.isfinite(gap).any() else None,
+        "fleet_min_ttc_s": _finite_or_none(ttc.min()) if ttc.size else None,
+        "fleet_tet_s": float(np.count_nonzero(ttc < TET_TTC_S) * dt_s),
+        "fleet_max_decel_mps2": float(max(0.0, -np.nanmin(accel))) if accel.size else 0.0,
+    }
+
+
 def summary(result: RunResult) -> dict[str, Any]:
     """The summary.json figures of one run."""
     sc = result.scenario
@@ -44,13 +82,7 @@ def summary(result: RunResult) -> dict[str, Any]:
     accel = ego["accel_mps2"].to_numpy(dtype=float)
     truth_gap = ego["leader_gap_m"].to_numpy(dtype=float)
     leaders = ego["leader"].to_numpy(dtype=object)
-    leader_speed = np.full(len(ego), np.nan)
-    if len(ego):
-        others = ts[["time_s", "vehicle", "speed_mps"]].rename(columns={"speed_mps": "lead_v"})
-        joined = ego[["time_s", "leader"]].merge(
-            others, left_on=["time_s", "leader"], right_on=["time_s", "vehicle"], how="left"
-        )
-        leader_speed = joined["lead_v"].to_numpy(dtype=float)
+    leader_speed = _leader_speed(ego, ts) if len(ego) else np.full(0, np.nan)
     closing = speed - leader_speed
     with np.errstate(divide="ignore", invalid="ignore"):
         # a gap at or below 0 is contact (after a collision SUMO lets bodies overlap): TTC 0
@@ -89,6 +121,7 @@ def summary(result: RunResult) -> dict[str, Any]:
         "wall_s": round(result.wall_s, 3),
     }
     out["ssm_conflicts"] = int(result.ssm.get("ssm_conflicts", 0))
+    out |= fleet_summary(ts, result.driven, dt)
     if ego["throttle_pct"].notna().any():
         out["pedal_switches"] = pedal_switches(
             ego["throttle_pct"].fillna(0).to_numpy(), ego["brake_mpa"].fillna(0).to_numpy()

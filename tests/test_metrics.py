@@ -10,7 +10,9 @@ from sumo_cavoid import loop, metrics, scenario, sim
 from tests.conftest import straight_scenario
 
 
-def result_of(tmp_path, ego: dict, lead_speed: float, collisions=()) -> loop.RunResult:
+def result_of(
+    tmp_path, ego: dict, lead_speed: float, collisions=(), driven=("ego",)
+) -> loop.RunResult:
     sc = scenario.load(straight_scenario(tmp_path, "m"))
     steps = len(ego["speed_mps"])
     columns = loop.BASE_COLUMNS + loop.CONTROL_COLUMNS + loop.EXTRA_COLUMNS
@@ -24,7 +26,7 @@ def result_of(tmp_path, ego: dict, lead_speed: float, collisions=()) -> loop.Run
     frame = pd.DataFrame(rows, columns=list(columns))
     for c in ("target", "mode", "leader"):  # as loop logs them: objects, None for none
         frame[c] = pd.Series([None if v is None or v != v else v for v in frame[c]], dtype=object)
-    return loop.RunResult(sc, frame, tuple(collisions), {}, 0.0, False)
+    return loop.RunResult(sc, frame, tuple(collisions), {}, 0.0, False, tuple(driven))
 
 
 EGO = {
@@ -74,3 +76,16 @@ def test_no_leader_gives_nulls(tmp_path):
     assert s["min_gap_m"] is None and s["min_ttc_s"] is None and s["final_gap_m"] is None
     assert s["final_speed_diff_mps"] is None
     assert s["target_agreement"] == 1.0  # no leader and no target is right
+
+
+def test_fleet_figures_over_every_driven_vehicle(tmp_path):
+    """The lead is driven too (no leader of its own): the fleet's extremes are the ego's, and
+    the time-exposed TTC counts the one step below 3 s (TTC 2.9 s at t = 0.1 s; 3.0 is not)."""
+    s = metrics.summary(result_of(tmp_path, EGO, lead_speed=10.0, driven=("ego", "lead")))
+    assert s["fleet_vehicles"] == 2
+    assert s["fleet_min_gap_m"] == 26.3 and s["fleet_min_ttc_s"] == pytest.approx(2.9)
+    assert s["fleet_tet_s"] == pytest.approx(0.1)
+    assert s["fleet_max_decel_mps2"] == 10.0
+    # profile-driven vehicles are not part of the fleet
+    s = metrics.summary(result_of(tmp_path, EGO, lead_speed=10.0, driven=("ego",)))
+    assert s["fleet_vehicles"] == 1

@@ -324,6 +324,13 @@ def test_continuous_inflow_joins_and_leaves_the_controlled_set(tmp_path):
     assert len(followers) >= 5
     assert (end.loc[followers, "target"] == end.loc[followers, "leader"]).all()
     assert (rows["speed_mps"] <= 1.1 * 20.0 + 1e-6).all()
+    # the traffic-level figures cover every vehicle (all are driven here), the ego's only it
+    s = metrics.summary(result)
+    assert s["fleet_vehicles"] == ts["vehicle"].nunique() == len(result.driven)
+    gaps = ts["leader_gap_m"].to_numpy(dtype=float)
+    assert s["fleet_min_gap_m"] == pytest.approx(np.nanmin(gaps))
+    assert s["min_gap_m"] is None or s["fleet_min_gap_m"] <= s["min_gap_m"]
+    assert s["fleet_tet_s"] >= 0.0
 
 
 @pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs xvfb-run for a display")
