@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -169,3 +170,14 @@ def test_grid_keys_that_index_a_table_and_long_names_give_valid_run_names(tmp_pa
     from sumo_cavoid.scenario import load
 
     assert load(job.path, dict(job.overrides)).planner.t_h_s == 2.0
+
+
+def test_the_shipped_traffic_study_expands_and_validates():
+    grid = Path(__file__).resolve().parents[1] / "scripts" / "traffic_study" / "grid.toml"
+    jobs = batch.expand(grid)
+    assert len(jobs) == 12  # 3 shares x 2 leader models x 2 seeds
+    from sumo_cavoid.scenario import load
+
+    sc = load(jobs[-1].path, dict(jobs[-1].overrides))
+    assert sc.traffic.inflow and sc.traffic.cavoid_share == 1.0
+    assert sc.planner.leader_model == "constant_accel"
