@@ -22,18 +22,20 @@ simulation at a time.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import hashlib
 import itertools
 import multiprocessing
 import os
 import re
+import shutil
+import signal
 import socket
 import threading
 import tomllib
 import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from multiprocessing import connection as mp_connection
 from pathlib import Path
 from typing import Any
 
@@ -201,31 +203,61 @@ def run_batch(
 
 
 def _run_local(jobs: list[Job], out_dir: Path, workers: int, take) -> None:
-    """Run ``jobs`` on ``workers`` spawned processes, one run per process.
+    """Run ``jobs`` on up to ``workers`` spawned processes at once, one process per run.
 
-    A run that kills its process (a crash in SUMO or in a plug-in) breaks the whole pool, and
-    every run then in flight or waiting fails with it; those are run again one by one, each in a
-    process of its own, so only the run that really kills its process is reported dead.
+    Each run's process hands back its summary row through a pipe; a process that ends without
+    one (a crash in SUMO or in a plug-in, or a kill) fails that run alone, with its exit code,
+    and the batch goes on.
     """
-    broken = _run_pool(jobs, out_dir, workers, take)
-    for job in broken:
-        for again in _run_pool([job], out_dir, 1, take):
-            take({"scenario": again.name, "status": "failed",
-                  "error": "worker died: the run's process ended abruptly"})  # fmt: skip
-
-
-def _run_pool(jobs: list[Job], out_dir: Path, workers: int, take) -> list[Job]:
-    """The jobs whose process pool broke under them (the others are taken)."""
     ctx = multiprocessing.get_context("spawn")  # libsumo state must never be forked
-    broken = []
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, max_tasks_per_child=1) as pool:
-        futures = {pool.submit(run_job, job, str(out_dir)): job for job in jobs}
-        for fut in cf.as_completed(futures):
-            try:
-                take(fut.result())
-            except cf.process.BrokenProcessPool:
-                broken.append(futures[fut])
-    return sorted(broken, key=jobs.index)
+    waiting = list(jobs)
+    running: dict[Any, tuple[Job, Any]] = {}  # receiving pipe end -> (job, process)
+    try:
+        while waiting or running:
+            while waiting and len(running) < workers:
+                job = waiting.pop(0)
+                receive, send = ctx.Pipe(duplex=False)
+                process = ctx.Process(target=_child, args=(job, str(out_dir), send), daemon=True)
+                _start_deaf_to_ctrl_c(process)
+                send.close()  # the child holds the only sending end: EOF when it ends
+                running[receive] = (job, process)
+            # readable: the row arrived, or the child ended without one (end of file)
+            for receive in mp_connection.wait(list(running)):
+                job, process = running.pop(receive)
+                try:
+                    row = receive.recv()
+                except EOFError:
+                    row = None
+                receive.close()
+                process.join()
+                if row is None:
+                    row = {"scenario": job.name, "status": "failed",
+                           "error": f"worker died: exit code {process.exitcode}"}  # fmt: skip
+                take(row)
+    finally:  # an interrupt: stop the runs in flight, and drop what they were writing
+        for job, process in running.values():
+            process.terminate()
+            process.join()
+            for partial in out_dir.glob(f".{job.name}.tmp-*"):
+                shutil.rmtree(partial, ignore_errors=True)
+
+
+def _start_deaf_to_ctrl_c(process) -> None:
+    """Start ``process`` ignoring SIGINT (inherited through exec): Ctrl-C reaches the whole
+    process group, and the parent alone should answer it, by ending its runs."""
+    if threading.current_thread() is not threading.main_thread():
+        process.start()  # only the main thread may change signal handlers
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        process.start()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _child(job: Job, out_dir: str, send) -> None:
+    send.send(run_job(job, out_dir))
+    send.close()
 
 
 def connect(scheduler: str, timeout_s: float = 10.0):

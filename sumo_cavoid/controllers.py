@@ -137,5 +137,8 @@ class ConstantSpeed:
     def step(self, obs: Observation) -> Command:
         return Command(np.zeros(self.n))
 
+    def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
+        self.n = len(ids)  # no state: any set of vehicles
+
 
 register("never_brake", ConstantSpeed)

@@ -162,13 +162,13 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
     for k in range(scenario.steps + 1):
         t = k * dt
         world = simulation.world()
-        for vid in world.id_set - seen:  # arrivals: this package drives the profiled ones
-            if vid in profiled:
-                simulation.take_control(vid)
-            seen.add(vid)
+        arrivals = world.id_set - seen
+        for vid in arrivals & profiled.keys():  # this package drives the profiled ones
+            simulation.take_control(vid)
         if not all(g.update(simulation, world) for g in groups):
             ended_early = True
             break
+        seen |= arrivals
         parts = []
         for g in groups:
             if not g.ids:
@@ -190,11 +190,15 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
             progress(t / scenario.duration_s)
         if k == scenario.steps:
             break
-        while pending and pending[0][0] <= t + 1e-9:
-            _, vid, lane = pending.pop(0)
-            if vid in world.ids:
+        # a change due before its vehicle entered waits for it; one whose vehicle left is dropped
+        due = [p for p in pending if p[0] <= t + 1e-9]
+        for change in due:
+            _, vid, lane = change
+            if vid in world.id_set:
                 simulation.change_lane(vid, lane)
-        present = [vid for vid in profiled if vid in world.ids]
+            if vid in seen:
+                pending.remove(change)
+        present = [vid for vid in profiled if vid in world.id_set]
         simulation.set_speeds(
             present, np.array([profiled[v].speed_mps_at(t + dt) for v in present])
         )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pandas as pd
@@ -181,3 +182,42 @@ def test_the_shipped_traffic_study_expands_and_validates():
     sc = load(jobs[-1].path, dict(jobs[-1].overrides))
     assert sc.traffic.inflow and sc.traffic.cavoid_share == 1.0
     assert sc.planner.leader_model == "constant_accel"
+
+
+@pytest.mark.sumo
+def test_an_interrupted_batch_keeps_its_finished_runs_and_stops_the_others(tmp_path):
+    """Ctrl-C (SIGINT to the process group): one line, exit 130, finished runs listed, the runs
+    in flight stopped and nothing half-written; --resume would finish the rest."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    base = straight_scenario(tmp_path, "base", duration_s=300.0, controller="sumo:ACC")
+    g = grid_file(tmp_path, base, '"ego.controller" = ["sumo:ACC", "cavoid"]', "seeds = [0, 1]")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "sumo_cavoid.cli", "batch", str(g), "--out", str(out),
+           "--workers", "2"]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    finished = [out / f"base__controller=sumo-ACC__seed={s}" / "summary.json" for s in (0, 1)]
+    deadline = time.monotonic() + 60
+    while not all(p.exists() for p in finished) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)  # the cavoid runs (300 s simulated) are now in flight
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert err == "interrupted: finished runs are kept; --resume runs the rest\n"
+    table = pd.read_csv(out / "summary.csv")
+    assert sorted(table["scenario"]) == [p.parent.name for p in finished]
+    assert sorted(p.name for p in out.iterdir()) == sorted([*(p.parent.name for p in finished),
+                                                            "summary.csv"])  # fmt: skip
+    for _ in range(50):  # multiprocessing's resource tracker ends a moment after the batch
+        alive = subprocess.run(["pgrep", "-a", "-g", str(proc.pid)], capture_output=True, text=True)
+        if not alive.stdout:
+            break
+        time.sleep(0.1)
+    assert alive.stdout == ""  # no run left behind

@@ -55,4 +55,7 @@ def test_only_controllers_with_reindex_can_change_their_vehicles(tmp_path):
 
     sc = scenario.load(straight_scenario(tmp_path, "s"))
     assert controllers.can_reindex(CavoidController(sc, ("ego",)))
-    assert not controllers.can_reindex(controllers.ConstantSpeed(sc, ("ego",)))
+    from tests.plugins import Sine
+
+    assert controllers.can_reindex(controllers.ConstantSpeed(sc, ("ego",)))  # stateless
+    assert not controllers.can_reindex(Sine(sc, ("ego",)))

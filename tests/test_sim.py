@@ -333,6 +333,53 @@ def test_continuous_inflow_joins_and_leaves_the_controlled_set(tmp_path):
     assert s["fleet_tet_s"] >= 0.0
 
 
+def test_late_arrivals_enter_only_where_a_car_braking_at_4_5_fits(tmp_path):
+    """SUMO's insertion checks judge a controlled car by its vType's decel: a queue behind a
+    slow car must hold new cavoid cars back until one braking at 4.5 m/s^2 fits.
+
+    (With the former decel of 20 m/s^2 a car entered at 20 m/s where it needed 5.9 m/s^2.)
+    """
+    path = write(
+        tmp_path,
+        "queue",
+        """
+        duration_s = 60.0
+        [road]
+        kind = "straight"
+        lanes = 1
+        length_m = 1500.0
+        [ego]
+        speed_kmh = 72.0
+        start_m = 100.0
+        actuation = "ideal"
+        [[vehicle]]
+        id = "slow"
+        gap_m = 30.0
+        speed_kmh = 72.0
+        speed_profile = [[0, 72], [3, 72], [8, 8]]
+        [traffic]
+        flow_veh_h = 1800.0
+        cavoid_share = 1.0
+        inflow = true
+        """,
+    )
+    sc = scenario.load(path)
+    result = loop.run(sc)
+    ts = result.timeseries
+    speed = ts.set_index(["time_s", "vehicle"])["speed_mps"]
+    late = {v.id for v in sc.vehicles if v.depart_s > 0} & set(ts["vehicle"])
+    assert len(late) >= 5
+    for vid in late:
+        first = ts[ts["vehicle"] == vid].iloc[0]
+        if not isinstance(first["leader"], str):
+            continue
+        closing = first["speed_mps"] - speed[(first["time_s"], first["leader"])]
+        # the deceleration that just avoids contact with a leader holding its speed
+        needed = max(closing, 0.0) ** 2 / (2.0 * first["leader_gap_m"])
+        assert needed <= 4.5 + 1e-6, (vid, first["time_s"], needed)
+    assert result.collisions == ()
+
+
 @pytest.mark.skipif(shutil.which("xvfb-run") is None, reason="needs xvfb-run for a display")
 def test_gui_run_through_sumo_gui_gives_the_libsumo_result(tmp_path):
     path = straight_scenario(tmp_path, "gui", controller="sumo:ACC", duration_s=5.0)

@@ -15,9 +15,11 @@ _MODEL_ATTRS = {
     "sumo:EIDM": 'carFollowModel="EIDM" sigma="0"',
     "sumo:Krauss": 'carFollowModel="Krauss" sigma="0"',
 }
-# Vehicles whose speed this package commands: SUMO's limits far beyond any car, so that SUMO never
-# clips a command (the controller and plant own the physics) and a bad controller really crashes.
-_COMMANDED_ATTRS = 'carFollowModel="Krauss" sigma="0" accel="20" decel="20" emergencyDecel="20"'
+# Vehicles whose speed this package commands: speed mode 32 (sim.SPEED_MODE_UNCHECKED) means SUMO
+# never clips a command to these limits (the controller and plant own the physics, and a bad
+# controller really crashes). decel is what SUMO's insertion checks assume the car can brake at:
+# a passenger car's 4.5 m/s^2, so a late arrival enters only where such a car fits.
+_COMMANDED_ATTRS = 'carFollowModel="Krauss" sigma="0" accel="20" decel="4.5" emergencyDecel="20"'
 
 SSM_PARAMS = {
     "has.ssm.device": "true",
