@@ -165,7 +165,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     if not any((p / "summary.json").is_file() for p in out.iterdir() if p.is_dir()):
         return _fail(f"{out}: holds no run outputs (no NAME/summary.json); nothing was written")
     claims = report.write_report(out)
-    print(f"{out / 'report.html'}: {sum(c.passed for c in claims)}/{len(claims)} claims hold")
+    if claims:
+        print(f"{out / 'report.html'}: {sum(c.passed for c in claims)}/{len(claims)} claims hold")
+    else:  # not the paper's runs: a report of the runs themselves
+        print(f"{out / 'report.html'}: the runs' table (not the paper's runs: no claims)")
     return EXIT_OK
 
 

@@ -81,6 +81,14 @@ TABLE_FIELDS = (
     ("comfort_exceed_share", "beyond ISO 15622", "{:.3f}"),
     ("wall_s", "wall [s]", "{:.1f}"),
 )
+# ...and, in a report of runs other than the paper's (a batch, a traffic study), the fleet's
+FLEET_FIELDS = (
+    ("fleet_vehicles", "fleet vehicles", "{:d}"),
+    ("fleet_min_gap_m", "fleet min gap [m]", "{:.1f}"),
+    ("fleet_min_ttc_s", "fleet min TTC [s]", "{:.2f}"),
+    ("fleet_tet_s", "fleet TET [s]", "{:.1f}"),
+    ("fleet_max_decel_mps2", "fleet max decel [m/s²]", "{:.2f}"),
+)
 
 
 @dataclass(frozen=True)
@@ -596,35 +604,53 @@ def _md_escape(s: str) -> str:
 def render_markdown(
     claim_list: list[Claim], runs: RunSet, figs: list[tuple[str, Path]], out_dir: Path
 ) -> str:
-    """report.md: claims table, run table, figures (linked by relative path)."""
-    passed = sum(c.passed for c in claim_list)
-    lines = [
-        "# Reproduction of Yin et al. (Sensors 2022), section 5",
-        "",
-        f"{passed} of {len(claim_list)} claims hold. {_timing_text(runs)}",
-        "",
-    ]
+    """report.md: claims table, run table, figures (linked by relative path).
+
+    Without the paper's runs (``is_paper_set``): the run table alone, with the fleet's figures.
+    """
+    paper = is_paper_set(runs)
+    fields = TABLE_FIELDS if paper else TABLE_FIELDS + FLEET_FIELDS
+    lines = ["# " + _title(runs, out_dir.name), "", _intro(claim_list, runs), ""]
     if runs.failed:
         lines += ["**Failed runs:**", ""]
         lines += [f"- `{n}`: {_md_escape(e)}" for n, e in runs.failed.items()]
         lines.append("")
-    lines += ["## Claims", "", "| id | claim | measured | result |", "|---|---|---|---|"]
-    for c in claim_list:
-        lines.append(
-            f"| {c.id} | {_md_escape(c.text)} | {_md_escape(c.measured)} | "
-            f"{'pass' if c.passed else '**FAIL**'} |"
-        )
-    lines += ["", "## Runs", ""]
-    lines.append("| run | " + " | ".join(h for _, h, _ in TABLE_FIELDS) + " |")
-    lines.append("|---" * (len(TABLE_FIELDS) + 1) + "|")
+    if paper:
+        lines += ["## Claims", "", "| id | claim | measured | result |", "|---|---|---|---|"]
+        for c in claim_list:
+            lines.append(
+                f"| {c.id} | {_md_escape(c.text)} | {_md_escape(c.measured)} | "
+                f"{'pass' if c.passed else '**FAIL**'} |"
+            )
+        lines.append("")
+    lines += ["## Runs", ""]
+    lines.append("| run | " + " | ".join(h for _, h, _ in fields) + " |")
+    lines.append("|---" * (len(fields) + 1) + "|")
     for name in _ordered(runs.summaries):
         s = runs.summaries[name]
-        lines.append(f"| {name} | " + " | ".join(_cell(s, k, f) for k, _, f in TABLE_FIELDS) + " |")
-    lines += ["", "## Figures", ""]
+        lines.append(f"| {name} | " + " | ".join(_cell(s, k, f) for k, _, f in fields) + " |")
+    if figs:
+        lines += ["", "## Figures", ""]
     for caption, path in figs:
         rel = path.relative_to(out_dir).as_posix()
         lines += [f"![{_md_escape(caption)}]({rel})", "", caption, ""]
     return "\n".join(lines)
+
+
+def _title(runs: RunSet, name: str) -> str:
+    if is_paper_set(runs):
+        return "Reproduction of Yin et al. (Sensors 2022), section 5"
+    return f"Runs in {name}"
+
+
+def _intro(claim_list: list[Claim], runs: RunSet) -> str:
+    if is_paper_set(runs):
+        passed = sum(c.passed for c in claim_list)
+        return f"{passed} of {len(claim_list)} claims hold. {_timing_text(runs)}"
+    return (
+        f"{len(runs.summaries)} runs, {len(runs.failed)} failed. The fleet figures cover every "
+        "driven vehicle (summary.json, `fleet_*`)."
+    )
 
 
 def _ordered(names: Iterable[str]) -> list[str]:
@@ -649,41 +675,46 @@ figcaption { font-size: 0.9em; color: #444; }
 def render_html(claim_list: list[Claim], runs: RunSet, figs: list[tuple[str, Path]]) -> str:
     """report.html: the same content as report.md, self-contained (figures as data URIs)."""
     e = html.escape
-    passed = sum(c.passed for c in claim_list)
+    paper = is_paper_set(runs)
+    fields = TABLE_FIELDS if paper else TABLE_FIELDS + FLEET_FIELDS
+    title = _title(runs, "this directory")
     parts = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
-        "<title>sumo_cavoid: reproduction of Yin et al. 2022</title>",
+        f"<title>sumo_cavoid: {e(title)}</title>",
         f"<style>{_CSS}</style></head><body>",
-        "<h1>Reproduction of Yin et al. (Sensors 2022), section 5</h1>",
-        f"<p>{passed} of {len(claim_list)} claims hold. {e(_timing_text(runs))}</p>",
+        f"<h1>{e(title)}</h1>",
+        f"<p>{e(_intro(claim_list, runs))}</p>",
     ]
     if runs.failed:
         parts.append("<p><strong>Failed runs:</strong></p><ul>")
         parts += [f"<li><code>{e(n)}</code>: {e(err)}</li>" for n, err in runs.failed.items()]
         parts.append("</ul>")
-    parts += [
-        "<h2>Claims</h2>",
-        '<table class="claims">',
-        "<tr><th>id</th><th>claim</th><th>measured</th><th>result</th></tr>",
-    ]
-    for c in claim_list:
-        cls, word = ("pass", "pass") if c.passed else ("fail", "FAIL")
-        parts.append(
-            f"<tr><td>{e(c.id)}</td><td>{e(c.text)}</td><td>{e(c.measured)}</td>"
-            f'<td class="{cls}">{word}</td></tr>'
-        )
-    parts.append("</table>")
+    if paper:
+        parts += [
+            "<h2>Claims</h2>",
+            '<table class="claims">',
+            "<tr><th>id</th><th>claim</th><th>measured</th><th>result</th></tr>",
+        ]
+        for c in claim_list:
+            cls, word = ("pass", "pass") if c.passed else ("fail", "FAIL")
+            parts.append(
+                f"<tr><td>{e(c.id)}</td><td>{e(c.text)}</td><td>{e(c.measured)}</td>"
+                f'<td class="{cls}">{word}</td></tr>'
+            )
+        parts.append("</table>")
     parts += [
         "<h2>Runs</h2>",
         '<table class="runs">',
-        "<tr><th>run</th>" + "".join(f"<th>{e(h)}</th>" for _, h, _ in TABLE_FIELDS) + "</tr>",
+        "<tr><th>run</th>" + "".join(f"<th>{e(h)}</th>" for _, h, _ in fields) + "</tr>",
     ]
     for name in _ordered(runs.summaries):
         s = runs.summaries[name]
-        cells = "".join(f'<td class="num">{e(_cell(s, k, f))}</td>' for k, _, f in TABLE_FIELDS)
+        cells = "".join(f'<td class="num">{e(_cell(s, k, f))}</td>' for k, _, f in fields)
         parts.append(f"<tr><td>{e(name)}</td>{cells}</tr>")
-    parts += ["</table>", "<h2>Figures</h2>"]
+    parts.append("</table>")
+    if figs:
+        parts.append("<h2>Figures</h2>")
     for caption, path in figs:
         data = base64.b64encode(path.read_bytes()).decode("ascii")
         parts.append(
@@ -721,6 +752,11 @@ def write_report(out_dir: Path) -> list[Claim]:
     """
     out_dir = Path(out_dir)
     runs = load_dir(out_dir)
+    if not is_paper_set(runs):  # a batch or a study: its runs and the fleet's figures
+        results.write_csv(out_dir / "summary.csv", summary_frame(runs))
+        results.write_text(out_dir / "report.md", render_markdown([], runs, [], out_dir))
+        results.write_text(out_dir / "report.html", render_html([], runs, []))
+        return []
     claim_list = claims(runs.summaries, runs.timeseries)
     figs = draw_figures(runs, out_dir / "figures")
     results.write_json(out_dir / "claims.json", claim_records(claim_list))
@@ -728,6 +764,11 @@ def write_report(out_dir: Path) -> list[Claim]:
     results.write_text(out_dir / "report.md", render_markdown(claim_list, runs, figs, out_dir))
     results.write_text(out_dir / "report.html", render_html(claim_list, runs, figs))
     return claim_list
+
+
+def is_paper_set(runs: RunSet) -> bool:
+    """Whether a directory holds the paper's runs (or was made by ``reproduce``)."""
+    return bool(runs.meta) or any(n in PAPER_RUNS for n in (*runs.summaries, *runs.failed))
 
 
 def claims_markdown(claim_list: list[Claim]) -> str:

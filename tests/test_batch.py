@@ -84,8 +84,16 @@ def test_local_batch_keeps_failed_runs_and_resumes(tmp_path, capsys):
         "failed",
         "failed",
     ]
-    # `report` on the batch's directory keeps the failed run and its error in summary.csv
+    # `report` on the batch's directory keeps the failed run and its error in summary.csv, and
+    # (no paper runs here) reports the runs with the fleet's figures, without claims
+    capsys.readouterr()
     assert cli.main(["report", str(out)]) == 0
+    assert "no claims" in capsys.readouterr().out
+    md = (out / "report.md").read_text()
+    assert md.startswith("# Runs in out") and "## Claims" not in md and "fleet TET [s]" in md
+    assert "2 runs, 2 failed" in md
+    assert not (out / "claims.json").exists() and not (out / "figures").exists()
+    assert (out / "report.html").read_text().count("<tr><td>base__controller=") == 2
     table = pd.read_csv(out / "summary.csv").set_index("scenario")
     assert table.loc["base__controller=tests.plugins-Exploding", "status"] == "failed"
     assert "RuntimeError: boom" in table.loc["base__controller=tests.plugins-Exploding", "error"]
