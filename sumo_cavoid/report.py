@@ -648,8 +648,8 @@ def _intro(claim_list: list[Claim], runs: RunSet) -> str:
         passed = sum(c.passed for c in claim_list)
         return f"{passed} of {len(claim_list)} claims hold. {_timing_text(runs)}"
     return (
-        f"{len(runs.summaries)} runs, {len(runs.failed)} failed. The fleet figures cover every "
-        "driven vehicle (summary.json, `fleet_*`)."
+        f"{len(runs.summaries)} runs finished, {len(runs.failed)} failed. The fleet figures "
+        "cover every driven vehicle (summary.json, `fleet_*`)."
     )
 
 
