@@ -97,6 +97,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"{sc.name}: collisions {s['collisions']}, min gap {_fmt(s['min_gap_m'])} m, "
             f"final gap {_fmt(s['final_gap_m'])} m, max decel {s['max_decel_mps2']:.2f} m/s², "
             f"target switches {s['target_switches']} ({result.wall_s:.1f} s)"
+            + (f"; ended early at {_end_s(result)} s" if result.ended_early else "")
         )
     return status
 
@@ -180,6 +181,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _fail(problem)
     bench.run_bench(Path(args.out) if args.out else None, quick=args.quick)
     return EXIT_OK
+
+
+def _end_s(result) -> str:
+    ts = result.timeseries
+    return f"{ts['time_s'].max():.1f}" if len(ts) else "0"
 
 
 def _fmt(x: float | None) -> str:

@@ -2,9 +2,9 @@
 
 A controller drives many vehicles at once. Each step the loop hands it an :class:`Observation` (the
 ground truth of every vehicle, which a controller may sense as it likes) and takes back a
-:class:`Command`: the acceleration each controlled vehicle has over the next step, plus any
-per-vehicle columns it wants in the time series. SUMO's safety guard is off for these vehicles, so
-a bad controller really crashes.
+:class:`Command`: the acceleration each controlled vehicle has over the next step, plus values
+for the time series' control columns. SUMO's safety guard is off for these vehicles, so a bad
+controller really crashes.
 
 A scenario names its controller as ``"cavoid"`` (this package's), a name registered with
 :func:`register`, or ``"package.module:factory"`` for a controller of the user's own.
@@ -45,7 +45,12 @@ class Observation:
 
 @dataclass(frozen=True)
 class Command:
-    """The acceleration of each controlled vehicle over the next step, and optional log columns."""
+    """The acceleration of each controlled vehicle over the next step, and optional log columns.
+
+    ``log`` fills the time series' control columns (``target, gap_m, range_rate_mps, d_des_m,
+    a_des_mps2, throttle_pct, brake_mpa, mode, target_lateral_m``; loop.CONTROL_COLUMNS and
+    EXTRA_COLUMNS), one value per controlled vehicle; other keys are not written.
+    """
 
     accel_mps2: np.ndarray
     log: Mapping[str, np.ndarray] = field(default_factory=dict)

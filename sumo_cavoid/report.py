@@ -88,6 +88,7 @@ FLEET_FIELDS = (
     ("fleet_min_ttc_s", "fleet min TTC [s]", "{:.2f}"),
     ("fleet_tet_s", "fleet TET [s]", "{:.1f}"),
     ("fleet_max_decel_mps2", "fleet max decel [m/s²]", "{:.2f}"),
+    ("ended_early", "ended early", "{:d}"),
 )
 
 
@@ -649,7 +650,7 @@ def _intro(claim_list: list[Claim], runs: RunSet) -> str:
         return f"{passed} of {len(claim_list)} claims hold. {_timing_text(runs)}"
     return (
         f"{len(runs.summaries)} runs finished, {len(runs.failed)} failed. The fleet figures "
-        "cover every driven vehicle (summary.json, `fleet_*`)."
+        "cover every driven vehicle (summary.json, fleet_*)."
     )
 
 

@@ -276,6 +276,16 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
         raise ScenarioError(str(path), e.field, e.message) from None
 
 
+def _takes_new_vehicles(name: str) -> bool:
+    """Whether vehicles may join ``name``'s set during a run: SUMO's models and the cavoid
+    controller take them; a plug-in class only with a ``reindex`` (a factory function that is
+    not a class cannot be told apart here, and is trusted)."""
+    if name in SUMO_MODELS:
+        return True
+    factory = controllers.resolve(name)
+    return not isinstance(factory, type) or hasattr(factory, "reindex")
+
+
 def _check_controller(name: str, field: str) -> None:
     if name not in SUMO_MODELS and not controllers.is_plugin_name(name):
         choices = ", ".join(["cavoid", *SUMO_MODELS, *sorted(controllers.registered())])
@@ -371,6 +381,16 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     for i, v in enumerate(vehicles):
         if v.controller:
             _check_controller(v.controller, f"vehicle[{i}].controller")
+        if v.depart_s >= duration_s:
+            raise ConfigError(
+                f"vehicle[{i}].depart_s", f"must be before the run's end ({duration_s:g} s)"
+            )
+        if v.depart_s > 0 and v.controller and not _takes_new_vehicles(v.controller):
+            raise ConfigError(
+                f"vehicle[{i}].depart_s",
+                f"controller {v.controller!r} drives a fixed set of vehicles (it has no "
+                "reindex), so it cannot take this one on during the run",
+            )
     planner, actuation = _controller_params(data.get("controller"))
     sensors = config.build(SensorParams, data.get("sensors"), "sensors")
     traffic = config.build(Traffic, data.get("traffic"), "traffic")

@@ -177,6 +177,12 @@ BAD = [
         "vehicle[2].gap_m: places the vehicle on top of 'b'",
     ),
     ("depart_negative", VALID + "depart_s = -1.0\n", "vehicle[0].depart_s: must be >= 0"),
+    ("depart_after_end", VALID + "depart_s = 40.0\n", "vehicle[0].depart_s: must be before"),
+    (
+        "depart_fixed_set",
+        VALID + 'depart_s = 5.0\ncontroller = "tests.plugins:Sine"\n',
+        "vehicle[0].depart_s: controller 'tests.plugins:Sine' drives a fixed set of vehicles",
+    ),
     (
         "inflow_without_flow",
         VALID + "\n[traffic]\ninflow = true\n",

@@ -57,6 +57,14 @@ def test_a_vehicle_that_leaves_the_road_ends_the_run_early(tmp_path):
     assert ego["x_m"].iloc[-1] <= 300.0
 
 
+def test_the_command_line_says_when_a_run_ended_early(tmp_path, capsys):
+    path = straight_scenario(tmp_path, "short", controller="never_brake", duration_s=40.0)
+    path.write_text(path.read_text().replace("length_m = 3000.0", "length_m = 300.0"))
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
+    printed = capsys.readouterr().out
+    assert "; ended early at 1" in printed  # ~14 s of the 40
+
+
 @pytest.mark.parametrize("step_s", [0.1, 0.05])
 def test_commanded_acceleration_is_what_sumo_delivers(tmp_path, step_s):
     path = straight_scenario(
