@@ -89,21 +89,18 @@ class _Group:
     def set_speed_mps(self) -> np.ndarray:
         return np.array([self.members[v] for v in self.ids])
 
-    def update(self, simulation: sim.Simulation, world: sim.World) -> bool:
-        """Take on the members SUMO inserted and let go of those that left the road.
+    def update(self, simulation: sim.Simulation, world: sim.World, arrivals: set[str]) -> bool:
+        """Take on the members among this step's ``arrivals`` and let go of those that left.
 
         Returns False when the run must end: the ego left, or a vehicle of a controller that
         cannot change its set of vehicles (no ``reindex``) did.
         """
         present = world.id_set
-        driving = len(self.ids)
-        if driving == len(self.members) and present.issuperset(self.ids):
-            return True  # the usual step: everyone is here (no per-vehicle work)
+        new = (arrivals & self.members.keys()).difference(self.ids)
+        if not new and present.issuperset(self.ids):
+            return True  # the usual step: nobody came or went (no per-vehicle work)
         kept = tuple(vid for vid in self.ids if vid in present)
-        now = set(self.ids)
-        joined = tuple(vid for vid in self.members if vid in present and vid not in now)
-        if len(kept) == driving and not joined:
-            return True
+        joined = tuple(sorted(new, key=world.row))  # in SUMO's order: deterministic
         if EGO_ID in self.ids and EGO_ID not in present:
             return False
         for vid in joined:
@@ -165,7 +162,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
         arrivals = world.id_set - seen
         for vid in arrivals & profiled.keys():  # this package drives the profiled ones
             simulation.take_control(vid)
-        if not all(g.update(simulation, world) for g in groups):
+        if not all(g.update(simulation, world, arrivals) for g in groups):
             ended_early = True
             break
         seen |= arrivals

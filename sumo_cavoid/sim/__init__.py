@@ -68,6 +68,10 @@ class World:
     def _where(self) -> dict[str, int]:
         return {vid: i for i, vid in enumerate(self.ids)}
 
+    def row(self, vid: str) -> int:
+        """The row of one vehicle (-1 if it is not on the road)."""
+        return self._where.get(vid, -1)
+
     def index(self, ids: list[str] | tuple[str, ...]) -> np.ndarray:
         """Rows of ``ids`` (-1 where a vehicle is not on the road)."""
         where = self._where
