@@ -7,15 +7,16 @@ from typing import Any
 
 import numpy as np
 
+from sumo_cavoid import solver
 from sumo_cavoid.comfort import comfort_limits
 from sumo_cavoid.planner import (
     G_MPS2,
     FollowProblem,
     PlannerParams,
-    _blocked,
     follow_interval,
     follow_problem,
     plan,
+    solver_inputs,
 )
 
 
@@ -112,11 +113,13 @@ def solver_benchmark(
         per_vehicle[n] = _best_us(lambda st=st: plan(params=params, **st), repeats) / n
         if n == max(sizes):
             big = st
-    # the unit of the solver's work: J over the whole horizon once per vehicle, as plan()
-    # evaluates it (in cache-sized blocks); plan() / this = evaluations' worth per vehicle
-    prob, lo, hi = search_interval(big, params)
+    # the unit of the solver's work: J over the whole horizon once per vehicle, as the
+    # compiled solver evaluates it; plan() / this = evaluations' worth per vehicle
+    _, lo, hi = search_interval(big, params)
+    v1, v2 = big["ego_speed_mps"], big["leader_speed_mps"]
+    x, c, _ = solver_inputs(v1, big["set_speed_mps"], big["gap_m"], v2, 0.0 * v1, params)
     a = 0.5 * (lo + hi)
-    eval_us = _best_us(lambda: _blocked(prob, None, a, "terms"), repeats) / max(sizes)
+    eval_us = _best_us(lambda: solver.cost(x, c, a), repeats) / max(sizes)
 
     st = random_following_states(slsqp_states, rng)
     res = plan(params=params, **st)

@@ -10,6 +10,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sumo_cavoid import solver
 from sumo_cavoid.comfort import comfort_limits
 from sumo_cavoid.config import non_negative, positive, within
 from sumo_cavoid.modes import Mode
@@ -34,15 +35,6 @@ MU_RANGE = (0.05, 1.5)
 STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill (see _plan)
 LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
 
-# Solver (see _minimise): coarse points per cell, refinement levels, tolerances.
-_GRID_POINTS = 9
-_MAX_LEVELS = 40
-_NEWTON_ITERS = 80
-_X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
-_GAIN_RTOL = 1e-14  # a Newton step that would lower J by less than this (relative) is not taken
-_CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
-_TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
-_ENUM_KINKS = 8  # a split cell with more kinks than this is halved first (branch and bound)
 # Evaluations run in blocks of at most this many (a, t_i) pairs: 128 KiB temporaries stay in
 # cache, and below NumPy's 256 KiB temporary-elision threshold, whose stack check made every
 # chained product on a larger array ~10x slower here.
@@ -116,7 +108,9 @@ class FollowProblem:
     """The objective of eqs. 15-19 for n vehicles, with everything that does not depend on a.
 
     Build it with :func:`follow_problem`; ``terms``, ``cost`` and ``derivatives`` evaluate it
-    for candidate accelerations (the solver, the benchmark and the tests share it).
+    for candidate accelerations. This is the reference statement of J in NumPy: plan()
+    searches the same J with the compiled :mod:`sumo_cavoid.solver`, and the tests hold one
+    to the other; the benchmark's SLSQP and the dense-grid references use it.
     """
 
     t_s: FloatArray  # (N,) prediction instants
@@ -138,20 +132,6 @@ class FollowProblem:
             self.v_cap_mps[idx],
             self.gm_m[idx],
             self.w_s[idx],
-            self.k_v,
-            self.v_eps_mps,
-            self.slope_per_m,
-        )
-
-    def _rows(self, rows: slice) -> FollowProblem:
-        """The sub-problem of a contiguous block of vehicles (views, no copies)."""
-        return FollowProblem(
-            self.t_s,
-            self.half_t2,
-            self.v1_mps[rows],
-            self.v_cap_mps[rows],
-            self.gm_m[rows],
-            self.w_s[rows],
             self.k_v,
             self.v_eps_mps,
             self.slope_per_m,
@@ -353,312 +333,34 @@ def follow_problem(
     return problem, d_des, a_feas
 
 
-def _blocked(prob: FollowProblem, rows: NDArray[np.intp] | None, x: FloatArray, fn: str) -> tuple:
-    """``getattr(prob.take(rows), fn)(x)`` evaluated in cache-sized blocks of rows.
+def solver_inputs(
+    v1: FloatArray,
+    v_des: FloatArray,
+    s0: FloatArray,
+    v2: FloatArray,
+    a2: FloatArray,
+    params: PlannerParams,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The rows ``x`` and constants ``c`` of :mod:`sumo_cavoid.solver`, and ``d_des`` (eq. 4).
 
-    ``rows=None`` means all of ``prob``'s vehicles (blocks are then views, not copies). Blocks
-    of ``_BLOCK_ELEMS`` stay in cache and in the reused buffers of :func:`_scratch`.
+    For finite, sanitised states. The leader's acceleration is used only with
+    ``leader_model = "constant_accel"`` (else the paper's constant-speed leader). d_des at the
+    current speeds is held over the horizon, as eq. 18 writes a single d_des.
     """
-    m = x.shape[0]
-    per_row = max(1, (x.size // max(m, 1)) * prob.t_s.size)
-    step = max(1, _BLOCK_ELEMS // per_row)
-    if m <= step:
-        sub = prob if rows is None else prob.take(rows)
-        return getattr(sub, fn)(x)
-    outs: list[list[FloatArray]] = []
-    for s in range(0, m, step):
-        sl = slice(s, s + step)
-        sub = prob._rows(sl) if rows is None else prob.take(rows[sl])
-        outs.append(getattr(sub, fn)(x[sl]))
-    return tuple(np.concatenate(parts) for parts in zip(*outs, strict=True))
-
-
-def _refine(
-    prob: FollowProblem, x: FloatArray, lo: FloatArray, hi: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Safeguarded Newton on dJ/da inside brackets ``lo <= x <= hi`` holding one minimum each.
-
-    Each iteration tries the Newton point ``x - J'/J''`` when ``J'' > 0`` and it falls inside
-    the bracket, else halves the bracket side J' points into; a trial that does not lower J
-    shrinks the bracket and forces a halving next (so kinks, where Newton would oscillate, are
-    bisected). A point at the bracket end with J' pointing out of it is a bound minimum.
-    Only unconverged items are evaluated again.
-
-    Returns
-    -------
-    x, J : ndarray
-        The refined acceleration and its cost.
-    """
-    if x.size == 1:
-        return _refine_one(prob, float(x[0]), float(lo[0]), float(hi[0]))
-    x = x.copy()
-    lo = lo.copy()
-    hi = hi.copy()
-    f, g, h = _blocked(prob, None, x, "derivatives")
-    failed = np.zeros(x.shape, dtype=bool)
-    act = np.arange(x.size)
-    for _ in range(_NEWTON_ITERS):
-        xa, la, ha, fa, ga, hha, fl = x[act], lo[act], hi[act], f[act], g[act], h[act], failed[act]
-        far = np.where(ga < 0, ha, la)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            c = xa - ga / hha
-        newton = (hha > 0) & ~fl & (c > la) & (c < ha)
-        c = np.where(newton, c, 0.5 * (xa + far))
-        tol = _X_TOL * (1.0 + np.abs(xa))
-        # converged: the step is below tolerance, or a Newton step could lower J only by a
-        # negligible g^2 / 2h (J(x) is then within _GAIN_RTOL of the local minimum)
-        gain = np.where(newton, 0.5 * ga * (xa - c), np.inf)
-        done = (np.abs(c - xa) <= tol) | (ha - la <= tol) | (ga == 0) | (gain <= _GAIN_RTOL * fa)
-        if np.all(done):
-            break
-        keep = ~done
-        act = act[keep]
-        xa, la, ha, fa, c = xa[keep], la[keep], ha[keep], fa[keep], c[keep]
-        fc, gc, hc = _blocked(prob, act, c, "derivatives")
-        better = fc <= fa  # equal: at rounding level, so no reason to stop trusting Newton
-        right = c > xa
-        # bracket update of a unimodal search: the better point becomes x, the other a bound
-        lo[act] = np.where(better & right, xa, np.where(~better & ~right, c, la))
-        hi[act] = np.where(better & ~right, xa, np.where(~better & right, c, ha))
-        x[act] = np.where(better, c, xa)
-        f[act] = np.where(better, fc, fa)
-        g[act] = np.where(better, gc, g[act])
-        h[act] = np.where(better, hc, h[act])
-        failed[act] = ~better
-    return x, f
-
-
-def _refine_one(
-    prob: FollowProblem, x: float, lo: float, hi: float
-) -> tuple[FloatArray, FloatArray]:
-    """:func:`_refine` for a single item, step for step, with the bookkeeping in Python floats.
-
-    At one vehicle per call (the paper scenarios) the array bookkeeping of the batched loop
-    cost more than the derivative evaluations themselves.
-    """
-    fa, ga, ha = (float(r[0]) for r in prob.derivatives(np.array([x])))
-    failed = False
-    for _ in range(_NEWTON_ITERS):
-        newton = ha > 0 and not failed and lo < x - ga / ha < hi
-        c = x - ga / ha if newton else 0.5 * (x + (hi if ga < 0 else lo))
-        tol = _X_TOL * (1.0 + abs(x))
-        gain = 0.5 * ga * (x - c) if newton else math.inf
-        if abs(c - x) <= tol or hi - lo <= tol or ga == 0 or gain <= _GAIN_RTOL * fa:
-            break
-        fc, gc, hc = (float(r[0]) for r in prob.derivatives(np.array([c])))
-        better = fc <= fa
-        right = c > x
-        if better:
-            lo, hi = (x, hi) if right else (lo, x)
-            x, fa, ga, ha = c, fc, gc, hc
-        else:
-            lo, hi = (lo, c) if right else (c, hi)
-        failed = not better
-    return np.array([x]), np.array([fa])
-
-
-def _kink_range(
-    prob: FollowProblem, c: FloatArray, lo: FloatArray, hi: FloatArray
-) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:
-    """Whether some predicted speed crosses v_eps for an a in ``[lo, hi]`` (cells, shape (m, K)).
-
-    ``v_i = v_eps`` at ``a_i = (v_eps - v1) / t_i``; there ``1 / max(v, v_eps)^2`` has a concave
-    kink, and between two of them J is smooth. ``lo t <= c <= hi t`` (``c = v_eps - v1``)
-    bounds the t_i in closed form; the interval is widened by a step so rounding never hides
-    a kink.
-    """
-    c = c[:, None]
-    dt = prob.t_s[0]
-    n_steps = prob.t_s.size
-    with np.errstate(divide="ignore", invalid="ignore"):
-        by_lo, by_hi = c / lo, c / hi
-    t_lo = np.maximum(np.where(lo < 0, by_lo, 0.0), np.where(hi > 0, by_hi, 0.0))
-    t_hi = np.minimum(np.where(lo > 0, by_lo, np.inf), np.where(hi < 0, by_hi, np.inf))
-    empty = ((lo == 0) & (c < 0)) | ((hi == 0) & (c > 0))
-    i_lo = np.maximum(np.ceil(t_lo / dt) - 1, 1)
-    i_hi = np.minimum(np.floor(np.minimum(t_hi, 1e9) / dt) + 1, n_steps)
-    return ~empty & (i_lo <= i_hi), i_lo, i_hi
-
-
-def _update_best(
-    owner: NDArray[np.intp], a: FloatArray, j: FloatArray, best_a: FloatArray, best_j: FloatArray
-) -> None:
-    """Keep, per vehicle, the lowest J among the items it owns (in place)."""
-    order = np.lexsort((j, owner))
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = owner[order][1:] != owner[order][:-1]
-    win = order[first]
-    better = j[win] < best_j[owner[win]]
-    best_j[owner[win[better]]] = j[win[better]]
-    best_a[owner[win[better]]] = a[win[better]]
-
-
-def _minimise(prob: FollowProblem, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Global minimum of J over ``[lo, hi]`` for every vehicle at once (branch and bound).
-
-    J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
-    and never widens a predicted gap), so on a cell ``[a_l, a_r]`` ``J >= J1(a_r) + J2(a_l)``:
-    a monotone lower bound from two evaluations. J is smooth except at kinks where a predicted
-    speed crosses v_eps (``a_i = (v_eps - v1) / t_i``, concave) or reaches the cap
-    (``a_i = (v_c - v1) / t_i``, convex); when the ego stops or caps inside the horizon they
-    make J rippled, with local minima between or at many of them.
-
-    1. Evaluate J on a uniform grid (plus a = 0, so flat stretches such as a stopped ego
-       resolve to 0) and take the best grid point (ties toward the smallest |a|). Where its
-       two neighbouring cells hold no kink, refine it there with :func:`_refine`; otherwise
-       the grid point is the incumbent and both cells go to step 2 (refining across a kink
-       would only bisect down to it).
-    2. Every other cell whose lower bound is below the best J found (less a relative 1e-11),
-       and each refined cell that contains a kink, is split. A cell with more than
-       ``_ENUM_KINKS`` kinks is first halved at its middle kink, level by level, keeping a
-       half only while its bound is below the best J (branch and bound: at low a the cap
-       kinks are dense, and only the few near the minimum matter). The remaining segments are
-       split at all their kinks into smooth pieces; every kink is a candidate, and a piece
-       whose bound is still below the best J is refined only if J' points inward at both of
-       its ends (else its minimum is an end, already a candidate), from the root of the
-       chord of J' between them.
-
-    The result is the global minimum provided each smooth piece (between kinks, at most one
-    coarse cell wide) holds at most one local minimum; everything else is excluded by bounds.
-
-    Returns
-    -------
-    a, J : ndarray, shape (n,)
-    """
-    n = lo.size
-    best_a = hi.copy()
-    best_j = np.full(n, np.inf)
-    frac = np.linspace(0.0, 1.0, _GRID_POINTS)
-    grid = lo[:, None] + (hi - lo)[:, None] * frac
-    grid[:, -1] = hi
-    zero = np.clip(0.0, lo, hi)[:, None]
-    grid = np.sort(np.concatenate([grid, zero], axis=1), axis=1)
-    j1, j2 = _blocked(prob, None, grid, "terms")
-    jg = j1 + j2
-    jmin = jg.min(axis=1)
-    tie = jg <= jmin[:, None] + _TIE_RTOL * np.abs(jmin)[:, None]
-    k = np.argmin(np.where(tie, np.abs(grid), np.inf), axis=1)
-    last = grid.shape[1] - 1
-    kl = np.maximum(k - 1, 0)
-    kr = np.minimum(k + 1, last)
-    rows = np.arange(n)
-    cell = np.arange(last)
-    covered = (cell[None, :] >= kl[:, None]) & (cell[None, :] < kr[:, None])
-    a_l, a_r = grid[:, :-1], grid[:, 1:]
-    kink_c = (prob.v_eps_mps - prob.v1_mps, prob.v_cap_mps - prob.v1_mps)
-    ranges = [_kink_range(prob, c, a_l, a_r) for c in kink_c]
-    kinked = ranges[0][0] | ranges[1][0]
-    wide = a_r - a_l > _X_TOL * (1.0 + np.abs(a_r))
-    # Refining across a kink only bisects down to it, and such cells are split below anyway:
-    # refine now only where both refined cells are smooth; elsewhere the best grid point is
-    # the incumbent (a weaker threshold, so at worst more cells are split) and both refined
-    # cells go to the split stage.
-    smooth = ~np.any(covered & kinked & wide, axis=1)
-    best_a, best_j = grid[rows, k], jg[rows, k]
-    sm = np.flatnonzero(smooth)
-    if sm.size:
-        sub = prob if sm.size == n else prob.take(sm)
-        best_a[sm], best_j[sm] = _refine(sub, best_a[sm], grid[sm, kl[sm]], grid[sm, kr[sm]])
-    # cells to split: not excluded by their bound, or refined cells under a kink
-    bound = j1[:, 1:] + j2[:, :-1]
-    thr = (best_j - _CERT_RTOL * np.abs(best_j))[:, None]
-    split = wide & ((~covered & (bound < thr)) | (covered & (kinked | ~smooth[:, None])))
-    item, c = np.nonzero(split)
-    if item.size == 0:
-        return best_a, best_j
-    own, A, B = item, a_l[item, c], a_r[item, c]
-    a1, a2, b1, b2 = j1[item, c], j2[item, c], j1[item, c + 1], j2[item, c + 1]
-    # Branch and bound over the kinks: a cell holding many kinks is halved at its middle kink
-    # and each half kept only while its monotone bound is below the best J, so only the few
-    # segments near the minimum are enumerated kink by kink below.
-    # the split cells' kink ranges are known from the grid stage
-    rng = [
-        (h[item, c][:, None], lo_[item, c][:, None], hi_[item, c][:, None])
-        for h, lo_, hi_ in ranges
-    ]
-    for level in range(_MAX_LEVELS):
-        if level:
-            rng = [_kink_range(prob, kc[own], A[:, None], B[:, None]) for kc in kink_c]
-        cnt = [np.where(h[:, 0], hi_[:, 0] - lo_[:, 0] + 1, 0) for h, lo_, hi_ in rng]
-        big = np.flatnonzero(cnt[0] + cnt[1] > _ENUM_KINKS)
-        if big.size == 0:
-            break
-        fam = cnt[1][big] > cnt[0][big]
-        mid = np.where(
-            fam, rng[1][1][big, 0] + rng[1][2][big, 0], rng[0][1][big, 0] + rng[0][2][big, 0]
-        )
-        mid = (mid // 2).astype(np.intp)
-        ob = own[big]
-        kv = np.where(fam, kink_c[1][ob], kink_c[0][ob]) / prob.t_s[mid - 1]
-        kv = np.clip(kv, A[big], B[big])
-        m1, m2 = _blocked(prob, ob, kv, "terms")
-        _update_best(ob, kv, m1 + m2, best_a, best_j)
-        # the left half replaces the segment, the right half is appended
-        own = np.concatenate([own, ob])
-        A = np.concatenate([A, kv])
-        B = np.concatenate([B, B[big]])
-        a1, a2 = np.concatenate([a1, m1]), np.concatenate([a2, m2])
-        b1, b2 = np.concatenate([b1, b1[big]]), np.concatenate([b2, b2[big]])
-        B[big], b1[big], b2[big] = kv, m1, m2
-        t_own = best_j[own] - _CERT_RTOL * np.abs(best_j[own])
-        keep = np.flatnonzero((b1 + a2 < t_own) & (B - A > _X_TOL * (1.0 + np.abs(B))))
-        own, A, B, a1, a2, b1, b2 = (x[keep] for x in (own, A, B, a1, a2, b1, b2))
-        if own.size == 0:
-            return best_a, best_j
-    # pieces: the segment's ends and the kinks inside it (the kink ranges are one step wide
-    # on each side, so points are clipped into the segment)
-    seg = np.arange(own.size)
-    pts_list, cell_list = [A, B], [seg, seg]
-    for kc in kink_c:
-        has, i_lo, i_hi = _kink_range(prob, kc[own], A[:, None], B[:, None])
-        first = np.where(has[:, 0], i_lo[:, 0], 1).astype(np.intp)
-        count = np.where(has[:, 0], i_hi[:, 0] - i_lo[:, 0] + 1, 0).astype(np.intp)
-        cid = np.repeat(seg, count)
-        offset = np.repeat(np.cumsum(count) - count, count)
-        idx = first[cid] + (np.arange(cid.size) - offset)
-        kv = kc[own[cid]] / prob.t_s[idx - 1]
-        pts_list.append(np.clip(kv, A[cid], B[cid]))
-        cell_list.append(cid)
-    kinks = np.concatenate(pts_list[2:])
-    k_own = own[np.concatenate(cell_list[2:])]
-    k1, k2 = _blocked(prob, k_own, kinks, "terms")
-    _update_best(k_own, kinks, k1 + k2, best_a, best_j)
-    pts = np.concatenate(pts_list)
-    pcell = np.concatenate(cell_list)
-    q1 = np.concatenate([a1, b1, k1])
-    q2 = np.concatenate([a2, b2, k2])
-    # at equal a, the ends come first (lexsort is stable), so a clipped kink never sits
-    # between a segment's end and its own copy
-    order = np.lexsort((pts, pcell))
-    pts, pcell, q1, q2 = pts[order], pcell[order], q1[order], q2[order]
-    pown = own[pcell]
-    same = pcell[1:] == pcell[:-1]
-    lb = q1[1:] + q2[:-1]
-    thr = best_j[pown[1:]] - _CERT_RTOL * np.abs(best_j[pown[1:]])
-    width_ok = pts[1:] - pts[:-1] > _X_TOL * (1.0 + np.abs(pts[1:]))
-    piece = np.flatnonzero(same & width_ok & (lb < thr))
-    if piece.size == 0:
-        return best_a, best_j
-    pl, pr = pts[piece], pts[piece + 1]
-    # start just inside the piece: at a kink the one-sided derivative belongs to the neighbour
-    nudge = 1e-6 * (pr - pl)
-    owners = pown[piece]
-    # Both ends are already candidates: with one local minimum per piece, only a piece whose
-    # slope points inward at both ends (J' < 0 at its left, > 0 at its right) has an interior
-    # one, so only those are refined (most pieces between close kinks are monotone).
-    ends = np.concatenate([pl + nudge, pr - nudge])
-    _, ge, _ = _blocked(prob, np.concatenate([owners, owners]), ends, "derivatives")
-    inner = np.flatnonzero((ge[: piece.size] < 0) & (ge[piece.size :] > 0))
-    if inner.size == 0:
-        return best_a, best_j
-    # start where the chord of J' between the ends crosses zero (closer than either end)
-    gl, gr = ge[: piece.size][inner], ge[piece.size :][inner]
-    a_l, a_r = pl[inner] + nudge[inner], pr[inner] - nudge[inner]
-    x0 = np.clip(a_l - gl * (a_r - a_l) / (gr - gl), a_l, a_r)
-    owners = owners[inner]
-    xr, fr = _refine(prob.take(owners), x0, pl[inner], pr[inner])
-    _update_best(owners, xr, fr, best_a, best_j)
-    return best_a, best_j
+    x = np.zeros((v1.size, solver.N_FIELDS))
+    x[:, solver.V1] = v1
+    x[:, solver.VC] = np.maximum(params.v_max_factor * v_des, v1)
+    x[:, solver.S0] = s0
+    x[:, solver.V2] = v2
+    if params.leader_model == "constant_accel":
+        x[:, solver.A2] = a2
+    d_des = desired_distance(v1, v2, params)
+    x[:, solver.W_S] = params.k_s * d_des
+    steps = round(params.horizon_s / params.dt_s)
+    c = np.array(
+        [params.dt_s, steps, SIGMOID_SLOPE_PER_M, params.k_v, params.v_eps_mps, params.s_min_m]
+    )
+    return x, c, d_des
 
 
 def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> FloatArray:
@@ -850,8 +552,8 @@ def _plan(
     follow = has_target & ~risk
     idx = np.flatnonzero(follow)
     if idx.size:
-        prob, dd, a_feas = follow_problem(v1[idx], v_des[idx], s0[idx], v2[idx], params, a2[idx])
-        d_des[idx] = dd
+        x, c, d_des[idx] = solver_inputs(v1[idx], v_des[idx], s0[idx], v2[idx], a2[idx], params)
+        a_feas = solver.feasible_accel(x, c, params.d_s_m)
         mg = mu_g[idx]
         lo, top = follow_interval(
             v1[idx], v_des[idx], mg, a_hi[idx], c_lo[idx], lim.decel_mps2[idx], a_feas, params
@@ -862,7 +564,7 @@ def _plan(
         jsol = np.full(idx.size, np.nan)
         if np.any(ok):
             okk = np.flatnonzero(ok)
-            sol[okk], jsol[okk] = _minimise(prob.take(okk), lo[okk], top[okk])
+            sol[okk], jsol[okk] = solver.solve(x[okk], c, lo[okk], top[okk])
         sol = np.where(ok, sol, -mg)
         # Standstill hold, as every stop-and-go ACC has: J1's 1 / max(v, v_eps)^2 rewards a
         # stopped ego for moving at all, so behind a standing target the optimum creeps toward
@@ -874,7 +576,7 @@ def _plan(
             sol[held] = 0.0
         again = np.flatnonzero(~ok | held)  # J at a command that is not the solver's
         if again.size:
-            jsol[again] = prob.take(again).cost(sol[again])
+            jsol[again] = solver.cost(x[again], c, sol[again])
         tol = 1e-9 * (1.0 + np.abs(sol))
         at_end = (np.abs(sol - top) <= tol) | (np.abs(sol - lo) <= tol)
         accel[idx] = sol

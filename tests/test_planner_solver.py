@@ -1,10 +1,16 @@
-"""Solver internals: blocked evaluation, the one-item refine, global minima among cap kinks."""
+"""The compiled solver: its J is the NumPy objective's, global minima among cap kinks, threads."""
 
 import numpy as np
 import pytest
 
 from sumo_cavoid import planner as pl
-from sumo_cavoid.bench_solver import grid_minimum, random_following_states, search_interval
+from sumo_cavoid import solver
+from sumo_cavoid.bench_solver import (
+    broad_states,
+    grid_minimum,
+    random_following_states,
+    search_interval,
+)
 from sumo_cavoid.modes import Mode
 
 P = pl.PlannerParams()
@@ -17,28 +23,44 @@ def _problem(n, seed):
     return prob.take(ok), lo[ok], hi[ok]
 
 
-def test_blocked_evaluation_matches_one_call():
-    prob, lo, hi = _problem(700, 1)  # several blocks of _BLOCK_ELEMS
-    a = lo + (hi - lo) * np.random.default_rng(2).uniform(0, 1, lo.size)
-    grid = lo[:, None] + (hi - lo)[:, None] * np.linspace(0, 1, 5)
-    for fn, x in (("terms", grid), ("derivatives", a)):
-        whole = getattr(prob, fn)(x)
-        parts = pl._blocked(prob, None, x, fn)
-        rows = np.arange(lo.size)[::-1]
-        gathered = pl._blocked(prob, rows, x[rows], fn)
-        for w, p, g in zip(whole, parts, gathered, strict=True):
-            np.testing.assert_allclose(p, w, rtol=1e-13)
-            np.testing.assert_allclose(g, w[rows], rtol=1e-13)
-    assert all(r.size == 0 for r in pl._blocked(prob, np.arange(0), a[:0], "derivatives"))
+def _rows(st, params, a2=None):
+    """The compiled solver's rows and the NumPy reference objective for the same states."""
+    v1, v2 = st["ego_speed_mps"], st["leader_speed_mps"]
+    a2 = np.zeros_like(v1) if a2 is None else a2
+    x, c, _ = pl.solver_inputs(v1, st["set_speed_mps"], st["gap_m"], v2, a2, params)
+    prob, _, a_feas = pl.follow_problem(v1, st["set_speed_mps"], st["gap_m"], v2, params, a2)
+    return x, c, prob, a_feas
 
 
-def test_one_item_refine_takes_the_batched_steps():
-    prob, lo, hi = _problem(60, 3)
-    x0 = lo + (hi - lo) * np.random.default_rng(4).uniform(0, 1, lo.size)
-    for i in range(lo.size):
-        one = pl._refine_one(prob.take(np.array([i])), x0[i], lo[i], hi[i])
-        two = pl._refine(prob.take(np.array([i, i])), x0[[i, i]], lo[[i, i]], hi[[i, i]])
-        assert one[0][0] == two[0][0] and one[1][0] == two[1][0]
+@pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
+def test_compiled_objective_is_the_numpy_objective(leader_model):
+    """solver.evaluate gives FollowProblem's J1, J2, J, J' and J'' (eqs. 15-19) on broad states,
+    at accelerations that stop the ego, cap it, or neither inside the horizon (so the
+    recursion for exp(x_i) restarts at regime changes and where S_j saturates)."""
+    params = pl.PlannerParams(leader_model=leader_model)
+    st = broad_states(3000, 11)
+    rng = np.random.default_rng(12)
+    a2 = rng.uniform(-4, 2, 3000)
+    x, c, prob, _ = _rows(st, params, a2)
+    for a in (np.zeros(3000), rng.uniform(-12, 6, 3000), rng.uniform(-0.3, 0.3, 3000)):
+        got = np.array([solver.evaluate(x[k], a[k], c, True) for k in range(a.size)])
+        j1, j2 = prob.terms(a)
+        jj, dj, d2j = prob.derivatives(a)
+        np.testing.assert_allclose(got[:, 0], j1, rtol=1e-13)
+        np.testing.assert_allclose(got[:, 1], j2, rtol=1e-12, atol=1e-13 * jj.max())
+        np.testing.assert_allclose(got[:, 2], jj, rtol=1e-12)
+        np.testing.assert_allclose(got[:, 3], dj, rtol=1e-10, atol=1e-10 * np.abs(dj).max())
+        np.testing.assert_allclose(got[:, 4], d2j, rtol=1e-10, atol=1e-10 * np.abs(d2j).max())
+        np.testing.assert_allclose(solver.cost(x, c, a), jj, rtol=1e-12)
+
+
+@pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
+def test_compiled_feasible_bound_is_the_closed_form(leader_model):
+    """solver.feasible_accel is prediction.max_accel_within_reach (eq. 20) to the last bit."""
+    params = pl.PlannerParams(leader_model=leader_model)
+    st = broad_states(3000, 13)
+    x, c, _, a_feas = _rows(st, params, np.random.default_rng(14).uniform(-4, 2, 3000))
+    np.testing.assert_array_equal(solver.feasible_accel(x, c, params.d_s_m), a_feas)
 
 
 def test_global_minimum_among_cap_kinks():
@@ -86,9 +108,9 @@ def test_near_cap_states_against_dense_grid():
         assert r.cost[i] <= jg * (1 + 1e-9), i
 
 
-def test_threads_do_not_share_scratch_buffers():
-    """plan() reuses per-thread evaluation buffers: two threads planning at once (as Dask's
-    threaded workers may) get exactly what each gets alone."""
+def test_threads_plan_independently():
+    """Two threads planning at once (as Dask's threaded workers may; the compiled solver
+    releases the GIL) get exactly what each gets alone."""
     from concurrent.futures import ThreadPoolExecutor
 
     states = [random_following_states(300, np.random.default_rng(s)) for s in (7, 8)]

@@ -1,0 +1,430 @@
+"""Compiled global minimiser of the planner's objective J (eqs. 15-22), vehicle by vehicle.
+
+:class:`sumo_cavoid.planner.FollowProblem` states J in NumPy; this module evaluates the same J
+and searches it with Numba-compiled loops, because the search is sequential per vehicle (a
+grid, a branch and bound over kinks, Newton steps) and NumPy's per-call overhead and its
+passes over ``(vehicles, horizon)`` temporaries made it ~7x slower than the arithmetic. The
+inputs are the plain per-vehicle scalars of the prediction (eqs. 9-14), so nothing of size
+``(vehicles, horizon)`` is built at all.
+
+One evaluation of J needs ``S_j = 1 / (1 + exp(x_i))`` at every step (eq. 17, ``x_i = n (s_i -
+s_min)``). Between two steps of the same motion regime (ego still accelerating, stopped or at
+its cap; leader moving or stopped), ``x_i`` is a quadratic in ``i``, so ``exp(x_i)`` follows
+from ``exp(x_{i-1})`` by two multiplications (a geometric factor whose own ratio is constant);
+``exp`` is called only where a regime starts, and ``x_i`` itself is still computed directly to
+choose the regime and to skip steps where ``S_j`` is 0 or 1 to double precision.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+EXP_CAP = 700.0  # as FollowProblem: exp(min(x, 700)) never overflows
+_RANGE = 600.0  # |x| beyond this: S_j is 0 or 1 to double precision (e^-600 ~ 1e-261)
+_MAX_JUMP = 50.0  # a step changing x by more than this restarts the recursion (no overflow)
+
+# Solver (see _minimise): coarse points per cell, refinement levels, tolerances.
+GRID_POINTS = 9
+MAX_LEVELS = 40
+NEWTON_ITERS = 80
+X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
+GAIN_RTOL = 1e-14  # a Newton step that would lower J by less than this (relative) is not taken
+CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
+TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
+ENUM_KINKS = 8  # a cell with more kinks than this is halved first (branch and bound)
+
+# Columns of the per-vehicle state array ``x`` (one row per vehicle).
+V1, VC, S0, V2, A2, W_S = range(6)
+N_FIELDS = 6
+
+
+@_jit
+def _acting_time(v0: float, a: float, v_limit: float) -> float:
+    """How long a constant acceleration acts before ``v_limit`` (prediction.limited_motion)."""
+    if a == 0.0:
+        return math.inf
+    return max((v_limit - v0) / a, 0.0)
+
+
+@_jit
+def evaluate(x, a, c, deriv):
+    """``(J1, J2, J, dJ/da, d2J/da2)`` of one vehicle at one acceleration ``a``.
+
+    ``x`` is the vehicle's row (``V1 .. W_S``), ``c`` the constants ``(dt, N, n, k_v, v_eps,
+    s_min)``. J1 and J2 are eqs. 15 and 18 with their weights; the derivatives (only when
+    ``deriv``; else 0) are FollowProblem.derivatives': one-sided at a kink, on the side the
+    point lies on.
+    """
+    v1, vc, s0, v2, a2, w_s = x[V1], x[VC], x[S0], x[V2], x[A2], x[W_S]
+    dt, n_steps, n, k_v, eps, s_min = c[0], int(c[1]), c[2], c[3], c[4], c[5]
+    t_lim = _acting_time(v1, a, vc if a > 0.0 else 0.0)  # the ego stops or reaches its cap
+    # the leader: a measured braking stops it, an accelerating one is not capped
+    t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
+    j1 = j2 = dj1 = d2j1 = dj2 = d2j2 = tail = 0.0
+    e = f = g = x_prev = 0.0
+    regime = -1  # 2 * (ego acting) + (leader moving); -1: exp(x_i) must be computed afresh
+    for i in range(1, n_steps + 1):
+        t = i * dt
+        acting = t <= t_lim
+        tau = t if acting else t_lim
+        v = a * tau + v1
+        s1 = (tau * tau) * (-0.5 * a) + v * t
+        moving = t <= t_lim2
+        tau2 = t if moving else t_lim2
+        s2 = (v2 + a2 * tau2) * t - 0.5 * a2 * tau2 * tau2
+        xi = (s0 + s2 - s_min) - s1
+        if n != 1.0:
+            xi *= n
+        r = 2 * acting + moving
+        if xi > _RANGE or xi < -_RANGE:
+            s = 0.0 if xi > 0.0 else 1.0
+            e = 0.0
+            regime = -1
+        else:
+            if r == regime and abs(xi - x_prev) <= _MAX_JUMP:
+                e *= f  # exp(x_i) = exp(x_{i-1}) exp(x_i - x_{i-1})
+                f *= g
+            else:
+                # x_{i+1} - x_i = n (ds2 - ds1) with ds = v dt + a dt^2 (2i + 1) / 2 while
+                # accelerating, v dt when held: a geometric factor with ratio exp(n dt^2 da)
+                e = math.exp(min(xi, EXP_CAP))
+                half = 0.5 * dt * dt * (2 * i + 1)
+                d1 = (v1 * dt + a * half) if acting else v * dt
+                d2 = (v2 * dt + a2 * half) if moving else (v2 + a2 * tau2) * dt
+                f = math.exp(n * (d2 - d1))
+                g = math.exp(n * dt * dt * ((a2 if moving else 0.0) - (a if acting else 0.0)))
+                regime = r
+            s = 0.0  # set below from one division
+        x_prev = xi
+        w = v if v > eps else eps
+        if regime >= 0:
+            q = 1.0 + e
+            rw = 1.0 / (w * q)  # one division gives 1 / w and S_j = 1 / (1 + e)
+            iw = rw * q
+            s = rw * w
+        else:
+            iw = 1.0 / w
+        f1 = iw * iw
+        j1 += f1
+        j2 += s
+        if deriv:
+            if acting and v > eps:  # dv/da = t moves 1 / max(v, v_eps)^2
+                w3dv = f1 * iw * t
+                dj1 += w3dv
+                d2j1 += w3dv * iw * t
+            if regime >= 0:
+                ds = 0.5 * tau * tau  # ds1/da
+                qds = s * s * e * ds  # S (1 - S) ds1/da
+                dj2 += qds
+                d2j2 += (1.0 - 2.0 * s) * ds * qds
+                if not acting:
+                    tail += qds  # d2s1/da2 = -2 ds1/da / a after a stop or cap
+    j1 *= k_v
+    j2 *= w_s
+    if not deriv:
+        return j1, j2, j1 + j2, 0.0, 0.0
+    d2j2 = n * n * d2j2
+    if a != 0.0:
+        d2j2 += tail * (-2.0 * n / a)
+    dj = -2.0 * k_v * dj1 + w_s * n * dj2
+    d2j = 6.0 * k_v * d2j1 + w_s * d2j2
+    return j1, j2, j1 + j2, dj, d2j
+
+
+@_jit
+def max_accel_within_reach(x, c, d_s):
+    """Largest a keeping every predicted gap ``s_i >= d_s`` (eq. 20), one vehicle.
+
+    prediction.max_accel_within_reach for the reach ``L_i = s0 + s2(t_i) - d_s``: ``-inf`` when
+    some ``L_i < 0``, ``+inf`` when no ``L_i`` binds.
+    """
+    v1, vc, s0, v2, a2 = x[V1], x[VC], x[S0], x[V2], x[A2]
+    dt, n_steps = c[0], int(c[1])
+    t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
+    best = math.inf
+    for i in range(1, n_steps + 1):
+        t = i * dt
+        tau2 = t if t <= t_lim2 else t_lim2
+        reach = (s0 + ((v2 + a2 * tau2) * t - 0.5 * a2 * tau2 * tau2)) - d_s
+        if reach < 0.0:
+            return -math.inf
+        if reach >= vc * t:
+            continue
+        if reach < 0.5 * v1 * t:  # stopped before t: s1 = v1^2 / (2 |a|)
+            ai = -v1 * (v1 / (2.0 * reach))
+        elif reach <= 0.5 * (v1 + vc) * t:  # still accelerating: s1 = v1 t + a t^2 / 2
+            ai = 2.0 * (reach - v1 * t) / (t * t)
+        else:  # capped before t: s1 = vc t - (vc - v1)^2 / (2 a)
+            ai = (vc - v1) ** 2 / (2.0 * (vc * t - reach))
+        best = min(best, ai)
+    return best
+
+
+@_jit
+def _refine(x, c, a, lo, hi):
+    """Safeguarded Newton on dJ/da inside ``lo <= a <= hi``, a bracket holding one minimum.
+
+    Tries the Newton point ``a - J'/J''`` when ``J'' > 0`` and it falls inside the bracket,
+    else halves the bracket side J' points into; a trial that does not lower J shrinks the
+    bracket and forces a halving next (so kinks, where Newton would oscillate, are bisected).
+    A point at the bracket end with J' pointing out of it is a bound minimum.
+    """
+    _, _, fa, ga, ha = evaluate(x, a, c, True)
+    failed = False
+    for _ in range(NEWTON_ITERS):
+        step = ga / ha if ha > 0.0 else 0.0
+        newton = ha > 0.0 and not failed and lo < a - step < hi
+        trial = a - step if newton else 0.5 * (a + (hi if ga < 0.0 else lo))
+        # converged: the step is below tolerance, or a Newton step could lower J only by a
+        # negligible g^2 / 2h (J(a) is then within GAIN_RTOL of the local minimum)
+        gain = 0.5 * ga * (a - trial) if newton else math.inf
+        tol = X_TOL * (1.0 + abs(a))
+        if abs(trial - a) <= tol or hi - lo <= tol or ga == 0.0 or gain <= GAIN_RTOL * fa:
+            break
+        _, _, fc, gc, hc = evaluate(x, trial, c, True)
+        better = fc <= fa  # equal: at rounding level, so no reason to stop trusting Newton
+        if better:
+            if trial > a:
+                lo = a
+            else:
+                hi = a
+            a, fa, ga, ha = trial, fc, gc, hc
+        elif trial > a:
+            hi = trial
+        else:
+            lo = trial
+        failed = not better
+    return a, fa
+
+
+@_jit
+def _kink_range(cc, lo, hi, dt, n_steps):
+    """Steps ``i_lo..i_hi`` whose kink ``a_i = cc / t_i`` may lie in ``[lo, hi]``.
+
+    ``v_i = v1 + a t_i`` crosses ``v1 + cc`` at ``a_i``: ``cc = v_eps - v1`` (a concave kink of
+    1 / max(v, v_eps)^2) or ``cc = v_cap - v1`` (the cap, convex); between two of them J is
+    smooth. The range is widened by a step so rounding never hides a kink.
+    """
+    t_lo = 0.0
+    if lo < 0.0:
+        t_lo = max(t_lo, cc / lo)
+    if hi > 0.0:
+        t_lo = max(t_lo, cc / hi)
+    t_hi = math.inf
+    if lo > 0.0:
+        t_hi = min(t_hi, cc / lo)
+    if hi < 0.0:
+        t_hi = min(t_hi, cc / hi)
+    empty = (lo == 0.0 and cc < 0.0) or (hi == 0.0 and cc > 0.0)
+    i_lo = max(math.ceil(t_lo / dt) - 1, 1)
+    i_hi = min(math.floor(min(t_hi, 1e9) / dt) + 1, n_steps)
+    if empty or i_lo > i_hi:
+        return 0, 1
+    return i_hi - i_lo + 1, i_lo
+
+
+@_jit
+def _minimise(x, c, lo, hi, pts, q1, q2):
+    """Global minimum ``(a, J)`` of J over ``[lo, hi]`` for one vehicle (branch and bound).
+
+    J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
+    and never widens a predicted gap), so on a cell ``[a_l, a_r]`` ``J >= J1(a_r) + J2(a_l)``:
+    a monotone lower bound from two evaluations. J is smooth except at kinks where a predicted
+    speed crosses v_eps (``a_i = (v_eps - v1) / t_i``, concave) or reaches the cap
+    (``a_i = (v_c - v1) / t_i``, convex); when the ego stops or caps inside the horizon they
+    make J rippled, with local minima between or at many of them.
+
+    1. Evaluate J on a uniform grid (plus a = 0, so flat stretches such as a stopped ego
+       resolve to 0) and take the best grid point (ties toward the smallest |a|). Where its
+       two neighbouring cells hold no kink, refine it there with :func:`_refine`; otherwise
+       the grid point is the incumbent and both cells are searched as in step 2.
+    2. Every other cell whose lower bound is below the best J found (less a relative
+       ``CERT_RTOL``) is searched, lowest bound first: a segment with more than ``ENUM_KINKS``
+       kinks is halved at its middle kink, keeping a half only while its bound is below the
+       best J; a segment with fewer is split at all of its kinks into smooth pieces. Every
+       kink is a candidate, and a piece whose bound is still below the best J is refined only
+       if J' points inward at both of its ends (else its minimum is an end, already a
+       candidate), from the root of the chord of J' between them.
+
+    The result is the global minimum provided each smooth piece (between kinks, at most one
+    coarse cell wide) holds at most one local minimum; everything else is excluded by bounds.
+    ``pts``, ``q1``, ``q2`` are scratch arrays of at least ``2 N + 2 + 4 MAX_LEVELS`` entries.
+    """
+    dt, n_steps = c[0], int(c[1])
+    eps = c[4]
+    kinks_c = (eps - x[V1], x[VC] - x[V1])
+    # 1. the grid, with a = 0 in its sorted place
+    m = GRID_POINTS + 1
+    grid = np.empty(m)
+    g1 = np.empty(m)
+    g2 = np.empty(m)
+    zero = min(max(0.0, lo), hi)
+    k = 0
+    placed = False
+    for j in range(GRID_POINTS):
+        p = hi if j == GRID_POINTS - 1 else lo + (hi - lo) * (j / (GRID_POINTS - 1))
+        if not placed and zero < p:
+            grid[k] = zero
+            k += 1
+            placed = True
+        grid[k] = p
+        k += 1
+    if not placed:
+        grid[k] = zero
+    for j in range(m):
+        g1[j], g2[j], _, _, _ = evaluate(x, grid[j], c, False)
+    jmin = math.inf
+    for j in range(m):
+        jmin = min(jmin, g1[j] + g2[j])
+    kb = 0
+    for j in range(m):
+        if g1[j] + g2[j] <= jmin + TIE_RTOL * abs(jmin) and (
+            abs(grid[j]) < abs(grid[kb]) or g1[kb] + g2[kb] > jmin + TIE_RTOL * abs(jmin)
+        ):
+            kb = j
+    kl, kr = max(kb - 1, 0), min(kb + 1, m - 1)
+    best_a, best_j = grid[kb], g1[kb] + g2[kb]
+    smooth = True
+    for j in range(kl, kr):
+        if grid[j + 1] - grid[j] > X_TOL * (1.0 + abs(grid[j + 1])):
+            for cc in kinks_c:
+                if _kink_range(cc, grid[j], grid[j + 1], dt, n_steps)[0] > 0:
+                    smooth = False
+    if smooth:
+        best_a, best_j = _refine(x, c, best_a, grid[kl], grid[kr])
+    # 2. the cells still in doubt, as a stack of segments (a, b, J1(a), J2(a), J1(b), J2(b),
+    # depth), searched lowest bound first
+    cap = 64 + 4 * MAX_LEVELS
+    seg = np.empty((cap, 7))
+    top = 0
+    for j in range(m - 1):
+        covered = kl <= j < kr
+        if covered and smooth:
+            continue  # refined: a smooth neighbourhood of the best grid point
+        seg[top, 0], seg[top, 1] = grid[j], grid[j + 1]
+        seg[top, 2], seg[top, 3] = g1[j], g2[j]
+        seg[top, 4], seg[top, 5] = g1[j + 1], g2[j + 1]
+        seg[top, 6] = 0.0
+        top += 1
+    while top > 0:
+        # the lowest bound first: it is the likeliest to lower best_j and prune the rest
+        pick = 0
+        for j in range(1, top):
+            if seg[j, 4] + seg[j, 3] < seg[pick, 4] + seg[pick, 3]:
+                pick = j
+        A, B, ja1, ja2, jb1, jb2 = (
+            seg[pick, 0],
+            seg[pick, 1],
+            seg[pick, 2],
+            seg[pick, 3],
+            seg[pick, 4],
+            seg[pick, 5],
+        )
+        depth = seg[pick, 6]
+        top -= 1
+        seg[pick] = seg[top]
+        thr = best_j - CERT_RTOL * abs(best_j)
+        if not (jb1 + ja2 < thr) or not (B - A > X_TOL * (1.0 + abs(B))):
+            continue
+        n0, i0 = _kink_range(kinks_c[0], A, B, dt, n_steps)
+        n1, i1 = _kink_range(kinks_c[1], A, B, dt, n_steps)
+        if n0 + n1 > ENUM_KINKS and depth < MAX_LEVELS and top + 2 <= cap:
+            # halve at the middle kink of the denser family
+            if n1 > n0:
+                mid = (2 * i1 + n1 - 1) // 2
+                kv = kinks_c[1] / (mid * dt)
+            else:
+                mid = (2 * i0 + n0 - 1) // 2
+                kv = kinks_c[0] / (mid * dt)
+            kv = min(max(kv, A), B)
+            m1, m2, mj, _, _ = evaluate(x, kv, c, False)
+            if mj < best_j:
+                best_a, best_j = kv, mj
+            for h in range(2):
+                lo_h, hi_h = (A, kv) if h == 0 else (kv, B)
+                seg[top, 0], seg[top, 1] = lo_h, hi_h
+                seg[top, 2], seg[top, 3] = (ja1, ja2) if h == 0 else (m1, m2)
+                seg[top, 4], seg[top, 5] = (m1, m2) if h == 0 else (jb1, jb2)
+                seg[top, 6] = depth + 1
+                top += 1
+            continue
+        # split at every kink: the ends and the kinks (clipped into the segment), sorted
+        npt = 0
+        pts[npt], q1[npt], q2[npt] = A, ja1, ja2
+        npt += 1
+        for fam in range(2):
+            cnt, first = (n0, i0) if fam == 0 else (n1, i1)
+            for idx in range(first, first + cnt):
+                kv = min(max(kinks_c[fam] / (idx * dt), A), B)
+                k1, k2, kj, _, _ = evaluate(x, kv, c, False)
+                if kj < best_j:
+                    best_a, best_j = kv, kj
+                pts[npt], q1[npt], q2[npt] = kv, k1, k2
+                npt += 1
+        pts[npt], q1[npt], q2[npt] = B, jb1, jb2
+        npt += 1
+        # insertion sort by a; the ends stay outside their clipped copies (stable)
+        for u in range(1, npt):
+            pu, r1, r2 = pts[u], q1[u], q2[u]
+            w = u - 1
+            while w >= 0 and pts[w] > pu:
+                pts[w + 1], q1[w + 1], q2[w + 1] = pts[w], q1[w], q2[w]
+                w -= 1
+            pts[w + 1], q1[w + 1], q2[w + 1] = pu, r1, r2
+        for u in range(npt - 1):
+            pl, pr = pts[u], pts[u + 1]
+            thr = best_j - CERT_RTOL * abs(best_j)
+            if not (q1[u + 1] + q2[u] < thr) or not (pr - pl > X_TOL * (1.0 + abs(pr))):
+                continue
+            # start just inside the piece: at a kink the one-sided derivative belongs to the
+            # neighbour; with one local minimum per piece only a piece whose slope points
+            # inward at both ends has an interior one
+            nudge = 1e-6 * (pr - pl)
+            al, ar = pl + nudge, pr - nudge
+            gl = evaluate(x, al, c, True)[3]
+            if not gl < 0.0:
+                continue
+            gr = evaluate(x, ar, c, True)[3]
+            if not gr > 0.0:
+                continue
+            x0 = min(max(al - gl * (ar - al) / (gr - gl), al), ar)
+            ra, rj = _refine(x, c, x0, pl, pr)
+            if rj < best_j:
+                best_a, best_j = ra, rj
+    return best_a, best_j
+
+
+@_jit
+def solve(x, c, lo, hi):
+    """Global minimum of J over ``[lo[k], hi[k]]`` for every vehicle ``k``: ``(a, J)`` arrays."""
+    n = x.shape[0]
+    a = np.empty(n)
+    j = np.empty(n)
+    size = 2 * int(c[1]) + 2 + 4 * MAX_LEVELS
+    pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
+    for k in range(n):
+        a[k], j[k] = _minimise(x[k], c, lo[k], hi[k], pts, q1, q2)
+    return a, j
+
+
+@_jit
+def feasible_accel(x, c, d_s):
+    """:func:`max_accel_within_reach` for every vehicle."""
+    out = np.empty(x.shape[0])
+    for k in range(x.shape[0]):
+        out[k] = max_accel_within_reach(x[k], c, d_s)
+    return out
+
+
+@_jit
+def cost(x, c, a):
+    """``J`` (eq. 19) of every vehicle at its acceleration ``a[k]``."""
+    out = np.empty(x.shape[0])
+    for k in range(x.shape[0]):
+        out[k] = evaluate(x[k], a[k], c, False)[2]
+    return out
