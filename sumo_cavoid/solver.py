@@ -22,18 +22,19 @@ import math
 import numpy as np
 from numba import njit
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
+_jit = njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
 
 EXP_CAP = 700.0  # as FollowProblem: exp(min(x, 700)) never overflows
-_RANGE = 600.0  # |x| beyond this: S_j is 0 or 1 to double precision (e^-600 ~ 1e-261)
-_MAX_JUMP = 50.0  # a step changing x by more than this restarts the recursion (no overflow)
+_RANGE = 600.0  # |x_i| below this in a block: exp(x_i) by recursion (no overflow)
+_MAX_JUMP = 50.0  # and |x_{i+1} - x_i| below this
+_BLOCK = 64  # exp(x_i) afresh every this many steps: the recursion's rounding grows as its square
 
 # Solver (see _minimise): coarse points per cell, refinement levels, tolerances.
-GRID_POINTS = 9
+GRID_POINTS = 5
 MAX_LEVELS = 40
 NEWTON_ITERS = 80
 X_TOL = 1e-11  # [m/s^2, relative to 1 + |a|]: Newton step or bracket below this is converged
-GAIN_RTOL = 1e-14  # a Newton step that would lower J by less than this (relative) is not taken
+GAIN_RTOL = 1e-12  # a Newton step that would lower J by less than this (relative) is not taken
 CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
 TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
 ENUM_KINKS = 8  # a cell with more kinks than this is halved first (branch and bound)
@@ -52,6 +53,87 @@ def _acting_time(v0: float, a: float, v_limit: float) -> float:
 
 
 @_jit
+def _acting_steps(t_lim, dt, n_steps):
+    """How many of the steps ``t_i = i dt`` (i = 1..N) satisfy ``t_i <= t_lim``."""
+    if n_steps * dt <= t_lim:
+        return n_steps
+    k = int(min(max(t_lim / dt, 0.0), n_steps))
+    while k < n_steps and (k + 1) * dt <= t_lim:  # floor() may be one off after rounding
+        k += 1
+    while k > 0 and k * dt > t_lim:
+        k -= 1
+    return k
+
+
+def _block(acting, deriv, fast):
+    """Sums of J's terms over steps ``i..last`` of one motion regime (see :func:`evaluate`).
+
+    Returns x and its step after the block, and the block's sums of 1 / w^2, S_j and the
+    derivative terms. ``acting`` (the ego still accelerating), ``deriv`` and ``fast`` (exp(x_i)
+    by recursion) are fixed per compiled variant, so each variant's loop has no branch on
+    them; ``fast=None`` makes them run-time arguments instead (the rare exact variant).
+    """
+
+    def block(i, last, xi, dx, ddx, a, v1, dt, eps, iw_held, ds_held, acting_, deriv_, fast_):
+        act = acting_ if acting is None else acting
+        der = deriv_ if deriv is None else deriv
+        rec = fast_ if fast is None else fast
+        j1 = j2 = dj1 = d2j1 = dj2 = d2j2 = tail = 0.0
+        e = f = g = 0.0
+        if rec:
+            e = math.exp(xi)
+            f = math.exp(dx)  # exp(x_{i+1} - x_i)
+            g = math.exp(ddx)
+        for k in range(i, last + 1):
+            if k > i:
+                xi += dx
+                dx += ddx
+                if rec:
+                    e *= f
+                    f *= g
+            if not rec:
+                e = math.exp(min(xi, EXP_CAP))
+            t = k * dt
+            v = a * t + v1
+            if act:
+                w = v if v > eps else eps
+                q = 1.0 + e
+                rw = 1.0 / (w * q)  # one division gives 1 / w and S_j = 1 / (1 + e)
+                iw = rw * q
+                s = rw * w
+            else:
+                iw = iw_held
+                s = 1.0 / (1.0 + e)
+            f1 = iw * iw
+            j1 += f1
+            j2 += s
+            if der:
+                if act:
+                    if v > eps:  # dv/da = t moves 1 / max(v, v_eps)^2
+                        w3dv = f1 * iw * t
+                        dj1 += w3dv
+                        d2j1 += w3dv * iw * t
+                    ds = 0.5 * t * t
+                else:
+                    ds = ds_held
+                qds = s * s * e * ds  # S (1 - S) ds1/da
+                dj2 += qds
+                d2j2 += (1.0 - 2.0 * s) * ds * qds
+                if not act:
+                    tail += qds  # d2s1/da2 = -2 ds1/da / a after a stop or cap
+        return xi + dx, dx + ddx, j1, j2, dj1, d2j1, dj2, d2j2, tail
+
+    return _jit(block)
+
+
+_block_exact_any = _block(None, None, None)
+_block_acting_ = _block(True, False, True)
+_block_acting_d_ = _block(True, True, True)
+_block_held_ = _block(False, False, True)
+_block_held_d_ = _block(False, True, True)
+
+
+@_jit
 def evaluate(x, a, c, deriv):
     """``(J1, J2, J, dJ/da, d2J/da2)`` of one vehicle at one acceleration ``a``.
 
@@ -59,71 +141,76 @@ def evaluate(x, a, c, deriv):
     s_min)``. J1 and J2 are eqs. 15 and 18 with their weights; the derivatives (only when
     ``deriv``; else 0) are FollowProblem.derivatives': one-sided at a kink, on the side the
     point lies on.
+
+    The horizon is walked in at most three segments of one motion regime each (ego still
+    accelerating or held after its stop or cap; leader moving or stopped). Inside a segment
+    ``x_i = n (s_i - s_min)`` is a quadratic in i, so ``x_i`` and ``exp(x_i)`` follow from the
+    step before by additions and multiplications; ``exp`` is called afresh at a segment's
+    start, every ``_RESYNC`` steps (the recursion's rounding grows with the square of its
+    length) and after steps where ``S_j`` is 0 or 1 to double precision.
     """
     v1, vc, s0, v2, a2, w_s = x[V1], x[VC], x[S0], x[V2], x[A2], x[W_S]
     dt, n_steps, n, k_v, eps, s_min = c[0], int(c[1]), c[2], c[3], c[4], c[5]
     t_lim = _acting_time(v1, a, vc if a > 0.0 else 0.0)  # the ego stops or reaches its cap
     # the leader: a measured braking stops it, an accelerating one is not capped
     t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
+    k_ego = _acting_steps(t_lim, dt, n_steps)
+    k_lead = _acting_steps(t_lim2, dt, n_steps)
     j1 = j2 = dj1 = d2j1 = dj2 = d2j2 = tail = 0.0
-    e = f = g = x_prev = 0.0
-    regime = -1  # 2 * (ego acting) + (leader moving); -1: exp(x_i) must be computed afresh
-    for i in range(1, n_steps + 1):
-        t = i * dt
-        acting = t <= t_lim
+    start = 1
+    while start <= n_steps:
+        acting = start <= k_ego
+        moving = start <= k_lead
+        end = n_steps
+        if acting:
+            end = min(end, k_ego)
+        if moving:
+            end = min(end, k_lead)
+        # the segment's first step exactly, as FollowProblem computes it
+        t = start * dt
         tau = t if acting else t_lim
-        v = a * tau + v1
-        s1 = (tau * tau) * (-0.5 * a) + v * t
-        moving = t <= t_lim2
+        v_held = a * tau + v1  # the ego's speed, held after a stop or cap
         tau2 = t if moving else t_lim2
-        s2 = (v2 + a2 * tau2) * t - 0.5 * a2 * tau2 * tau2
-        xi = (s0 + s2 - s_min) - s1
-        if n != 1.0:
-            xi *= n
-        r = 2 * acting + moving
-        if xi > _RANGE or xi < -_RANGE:
-            s = 0.0 if xi > 0.0 else 1.0
-            e = 0.0
-            regime = -1
-        else:
-            if r == regime and abs(xi - x_prev) <= _MAX_JUMP:
-                e *= f  # exp(x_i) = exp(x_{i-1}) exp(x_i - x_{i-1})
-                f *= g
+        v_lead = v2 + a2 * tau2
+        s1 = (tau * tau) * (-0.5 * a) + v_held * t
+        xi = n * ((s0 + (v_lead * t - 0.5 * a2 * tau2 * tau2) - s_min) - s1)
+        # x_{i+1} - x_i = n (ds2 - ds1), ds = v dt + a dt^2 (2i + 1) / 2 while accelerating,
+        # v dt when held: it changes by n dt^2 (a2 - a) per step
+        half = 0.5 * dt * dt * (2 * start + 1)
+        d1 = (v1 * dt + a * half) if acting else v_held * dt
+        d2 = (v2 * dt + a2 * half) if moving else v_lead * dt
+        dx = n * (d2 - d1)
+        ddx = n * dt * dt * ((a2 if moving else 0.0) - (a if acting else 0.0))
+        w_held = v_held if v_held > eps else eps
+        iw_held = 1.0 / w_held
+        ds_held = 0.5 * t_lim * t_lim  # ds1/da after a stop or cap
+        i = start
+        while i <= end:
+            last = min(end, i + _BLOCK - 1)
+            m = last - i
+            # within the block |x| stays below the bound, so exp(x_i) can follow by recursion
+            # (no overflow, and S_j is not yet 0 or 1 to double precision)
+            fast = (
+                abs(xi) + m * abs(dx) + 0.5 * m * m * abs(ddx) <= _RANGE
+                and abs(dx) + m * abs(ddx) <= _MAX_JUMP
+            )
+            args = (i, last, xi, dx, ddx, a, v1, dt, eps, iw_held, ds_held, acting, deriv, fast)
+            if not fast:
+                r = _block_exact_any(*args)
+            elif acting:
+                r = _block_acting_d_(*args) if deriv else _block_acting_(*args)
             else:
-                # x_{i+1} - x_i = n (ds2 - ds1) with ds = v dt + a dt^2 (2i + 1) / 2 while
-                # accelerating, v dt when held: a geometric factor with ratio exp(n dt^2 da)
-                e = math.exp(min(xi, EXP_CAP))
-                half = 0.5 * dt * dt * (2 * i + 1)
-                d1 = (v1 * dt + a * half) if acting else v * dt
-                d2 = (v2 * dt + a2 * half) if moving else (v2 + a2 * tau2) * dt
-                f = math.exp(n * (d2 - d1))
-                g = math.exp(n * dt * dt * ((a2 if moving else 0.0) - (a if acting else 0.0)))
-                regime = r
-            s = 0.0  # set below from one division
-        x_prev = xi
-        w = v if v > eps else eps
-        if regime >= 0:
-            q = 1.0 + e
-            rw = 1.0 / (w * q)  # one division gives 1 / w and S_j = 1 / (1 + e)
-            iw = rw * q
-            s = rw * w
-        else:
-            iw = 1.0 / w
-        f1 = iw * iw
-        j1 += f1
-        j2 += s
-        if deriv:
-            if acting and v > eps:  # dv/da = t moves 1 / max(v, v_eps)^2
-                w3dv = f1 * iw * t
-                dj1 += w3dv
-                d2j1 += w3dv * iw * t
-            if regime >= 0:
-                ds = 0.5 * tau * tau  # ds1/da
-                qds = s * s * e * ds  # S (1 - S) ds1/da
-                dj2 += qds
-                d2j2 += (1.0 - 2.0 * s) * ds * qds
-                if not acting:
-                    tail += qds  # d2s1/da2 = -2 ds1/da / a after a stop or cap
+                r = _block_held_d_(*args) if deriv else _block_held_(*args)
+            xi, dx = r[0], r[1]
+            j1 += r[2]
+            j2 += r[3]
+            dj1 += r[4]
+            d2j1 += r[5]
+            dj2 += r[6]
+            d2j2 += r[7]
+            tail += r[8]
+            i = last + 1
+        start = end + 1
     j1 *= k_v
     j2 *= w_s
     if not deriv:
