@@ -88,10 +88,10 @@ def solver_benchmark(
 ) -> dict[str, Any]:
     """Time plan() per vehicle, SciPy SLSQP per solve, and compare the J they reach.
 
-    SLSQP starts from a = 0 with the same objective, the bounds ``[lo, hi]`` and the gap
-    constraint of eq. 20 as ``min_i s_i - d_s >= 0``; an SLSQP answer violating it by more than
-    1e-6 m counts as J = inf. The dense-grid reference evaluates J every ``grid_step_mps2``
-    over the feasible interval. SciPy is imported here only.
+    SLSQP starts from a = 0 with the same objective (plan()'s compiled J), the bounds
+    ``[lo, hi]`` and the gap constraint of eq. 20 as ``min_i s_i - d_s >= 0``; an SLSQP answer
+    violating it by more than 1e-6 m counts as J = inf. The dense-grid reference evaluates J
+    every ``grid_step_mps2`` over the feasible interval. SciPy is imported here only.
 
     Returns
     -------
@@ -124,17 +124,22 @@ def solver_benchmark(
     st = random_following_states(slsqp_states, rng)
     res = plan(params=params, **st)
     prob, lo, hi = search_interval(st, params)
+    v1 = st["ego_speed_mps"]
+    x, c, _ = solver_inputs(
+        v1, st["set_speed_mps"], st["gap_m"], st["leader_speed_mps"], 0.0 * v1, params
+    )
     follow = np.flatnonzero(res.mode == 1)
+    solver.evaluate(x[0], 0.0, c, False)  # compiled for a call from Python before the clock runs
     j_slsqp, j_grid = [], []
     t_total = 0.0
     for i in follow:
         sub = prob.take(np.array([i]))
 
-        def fun(x: np.ndarray, sub: FollowProblem = sub) -> float:
-            return float(sub.cost(x)[0])
+        def fun(a: np.ndarray, row: np.ndarray = x[i]) -> float:
+            return solver.evaluate(row, float(a[0]), c, False)[2]  # plan()'s own compiled J
 
-        def gap(x: np.ndarray, sub: FollowProblem = sub) -> float:
-            return float(sub.min_gap(x, params.s_min_m)[0] - params.d_s_m)
+        def gap(a: np.ndarray, sub: FollowProblem = sub) -> float:
+            return float(sub.min_gap(a, params.s_min_m)[0] - params.d_s_m)
 
         t0 = time.perf_counter()
         out = minimize(

@@ -290,6 +290,38 @@ def _refine(x, c, a, lo, hi):
 
 
 @_jit
+def _hermite_min(a0, a1, f0, f1, g0, g1):
+    """Minimiser of the cubic through ``(a0, f0)``, ``(a1, f1)`` with slopes ``g0 < 0 < g1``."""
+    w = a1 - a0
+    # p(s) = f0 + w g0 s + A s^2 + B s^3 on s in [0, 1]; p'(s) = w g0 + 2 A s + 3 B s^2
+    A = 3.0 * (f1 - f0) - w * (2.0 * g0 + g1)
+    B = 2.0 * (f0 - f1) + w * (g0 + g1)
+    c0 = w * g0
+    if abs(B) <= 1e-12 * (abs(A) + abs(c0)):
+        s = -c0 / (2.0 * A) if A > 0.0 else 0.5
+    else:
+        disc = max(A * A - 3.0 * B * c0, 0.0)
+        q = -(A + math.copysign(math.sqrt(disc), A))
+        r1, r2 = q / (3.0 * B), (c0 / q if q != 0.0 else math.inf)
+        s = r1 if 0.0 < r1 < 1.0 else r2
+    if not 0.0 < s < 1.0:
+        s = 0.5
+    return a0 + s * w
+
+
+@_jit
+def _parabola_min(a0, a1, a2, f0, f1, f2):
+    """Vertex of the parabola through three points (``a1`` if it is not a minimum between)."""
+    d0, d2 = a1 - a0, a1 - a2
+    num = d0 * d0 * (f1 - f2) - d2 * d2 * (f1 - f0)
+    den = d0 * (f1 - f2) - d2 * (f1 - f0)
+    if not den < 0.0:  # den < 0 for an upward parabola with a1 between a0 and a2
+        return a1
+    v = a1 - 0.5 * num / den
+    return v if a0 < v < a2 else a1
+
+
+@_jit
 def _kink_range(cc, lo, hi, dt, n_steps):
     """Steps ``i_lo..i_hi`` whose kink ``a_i = cc / t_i`` may lie in ``[lo, hi]``.
 
@@ -383,7 +415,12 @@ def _minimise(x, c, lo, hi, pts, q1, q2):
                 if _kink_range(cc, grid[j], grid[j + 1], dt, n_steps)[0] > 0:
                     smooth = False
     if smooth:
-        best_a, best_j = _refine(x, c, best_a, grid[kl], grid[kr])
+        start = best_a
+        if kl < kb < kr:  # from the vertex of the parabola through the three grid points
+            start = _parabola_min(
+                grid[kl], grid[kb], grid[kr], g1[kl] + g2[kl], best_j, g1[kr] + g2[kr]
+            )
+        best_a, best_j = _refine(x, c, start, grid[kl], grid[kr])
     # 2. the cells still in doubt, as a stack of segments (a, b, J1(a), J2(a), J1(b), J2(b),
     # depth), searched lowest bound first
     cap = 64 + 4 * MAX_LEVELS
@@ -479,8 +516,8 @@ def _minimise(x, c, lo, hi, pts, q1, q2):
             gr = evaluate(x, ar, c, True)[3]
             if not gr > 0.0:
                 continue
-            x0 = min(max(al - gl * (ar - al) / (gr - gl), al), ar)
-            ra, rj = _refine(x, c, x0, pl, pr)
+            x0 = _hermite_min(pl, pr, q1[u] + q2[u], q1[u + 1] + q2[u + 1], gl, gr)
+            ra, rj = _refine(x, c, min(max(x0, al), ar), pl, pr)
             if rj < best_j:
                 best_a, best_j = ra, rj
     return best_a, best_j
