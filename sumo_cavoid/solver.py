@@ -22,12 +22,18 @@ import math
 import numpy as np
 from numba import njit
 
-_jit = njit(cache=True, nogil=True, error_model="numpy", fastmath=False)
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+# reassociating J's sums lets LLVM run them in SIMD lanes (their rounding then differs from
+# NumPy's at the 1e-16 level)
+_jit_sums = njit(
+    cache=True, nogil=True, error_model="numpy", fastmath={"nsz", "contract", "reassoc"}
+)
 
-EXP_CAP = 700.0  # as FollowProblem: exp(min(x, 700)) never overflows
-_RANGE = 600.0  # |x_i| below this in a block: exp(x_i) by recursion (no overflow)
-_MAX_JUMP = 50.0  # and |x_{i+1} - x_i| below this
-_BLOCK = 64  # exp(x_i) afresh every this many steps: the recursion's rounding grows as its square
+EXP_CAP = 700.0  # as FollowProblem: exp(min(x, 700)) never overflows; exp(-700) is still normal
+_INV_LN2 = 1.0 / math.log(2.0)
+_LN2_HI = 6.93147180369123816490e-01  # ln 2 in two parts (fdlibm): k * _LN2_HI is exact
+_LN2_LO = 1.90821492927058770002e-10
+_E = tuple(1.0 / math.factorial(j) for j in range(13))  # Taylor coefficients of exp
 
 # Solver (see _minimise): coarse points per cell, refinement levels, tolerances.
 GRID_POINTS = 5
@@ -53,174 +59,120 @@ def _acting_time(v0: float, a: float, v_limit: float) -> float:
 
 
 @_jit
-def _acting_steps(t_lim, dt, n_steps):
-    """How many of the steps ``t_i = i dt`` (i = 1..N) satisfy ``t_i <= t_lim``."""
-    if n_steps * dt <= t_lim:
-        return n_steps
-    k = int(min(max(t_lim / dt, 0.0), n_steps))
-    while k < n_steps and (k + 1) * dt <= t_lim:  # floor() may be one off after rounding
-        k += 1
-    while k > 0 and k * dt > t_lim:
-        k -= 1
-    return k
-
-
-def _block(acting, deriv, fast):
-    """Sums of J's terms over steps ``i..last`` of one motion regime (see :func:`evaluate`).
-
-    Returns x and its step after the block, and the block's sums of 1 / w^2, S_j and the
-    derivative terms. ``acting`` (the ego still accelerating), ``deriv`` and ``fast`` (exp(x_i)
-    by recursion) are fixed per compiled variant, so each variant's loop has no branch on
-    them; ``fast=None`` makes them run-time arguments instead (the rare exact variant).
-    """
-
-    def block(i, last, xi, dx, ddx, a, v1, dt, eps, iw_held, ds_held, acting_, deriv_, fast_):
-        act = acting_ if acting is None else acting
-        der = deriv_ if deriv is None else deriv
-        rec = fast_ if fast is None else fast
-        j1 = j2 = dj1 = d2j1 = dj2 = d2j2 = tail = 0.0
-        e = f = g = 0.0
-        if rec:
-            e = math.exp(xi)
-            f = math.exp(dx)  # exp(x_{i+1} - x_i)
-            g = math.exp(ddx)
-        for k in range(i, last + 1):
-            if k > i:
-                xi += dx
-                dx += ddx
-                if rec:
-                    e *= f
-                    f *= g
-            if not rec:
-                e = math.exp(min(xi, EXP_CAP))
-            t = k * dt
-            v = a * t + v1
-            if act:
-                w = v if v > eps else eps
-                q = 1.0 + e
-                rw = 1.0 / (w * q)  # one division gives 1 / w and S_j = 1 / (1 + e)
-                iw = rw * q
-                s = rw * w
-            else:
-                iw = iw_held
-                s = 1.0 / (1.0 + e)
-            f1 = iw * iw
-            j1 += f1
-            j2 += s
-            if der:
-                if act:
-                    if v > eps:  # dv/da = t moves 1 / max(v, v_eps)^2
-                        w3dv = f1 * iw * t
-                        dj1 += w3dv
-                        d2j1 += w3dv * iw * t
-                    ds = 0.5 * t * t
-                else:
-                    ds = ds_held
-                qds = s * s * e * ds  # S (1 - S) ds1/da
-                dj2 += qds
-                d2j2 += (1.0 - 2.0 * s) * ds * qds
-                if not act:
-                    tail += qds  # d2s1/da2 = -2 ds1/da / a after a stop or cap
-        return xi + dx, dx + ddx, j1, j2, dj1, d2j1, dj2, d2j2, tail
-
-    return _jit(block)
-
-
-_block_exact_any = _block(None, None, None)
-_block_acting_ = _block(True, False, True)
-_block_acting_d_ = _block(True, True, True)
-_block_held_ = _block(False, False, True)
-_block_held_d_ = _block(False, True, True)
+def work(n_steps):
+    """Scratch for :func:`evaluate_into`: ``(t_i, g_i, exp bits, exp mantissa, v_i, tau_i)``."""
+    t = np.arange(1, n_steps + 1) * 1.0
+    return (
+        t,
+        np.empty(n_steps),
+        np.empty(n_steps, np.int64),
+        np.empty(n_steps),
+        np.empty(n_steps),
+        np.empty(n_steps),
+    )
 
 
 @_jit
-def evaluate(x, a, c, deriv):
+def set_vehicle(x, c, w):
+    """Fill ``w`` with the vehicle's prediction instants and its a-free part of ``x_i``.
+
+    ``g_i = s0 + s2(t_i) - s_min`` (the gap minus s_min before the ego moves, eqs. 12-14):
+    the paper's constant-speed leader, or a measured acceleration until it stops.
+    """
+    t, g = w[0], w[1]
+    v2, a2 = x[V2], x[A2]
+    dt, s_min = c[0], c[5]
+    t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
+    for i in range(t.size):
+        t[i] = (i + 1) * dt  # as prediction.horizon_times
+        tau2 = min(t[i], t_lim2)
+        g[i] = (x[S0] + ((v2 + a2 * tau2) * t[i] - 0.5 * a2 * tau2 * tau2)) - s_min
+
+
+@_jit_sums
+def evaluate_into(x, a, c, deriv, w):
     """``(J1, J2, J, dJ/da, d2J/da2)`` of one vehicle at one acceleration ``a``.
 
     ``x`` is the vehicle's row (``V1 .. W_S``), ``c`` the constants ``(dt, N, n, k_v, v_eps,
-    s_min)``. J1 and J2 are eqs. 15 and 18 with their weights; the derivatives (only when
-    ``deriv``; else 0) are FollowProblem.derivatives': one-sided at a kink, on the side the
-    point lies on.
-
-    The horizon is walked in at most three segments of one motion regime each (ego still
-    accelerating or held after its stop or cap; leader moving or stopped). Inside a segment
-    ``x_i = n (s_i - s_min)`` is a quadratic in i, so ``x_i`` and ``exp(x_i)`` follow from the
-    step before by additions and multiplications; ``exp`` is called afresh at a segment's
-    start, every ``_RESYNC`` steps (the recursion's rounding grows with the square of its
-    length) and after steps where ``S_j`` is 0 or 1 to double precision.
+    s_min)``, ``w`` its :func:`work` after :func:`set_vehicle`. J1 and J2 are eqs. 15 and 18
+    with their weights; the derivatives (only when ``deriv``; else 0) are
+    FollowProblem.derivatives': one-sided at a kink, on the side the point lies on.
     """
-    v1, vc, s0, v2, a2, w_s = x[V1], x[VC], x[S0], x[V2], x[A2], x[W_S]
-    dt, n_steps, n, k_v, eps, s_min = c[0], int(c[1]), c[2], c[3], c[4], c[5]
+    v1, vc, w_s = x[V1], x[VC], x[W_S]
+    n, k_v, eps = c[2], c[3], c[4]
     t_lim = _acting_time(v1, a, vc if a > 0.0 else 0.0)  # the ego stops or reaches its cap
-    # the leader: a measured braking stops it, an accelerating one is not capped
-    t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
-    k_ego = _acting_steps(t_lim, dt, n_steps)
-    k_lead = _acting_steps(t_lim2, dt, n_steps)
+    t, g, bits, mant, speed, tau_at = w
+    # exp(x_i) without a library call, so that the loop runs in SIMD lanes: exp(x) = 2^k exp(r)
+    # with k = round(x / ln 2) (written as the bits of a float) and a degree-12 Taylor
+    # polynomial on |r| <= ln 2 / 2 (relative error below 1e-15 for |x| < 50, 3e-14 at 700)
+    for i in range(t.size):
+        ti = t[i]
+        tau = min(ti, t_lim)
+        v = a * tau + v1
+        s1 = (tau * tau) * (-0.5 * a) + v * ti  # eqs. 10-11 with the stop or cap
+        xi = min(max(n * (g[i] - s1), -EXP_CAP), EXP_CAP)
+        k = math.floor(xi * _INV_LN2 + 0.5)
+        r = (xi - k * _LN2_HI) - k * _LN2_LO
+        p = _E[12]
+        for j in range(11, -1, -1):
+            p = p * r + _E[j]
+        mant[i] = p
+        bits[i] = (np.int64(k) + 1023) << 52
+        speed[i] = v
+        tau_at[i] = tau
+    scale = bits.view(np.float64)
     j1 = j2 = dj1 = d2j1 = dj2 = d2j2 = tail = 0.0
-    start = 1
-    while start <= n_steps:
-        acting = start <= k_ego
-        moving = start <= k_lead
-        end = n_steps
-        if acting:
-            end = min(end, k_ego)
-        if moving:
-            end = min(end, k_lead)
-        # the segment's first step exactly, as FollowProblem computes it
-        t = start * dt
-        tau = t if acting else t_lim
-        v_held = a * tau + v1  # the ego's speed, held after a stop or cap
-        tau2 = t if moving else t_lim2
-        v_lead = v2 + a2 * tau2
-        s1 = (tau * tau) * (-0.5 * a) + v_held * t
-        xi = n * ((s0 + (v_lead * t - 0.5 * a2 * tau2 * tau2) - s_min) - s1)
-        # x_{i+1} - x_i = n (ds2 - ds1), ds = v dt + a dt^2 (2i + 1) / 2 while accelerating,
-        # v dt when held: it changes by n dt^2 (a2 - a) per step
-        half = 0.5 * dt * dt * (2 * start + 1)
-        d1 = (v1 * dt + a * half) if acting else v_held * dt
-        d2 = (v2 * dt + a2 * half) if moving else v_lead * dt
-        dx = n * (d2 - d1)
-        ddx = n * dt * dt * ((a2 if moving else 0.0) - (a if acting else 0.0))
-        w_held = v_held if v_held > eps else eps
-        iw_held = 1.0 / w_held
-        ds_held = 0.5 * t_lim * t_lim  # ds1/da after a stop or cap
-        i = start
-        while i <= end:
-            last = min(end, i + _BLOCK - 1)
-            m = last - i
-            # within the block |x| stays below the bound, so exp(x_i) can follow by recursion
-            # (no overflow, and S_j is not yet 0 or 1 to double precision)
-            fast = (
-                abs(xi) + m * abs(dx) + 0.5 * m * m * abs(ddx) <= _RANGE
-                and abs(dx) + m * abs(ddx) <= _MAX_JUMP
-            )
-            args = (i, last, xi, dx, ddx, a, v1, dt, eps, iw_held, ds_held, acting, deriv, fast)
-            if not fast:
-                r = _block_exact_any(*args)
-            elif acting:
-                r = _block_acting_d_(*args) if deriv else _block_acting_(*args)
-            else:
-                r = _block_held_d_(*args) if deriv else _block_held_(*args)
-            xi, dx = r[0], r[1]
-            j1 += r[2]
-            j2 += r[3]
-            dj1 += r[4]
-            d2j1 += r[5]
-            dj2 += r[6]
-            d2j2 += r[7]
-            tail += r[8]
-            i = last + 1
-        start = end + 1
+    if not deriv:
+        for i in range(t.size):
+            e = scale[i] * mant[i]
+            v = speed[i]
+            wv = v if v > eps else eps
+            q = 1.0 + e
+            rw = 1.0 / (wv * q)  # one division gives 1 / w and S_j = 1 / (1 + e)
+            iw = rw * q
+            j1 += iw * iw
+            j2 += rw * wv
+        j1 *= k_v
+        j2 *= w_s
+        return j1, j2, j1 + j2, 0.0, 0.0
+    for i in range(t.size):
+        ti = t[i]
+        e = scale[i] * mant[i]
+        v = speed[i]
+        tau = tau_at[i]
+        wv = v if v > eps else eps
+        q = 1.0 + e
+        rw = 1.0 / (wv * q)
+        iw = rw * q
+        s = rw * wv
+        f1 = iw * iw
+        j1 += f1
+        j2 += s
+        acting = tau >= ti  # the acceleration still acts at t_i
+        w3dv = f1 * iw * ti if acting and v > eps else 0.0  # dv/da = t moves 1 / max(v, eps)^2
+        dj1 += w3dv
+        d2j1 += w3dv * iw * ti
+        ds = 0.5 * tau * tau  # ds1/da
+        qds = s * s * e * ds  # S (1 - S) ds1/da
+        dj2 += qds
+        d2j2 += (1.0 - 2.0 * s) * ds * qds
+        tail += 0.0 if acting else qds  # d2s1/da2 = -2 ds1/da / a after a stop or cap
     j1 *= k_v
     j2 *= w_s
-    if not deriv:
-        return j1, j2, j1 + j2, 0.0, 0.0
     d2j2 = n * n * d2j2
     if a != 0.0:
         d2j2 += tail * (-2.0 * n / a)
     dj = -2.0 * k_v * dj1 + w_s * n * dj2
     d2j = 6.0 * k_v * d2j1 + w_s * d2j2
     return j1, j2, j1 + j2, dj, d2j
+
+
+@_jit
+def evaluate(x, a, c, deriv):
+    """:func:`evaluate_into` with its own scratch (for tests and one-off calls)."""
+    w = work(int(c[1]))
+    set_vehicle(x, c, w)
+    return evaluate_into(x, a, c, deriv, w)
 
 
 @_jit
@@ -253,7 +205,7 @@ def max_accel_within_reach(x, c, d_s):
 
 
 @_jit
-def _refine(x, c, a, lo, hi):
+def _refine(x, c, w, a, lo, hi):
     """Safeguarded Newton on dJ/da inside ``lo <= a <= hi``, a bracket holding one minimum.
 
     Tries the Newton point ``a - J'/J''`` when ``J'' > 0`` and it falls inside the bracket,
@@ -261,7 +213,7 @@ def _refine(x, c, a, lo, hi):
     bracket and forces a halving next (so kinks, where Newton would oscillate, are bisected).
     A point at the bracket end with J' pointing out of it is a bound minimum.
     """
-    _, _, fa, ga, ha = evaluate(x, a, c, True)
+    _, _, fa, ga, ha = evaluate_into(x, a, c, True, w)
     failed = False
     for _ in range(NEWTON_ITERS):
         step = ga / ha if ha > 0.0 else 0.0
@@ -273,7 +225,7 @@ def _refine(x, c, a, lo, hi):
         tol = X_TOL * (1.0 + abs(a))
         if abs(trial - a) <= tol or hi - lo <= tol or ga == 0.0 or gain <= GAIN_RTOL * fa:
             break
-        _, _, fc, gc, hc = evaluate(x, trial, c, True)
+        _, _, fc, gc, hc = evaluate_into(x, trial, c, True, w)
         better = fc <= fa  # equal: at rounding level, so no reason to stop trusting Newton
         if better:
             if trial > a:
@@ -348,7 +300,7 @@ def _kink_range(cc, lo, hi, dt, n_steps):
 
 
 @_jit
-def _minimise(x, c, lo, hi, pts, q1, q2):
+def _minimise(x, c, w, lo, hi, pts, q1, q2):
     """Global minimum ``(a, J)`` of J over ``[lo, hi]`` for one vehicle (branch and bound).
 
     J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
@@ -396,7 +348,7 @@ def _minimise(x, c, lo, hi, pts, q1, q2):
     if not placed:
         grid[k] = zero
     for j in range(m):
-        g1[j], g2[j], _, _, _ = evaluate(x, grid[j], c, False)
+        g1[j], g2[j], _, _, _ = evaluate_into(x, grid[j], c, False, w)
     jmin = math.inf
     for j in range(m):
         jmin = min(jmin, g1[j] + g2[j])
@@ -420,7 +372,7 @@ def _minimise(x, c, lo, hi, pts, q1, q2):
             start = _parabola_min(
                 grid[kl], grid[kb], grid[kr], g1[kl] + g2[kl], best_j, g1[kr] + g2[kr]
             )
-        best_a, best_j = _refine(x, c, start, grid[kl], grid[kr])
+        best_a, best_j = _refine(x, c, w, start, grid[kl], grid[kr])
     # 2. the cells still in doubt, as a stack of segments (a, b, J1(a), J2(a), J1(b), J2(b),
     # depth), searched lowest bound first
     cap = 64 + 4 * MAX_LEVELS
@@ -466,7 +418,7 @@ def _minimise(x, c, lo, hi, pts, q1, q2):
                 mid = (2 * i0 + n0 - 1) // 2
                 kv = kinks_c[0] / (mid * dt)
             kv = min(max(kv, A), B)
-            m1, m2, mj, _, _ = evaluate(x, kv, c, False)
+            m1, m2, mj, _, _ = evaluate_into(x, kv, c, False, w)
             if mj < best_j:
                 best_a, best_j = kv, mj
             for h in range(2):
@@ -485,7 +437,7 @@ def _minimise(x, c, lo, hi, pts, q1, q2):
             cnt, first = (n0, i0) if fam == 0 else (n1, i1)
             for idx in range(first, first + cnt):
                 kv = min(max(kinks_c[fam] / (idx * dt), A), B)
-                k1, k2, kj, _, _ = evaluate(x, kv, c, False)
+                k1, k2, kj, _, _ = evaluate_into(x, kv, c, False, w)
                 if kj < best_j:
                     best_a, best_j = kv, kj
                 pts[npt], q1[npt], q2[npt] = kv, k1, k2
@@ -495,11 +447,11 @@ def _minimise(x, c, lo, hi, pts, q1, q2):
         # insertion sort by a; the ends stay outside their clipped copies (stable)
         for u in range(1, npt):
             pu, r1, r2 = pts[u], q1[u], q2[u]
-            w = u - 1
-            while w >= 0 and pts[w] > pu:
-                pts[w + 1], q1[w + 1], q2[w + 1] = pts[w], q1[w], q2[w]
-                w -= 1
-            pts[w + 1], q1[w + 1], q2[w + 1] = pu, r1, r2
+            b = u - 1
+            while b >= 0 and pts[b] > pu:
+                pts[b + 1], q1[b + 1], q2[b + 1] = pts[b], q1[b], q2[b]
+                b -= 1
+            pts[b + 1], q1[b + 1], q2[b + 1] = pu, r1, r2
         for u in range(npt - 1):
             pl, pr = pts[u], pts[u + 1]
             thr = best_j - CERT_RTOL * abs(best_j)
@@ -510,14 +462,14 @@ def _minimise(x, c, lo, hi, pts, q1, q2):
             # inward at both ends has an interior one
             nudge = 1e-6 * (pr - pl)
             al, ar = pl + nudge, pr - nudge
-            gl = evaluate(x, al, c, True)[3]
+            gl = evaluate_into(x, al, c, True, w)[3]
             if not gl < 0.0:
                 continue
-            gr = evaluate(x, ar, c, True)[3]
+            gr = evaluate_into(x, ar, c, True, w)[3]
             if not gr > 0.0:
                 continue
             x0 = _hermite_min(pl, pr, q1[u] + q2[u], q1[u + 1] + q2[u + 1], gl, gr)
-            ra, rj = _refine(x, c, min(max(x0, al), ar), pl, pr)
+            ra, rj = _refine(x, c, w, min(max(x0, al), ar), pl, pr)
             if rj < best_j:
                 best_a, best_j = ra, rj
     return best_a, best_j
@@ -531,8 +483,10 @@ def solve(x, c, lo, hi):
     j = np.empty(n)
     size = 2 * int(c[1]) + 2 + 4 * MAX_LEVELS
     pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
+    w = work(int(c[1]))
     for k in range(n):
-        a[k], j[k] = _minimise(x[k], c, lo[k], hi[k], pts, q1, q2)
+        set_vehicle(x[k], c, w)
+        a[k], j[k] = _minimise(x[k], c, w, lo[k], hi[k], pts, q1, q2)
     return a, j
 
 
@@ -549,6 +503,8 @@ def feasible_accel(x, c, d_s):
 def cost(x, c, a):
     """``J`` (eq. 19) of every vehicle at its acceleration ``a[k]``."""
     out = np.empty(x.shape[0])
+    w = work(int(c[1]))
     for k in range(x.shape[0]):
-        out[k] = evaluate(x[k], a[k], c, False)[2]
+        set_vehicle(x[k], c, w)
+        out[k] = evaluate_into(x[k], a[k], c, False, w)[2]
     return out
