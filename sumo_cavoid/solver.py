@@ -429,14 +429,16 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
                 seg[top, 6] = depth + 1
                 top += 1
             continue
-        # split at every kink: the ends and the kinks (clipped into the segment), sorted
+        # split at every kink: the ends and the kinks inside, sorted
         npt = 0
         pts[npt], q1[npt], q2[npt] = A, ja1, ja2
         npt += 1
         for fam in range(2):
             cnt, first = (n0, i0) if fam == 0 else (n1, i1)
             for idx in range(first, first + cnt):
-                kv = min(max(kinks_c[fam] / (idx * dt), A), B)
+                kv = kinks_c[fam] / (idx * dt)
+                if not A < kv < B:
+                    continue  # the kink ranges are a step wide on each side: an end's copy
                 k1, k2, kj, _, _ = evaluate_into(x, kv, c, False, w)
                 if kj < best_j:
                     best_a, best_j = kv, kj
@@ -444,7 +446,7 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
                 npt += 1
         pts[npt], q1[npt], q2[npt] = B, jb1, jb2
         npt += 1
-        # insertion sort by a; the ends stay outside their clipped copies (stable)
+        # insertion sort by a
         for u in range(1, npt):
             pu, r1, r2 = pts[u], q1[u], q2[u]
             b = u - 1
