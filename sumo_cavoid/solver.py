@@ -60,12 +60,15 @@ def _acting_time(v0: float, a: float, v_limit: float) -> float:
 
 @_jit
 def work(n_steps):
-    """Scratch for :func:`evaluate_into`: ``(t_i, g_i, exp bits, exp mantissa, v_i, tau_i)``."""
+    """Scratch for :func:`evaluate_into`: ``(t_i, g_i, exp bits, the same bits as floats,
+    exp mantissa, v_i, tau_i)``."""
+    bits = np.empty(n_steps, np.int64)
     t = np.arange(1, n_steps + 1) * 1.0
     return (
         t,
         np.empty(n_steps),
-        np.empty(n_steps, np.int64),
+        bits,
+        bits.view(np.float64),
         np.empty(n_steps),
         np.empty(n_steps),
         np.empty(n_steps),
@@ -101,7 +104,7 @@ def evaluate_into(x, a, c, deriv, w):
     v1, vc, w_s = x[V1], x[VC], x[W_S]
     n, k_v, eps = c[2], c[3], c[4]
     t_lim = _acting_time(v1, a, vc if a > 0.0 else 0.0)  # the ego stops or reaches its cap
-    t, g, bits, mant, speed, tau_at = w
+    t, g, bits, scale, mant, speed, tau_at = w
     # exp(x_i) without a library call, so that the loop runs in SIMD lanes: exp(x) = 2^k exp(r)
     # with k = round(x / ln 2) (written as the bits of a float) and a degree-12 Taylor
     # polynomial on |r| <= ln 2 / 2 (relative error below 1e-15 for |x| < 50, 3e-14 at 700)
@@ -120,7 +123,6 @@ def evaluate_into(x, a, c, deriv, w):
         bits[i] = (np.int64(k) + 1023) << 52
         speed[i] = v
         tau_at[i] = tau
-    scale = bits.view(np.float64)
     j1 = j2 = dj1 = d2j1 = dj2 = d2j2 = tail = 0.0
     if not deriv:
         for i in range(t.size):
