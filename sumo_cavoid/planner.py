@@ -366,7 +366,7 @@ def solver_inputs(
 def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> FloatArray:
     if value is None:
         return np.full(shape, fill)
-    return np.broadcast_to(np.asarray(value, dtype=float), shape).astype(float)
+    return np.broadcast_to(np.asarray(value, dtype=float), shape)  # read only, never written
 
 
 def _accel_limits(
@@ -588,7 +588,7 @@ def _plan(
     mode[risk] = Mode.RISK
     active[risk] = True
     # last line of defence: whatever happened above, the command is finite and in range
-    accel = np.clip(np.nan_to_num(accel, nan=0.0), -mu_g, a_max)
+    accel = np.clip(np.where(np.isnan(accel), 0.0, accel), -mu_g, a_max)
     return PlanResult(
         accel_mps2=accel, cost=cost, mode=mode, constraint_active=active, d_des_m=d_des
     )
