@@ -148,7 +148,7 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
 
 
 def machine() -> dict[str, Any]:
-    """What ran the bench: CPU count, platform, Python, NumPy, SciPy and SUMO versions."""
+    """What ran the bench: CPU count, platform, Python, NumPy, Numba, SciPy and SUMO versions."""
 
     def version(dist: str) -> str | None:
         try:
@@ -163,6 +163,7 @@ def machine() -> dict[str, Any]:
         "processor": platform.processor() or platform.machine(),
         "python": platform.python_version(),
         "numpy": np.__version__,
+        "numba": version("numba"),
         "scipy": version("scipy"),
         "eclipse_sumo": version("eclipse-sumo"),
         "libsumo": version("libsumo"),
@@ -645,7 +646,7 @@ def format_table(out: dict[str, Any]) -> str:
         "# sumo-cavoid bench" + (" (quick: sizes too small for figures)" if out["quick"] else ""),
         "",
         f"machine: {m['cpu_count']} CPUs ({m['processor']}), {m['platform']}; Python "
-        f"{m['python']}, NumPy {m['numpy']}, SciPy {m['scipy']}, "
+        f"{m['python']}, NumPy {m['numpy']}, Numba {m.get('numba')}, SciPy {m['scipy']}, "
         f"{m.get('sumo_runtime') or 'SUMO ' + str(m['eclipse_sumo'])}",
         "",
         "## Controller cost per controlled vehicle per step [µs] (synthetic worlds)",

@@ -2,17 +2,16 @@
 
 :class:`sumo_cavoid.planner.FollowProblem` states J in NumPy; this module evaluates the same J
 and searches it with Numba-compiled loops, because the search is sequential per vehicle (a
-grid, a branch and bound over kinks, Newton steps) and NumPy's per-call overhead and its
-passes over ``(vehicles, horizon)`` temporaries made it ~7x slower than the arithmetic. The
-inputs are the plain per-vehicle scalars of the prediction (eqs. 9-14), so nothing of size
-``(vehicles, horizon)`` is built at all.
+grid, Newton steps, a branch and bound over kinks) and in NumPy the per-call overhead and the
+passes over ``(vehicles, horizon)`` temporaries cost several times the arithmetic. The inputs
+are the plain per-vehicle scalars of the prediction (eqs. 9-14, one row of ``x`` per vehicle),
+so nothing of size ``(vehicles, horizon)`` is built.
 
-One evaluation of J needs ``S_j = 1 / (1 + exp(x_i))`` at every step (eq. 17, ``x_i = n (s_i -
-s_min)``). Between two steps of the same motion regime (ego still accelerating, stopped or at
-its cap; leader moving or stopped), ``x_i`` is a quadratic in ``i``, so ``exp(x_i)`` follows
-from ``exp(x_{i-1})`` by two multiplications (a geometric factor whose own ratio is constant);
-``exp`` is called only where a regime starts, and ``x_i`` itself is still computed directly to
-choose the regime and to skip steps where ``S_j`` is 0 or 1 to double precision.
+One evaluation of J is two loops over the horizon that LLVM runs in SIMD lanes: the first
+predicts the ego's motion and ``exp(x_i)`` (eq. 17, ``x_i = n (s_i - s_min)``) without a
+library call, the second sums the terms of eqs. 15 and 18 (and the derivatives for Newton).
+The planner's NumPy code, the tests and the benchmark call :func:`solve`,
+:func:`feasible_accel`, :func:`cost` and :func:`evaluate`.
 """
 
 from __future__ import annotations
@@ -332,23 +331,20 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
     eps = c[4]
     kinks_c = (eps - x[V1], x[VC] - x[V1])
     # 1. the grid, with a = 0 in its sorted place
-    m = GRID_POINTS + 1
-    grid = np.empty(m)
-    g1 = np.empty(m)
-    g2 = np.empty(m)
-    zero = min(max(0.0, lo), hi)
-    k = 0
-    placed = False
+    grid = np.empty(GRID_POINTS + 1)
+    g1 = np.empty(GRID_POINTS + 1)
+    g2 = np.empty(GRID_POINTS + 1)
+    with_zero = lo < 0.0 < hi  # else 0 is an end (or outside): no extra point
+    m = 0
     for j in range(GRID_POINTS):
         p = hi if j == GRID_POINTS - 1 else lo + (hi - lo) * (j / (GRID_POINTS - 1))
-        if not placed and zero < p:
-            grid[k] = zero
-            k += 1
-            placed = True
-        grid[k] = p
-        k += 1
-    if not placed:
-        grid[k] = zero
+        if with_zero and p >= 0.0:
+            if p > 0.0:
+                grid[m] = 0.0
+                m += 1
+            with_zero = False
+        grid[m] = p
+        m += 1
     for j in range(m):
         g1[j], g2[j], _, _, _ = evaluate_into(x, grid[j], c, False, w)
     jmin = math.inf

@@ -54,6 +54,28 @@ def test_compiled_objective_is_the_numpy_objective(leader_model):
         np.testing.assert_allclose(solver.cost(x, c, a), jj, rtol=1e-12)
 
 
+def test_compiled_objective_where_the_sigmoid_saturates():
+    """Gaps far above and predicted gaps far below s_min (|x_i| up to ~5000, where exp
+    overflows or underflows and is capped at +-700): S_j is 0 or 1 there, as in NumPy."""
+    st = {
+        "ego_speed_mps": np.array([60.0, 0.0, 45.0, 30.0]),
+        "set_speed_mps": np.array([60.0, 10.0, 45.0, 30.0]),
+        "gap_m": np.array([5000.0, 3.0, 1.0, 800.0]),
+        "leader_speed_mps": np.array([0.0, 45.0, 0.0, 30.0]),
+    }
+    x, c, prob, _ = _rows(st, P)
+    for a in (-9.0, 0.0, 3.0):
+        got = np.array([solver.evaluate(x[k], a, c, True) for k in range(4)])
+        np.testing.assert_allclose(
+            got[:, :3],
+            np.column_stack(prob.terms(np.full(4, a)) + (prob.cost(np.full(4, a)),)),
+            rtol=1e-12,
+        )
+        np.testing.assert_allclose(
+            got[:, 3], prob.derivatives(np.full(4, a))[1], rtol=1e-10, atol=1e-12
+        )
+
+
 @pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
 def test_compiled_feasible_bound_is_the_closed_form(leader_model):
     """solver.feasible_accel is prediction.max_accel_within_reach (eq. 20) to the last bit."""
