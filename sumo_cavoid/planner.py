@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-import threading
 from dataclasses import dataclass
 from typing import Literal
 
@@ -27,18 +25,13 @@ G_MPS2 = 9.81  # gravity: the tyre-road limit of eq. 22 is mu * g
 SIGMOID_SLOPE_PER_M = 1.0  # the paper's n in eq. 17
 # exp() overflows above ~709; S_j is 1 / (1 + e^x), so capping x at 700 changes it only from
 # 0 to e^-700 (~1e-304), far below anything that counts in J.
-_EXP_CAP = 700.0
+_EXP_CAP = solver.EXP_CAP
 # Sensor-fault fallbacks (see plan()): a non-finite adhesion reading becomes this conservative
 # value, and any reading is held to a physically plausible range.
 MU_FALLBACK = 0.5
 MU_RANGE = (0.05, 1.5)
 STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill (see _plan)
 LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
-
-# Evaluations run in blocks of at most this many (a, t_i) pairs: 128 KiB temporaries stay in
-# cache, and below NumPy's 256 KiB temporary-elision threshold, whose stack check made every
-# chained product on a larger array ~10x slower here.
-_BLOCK_ELEMS = 16_384
 
 
 @dataclass(frozen=True)
@@ -110,7 +103,7 @@ class FollowProblem:
     Build it with :func:`follow_problem`; ``terms``, ``cost`` and ``derivatives`` evaluate it
     for candidate accelerations. This is the reference statement of J in NumPy: plan()
     searches the same J with the compiled :mod:`sumo_cavoid.solver`, and the tests hold one
-    to the other; the benchmark's SLSQP and the dense-grid references use it.
+    to the other; the dense-grid references use it, and the benchmark's SLSQP its ``min_gap``.
     """
 
     t_s: FloatArray  # (N,) prediction instants
@@ -142,8 +135,7 @@ class FollowProblem:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Ego speed, distance and acting time, shape ``a.shape + (N,)`` (eqs. 10-11, clipped).
 
-        Written into ``buf[:3]`` (``buf[3]`` is scratch) when given (see :func:`_scratch`), else
-        into new arrays.
+        Written into ``buf[:3]`` (``buf[3]`` is scratch) when given, else into new arrays.
         """
         v1 = self.v1_mps.reshape(self.v1_mps.shape + (1,) * (a.ndim - 1))
         vc = self.v_cap_mps.reshape(v1.shape)
@@ -170,12 +162,12 @@ class FollowProblem:
         ``S_j(s) = 1 - 1 / (1 + exp(-n (s - s_min))) = 1 / (1 + exp(n (s - s_min)))``.
         """
         a = np.asarray(accel_mps2, dtype=float)
-        buf = _scratch(a.shape + self.t_s.shape, 4)
+        buf = [np.empty(a.shape + self.t_s.shape) for _ in range(4)]
         v, s1, _ = self._motion(a, buf)
         np.maximum(v, self.v_eps_mps, out=v)
         v *= v
         np.divide(1.0, v, out=v)  # cheaper than np.reciprocal here
-        ones = _ones(v.shape[-1])  # sums over the horizon as matrix-vector products
+        ones = np.ones(v.shape[-1])  # sums over the horizon as matrix-vector products
         j1 = self.k_v * (v @ ones)
         gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
         x = np.subtract(gm, s1, out=s1)  # s_i - s_min
@@ -202,7 +194,7 @@ class FollowProblem:
         of the side the point lies on is returned.
         """
         a = np.asarray(accel_mps2, dtype=float)
-        buf = _scratch(a.shape + self.t_s.shape, 5)
+        buf = [np.empty(a.shape + self.t_s.shape) for _ in range(5)]
         v, s1, tau = self._motion(a, buf)  # buf[0:3], buf[3] scratch
         b0, b3, b4 = buf[0], buf[3], buf[4]
         t = self.t_s
@@ -255,34 +247,6 @@ class FollowProblem:
         _, s1, _ = self._motion(a)
         gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
         return (gm - s1).min(axis=-1) + s_min_m
-
-
-_LOCAL = threading.local()
-
-
-def _scratch(shape: tuple[int, ...], count: int) -> list[FloatArray]:
-    """``count`` float arrays of ``shape`` for this thread's next evaluation (contents undefined).
-
-    The evaluations run thousands of times per plan() on blocks of up to ``_BLOCK_ELEMS``;
-    temporaries that size were handed back to the OS by malloc and page-faulted in afresh on
-    every call, which made an evaluation up to 3x slower than its arithmetic. Blocks reuse one
-    set of flat buffers per thread (views of them are returned: callers must not keep them);
-    larger one-off requests get new arrays.
-    """
-    size = math.prod(shape)
-    if size > _BLOCK_ELEMS:
-        return [np.empty(shape) for _ in range(count)]
-    flat = getattr(_LOCAL, "scratch", None)
-    if flat is None or len(flat) < count:
-        flat = _LOCAL.scratch = [np.empty(_BLOCK_ELEMS) for _ in range(max(count, 5))]
-    return [f[:size].reshape(shape) for f in flat[:count]]
-
-
-def _ones(size: int) -> FloatArray:
-    ones = getattr(_LOCAL, "ones", None)
-    if ones is None or ones.size != size:
-        ones = _LOCAL.ones = np.ones(size)
-    return ones
 
 
 def follow_problem(

@@ -106,7 +106,7 @@ def evaluate_into(x, a, c, deriv, w):
     t, g, bits, scale, mant, speed, tau_at = w
     # exp(x_i) without a library call, so that the loop runs in SIMD lanes: exp(x) = 2^k exp(r)
     # with k = round(x / ln 2) (written as the bits of a float) and a degree-12 Taylor
-    # polynomial on |r| <= ln 2 / 2 (relative error below 1e-15 for |x| < 50, 3e-14 at 700)
+    # polynomial on |r| <= ln 2 / 2 (relative error 2e-15 for |x| < 50, 3e-14 at 700)
     for i in range(t.size):
         ti = t[i]
         tau = min(ti, t_lim)
@@ -280,8 +280,12 @@ def _kink_range(cc, lo, hi, dt, n_steps):
 
     ``v_i = v1 + a t_i`` crosses ``v1 + cc`` at ``a_i``: ``cc = v_eps - v1`` (a concave kink of
     1 / max(v, v_eps)^2) or ``cc = v_cap - v1`` (the cap, convex); between two of them J is
-    smooth. The range is widened by a step so rounding never hides a kink.
+    smooth. The range is widened by a step so rounding never hides a kink. ``cc = 0`` (the ego
+    at its cap) puts every kink at ``a = 0``, which is a grid point or an end of the interval,
+    never inside a cell: no kinks.
     """
+    if cc == 0.0:
+        return 0, 1
     t_lo = 0.0
     if lo < 0.0:
         t_lo = max(t_lo, cc / lo)
@@ -293,7 +297,7 @@ def _kink_range(cc, lo, hi, dt, n_steps):
     if hi < 0.0:
         t_hi = min(t_hi, cc / hi)
     empty = (lo == 0.0 and cc < 0.0) or (hi == 0.0 and cc > 0.0)
-    i_lo = max(math.ceil(t_lo / dt) - 1, 1)
+    i_lo = max(math.ceil(min(t_lo, 1e9) / dt) - 1, 1)
     i_hi = min(math.floor(min(t_hi, 1e9) / dt) + 1, n_steps)
     if empty or i_lo > i_hi:
         return 0, 1
@@ -301,7 +305,7 @@ def _kink_range(cc, lo, hi, dt, n_steps):
 
 
 @_jit
-def _minimise(x, c, w, lo, hi, pts, q1, q2):
+def _minimise(x, c, w, lo, hi, pts, q1, q2, kind):
     """Global minimum ``(a, J)`` of J over ``[lo, hi]`` for one vehicle (branch and bound).
 
     J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
@@ -319,13 +323,17 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
        ``CERT_RTOL``) is searched, lowest bound first: a segment with more than ``ENUM_KINKS``
        kinks is halved at its middle kink, keeping a half only while its bound is below the
        best J; a segment with fewer is split at all of its kinks into smooth pieces. Every
-       kink is a candidate, and a piece whose bound is still below the best J is refined only
-       if J' points inward at both of its ends (else its minimum is an end, already a
-       candidate), from the root of the chord of J' between them.
+       kink is a candidate, and a piece whose bound is still below the best J is refined if
+       J' points inward at both of its ends (from the minimiser of its cubic Hermite
+       interpolant), or if it starts at the last v_eps kink and J' points inward there (from
+       that end: right of it J can fall into a minimum near the kink, rise and fall again to
+       the piece's end, which may be a whole cell away); else its minimum is an end, already a
+       candidate.
 
-    The result is the global minimum provided each smooth piece (between kinks, at most one
-    coarse cell wide) holds at most one local minimum; everything else is excluded by bounds.
-    ``pts``, ``q1``, ``q2`` are scratch arrays of at least ``2 N + 2 + 4 MAX_LEVELS`` entries.
+    The result is the global minimum provided no other smooth piece (between kinks, at most one
+    coarse cell wide) holds a minimum that neither end's slope points to; everything else is
+    excluded by bounds. ``pts``, ``q1``, ``q2``, ``kind`` are scratch arrays of at least
+    ``2 N + 2`` entries.
     """
     dt, n_steps = c[0], int(c[1])
     eps = c[4]
@@ -429,7 +437,7 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
             continue
         # split at every kink: the ends and the kinks inside, sorted
         npt = 0
-        pts[npt], q1[npt], q2[npt] = A, ja1, ja2
+        pts[npt], q1[npt], q2[npt], kind[npt] = A, ja1, ja2, 0
         npt += 1
         for fam in range(2):
             cnt, first = (n0, i0) if fam == 0 else (n1, i1)
@@ -440,35 +448,46 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
                 k1, k2, kj, _, _ = evaluate_into(x, kv, c, False, w)
                 if kj < best_j:
                     best_a, best_j = kv, kj
-                pts[npt], q1[npt], q2[npt] = kv, k1, k2
+                # 1: a v_eps kink (3: the last one, v_N = v_eps), 2: a cap kink
+                pts[npt], q1[npt], q2[npt], kind[npt] = (
+                    kv,
+                    k1,
+                    k2,
+                    2 if fam else (3 if idx == n_steps else 1),
+                )
                 npt += 1
-        pts[npt], q1[npt], q2[npt] = B, jb1, jb2
+        pts[npt], q1[npt], q2[npt], kind[npt] = B, jb1, jb2, 0
         npt += 1
         # insertion sort by a
         for u in range(1, npt):
-            pu, r1, r2 = pts[u], q1[u], q2[u]
+            pu, r1, r2, ru = pts[u], q1[u], q2[u], kind[u]
             b = u - 1
             while b >= 0 and pts[b] > pu:
-                pts[b + 1], q1[b + 1], q2[b + 1] = pts[b], q1[b], q2[b]
+                pts[b + 1], q1[b + 1], q2[b + 1], kind[b + 1] = pts[b], q1[b], q2[b], kind[b]
                 b -= 1
-            pts[b + 1], q1[b + 1], q2[b + 1] = pu, r1, r2
+            pts[b + 1], q1[b + 1], q2[b + 1], kind[b + 1] = pu, r1, r2, ru
         for u in range(npt - 1):
             pl, pr = pts[u], pts[u + 1]
             thr = best_j - CERT_RTOL * abs(best_j)
             if not (q1[u + 1] + q2[u] < thr) or not (pr - pl > X_TOL * (1.0 + abs(pr))):
                 continue
             # start just inside the piece: at a kink the one-sided derivative belongs to the
-            # neighbour; with one local minimum per piece only a piece whose slope points
-            # inward at both ends has an interior one
+            # neighbour. A piece whose slope points inward at both ends has an interior
+            # minimum; so may one that J falls into from a concave (v_eps) kink on its left,
+            # where 1 / max(v, v_eps)^2 is steep and strongly convex, even if J falls again
+            # toward the right end (as right of the last v_eps kink, where the piece is wide)
             nudge = 1e-6 * (pr - pl)
             al, ar = pl + nudge, pr - nudge
             gl = evaluate_into(x, al, c, True, w)[3]
             if not gl < 0.0:
                 continue
             gr = evaluate_into(x, ar, c, True, w)[3]
-            if not gr > 0.0:
+            if gr > 0.0:
+                x0 = _hermite_min(pl, pr, q1[u] + q2[u], q1[u + 1] + q2[u + 1], gl, gr)
+            elif kind[u] == 3:
+                x0 = al
+            else:
                 continue
-            x0 = _hermite_min(pl, pr, q1[u] + q2[u], q1[u + 1] + q2[u + 1], gl, gr)
             ra, rj = _refine(x, c, w, min(max(x0, al), ar), pl, pr)
             if rj < best_j:
                 best_a, best_j = ra, rj
@@ -481,12 +500,13 @@ def solve(x, c, lo, hi):
     n = x.shape[0]
     a = np.empty(n)
     j = np.empty(n)
-    size = 2 * int(c[1]) + 2 + 4 * MAX_LEVELS
+    size = 2 * int(c[1]) + 2  # the ends and every kink of a segment
     pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
+    kind = np.empty(size, np.int64)
     w = work(int(c[1]))
     for k in range(n):
         set_vehicle(x[k], c, w)
-        a[k], j[k] = _minimise(x[k], c, w, lo[k], hi[k], pts, q1, q2)
+        a[k], j[k] = _minimise(x[k], c, w, lo[k], hi[k], pts, q1, q2, kind)
     return a, j
 
 

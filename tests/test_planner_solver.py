@@ -35,8 +35,7 @@ def _rows(st, params, a2=None):
 @pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
 def test_compiled_objective_is_the_numpy_objective(leader_model):
     """solver.evaluate gives FollowProblem's J1, J2, J, J' and J'' (eqs. 15-19) on broad states,
-    at accelerations that stop the ego, cap it, or neither inside the horizon (so the
-    recursion for exp(x_i) restarts at regime changes and where S_j saturates)."""
+    at accelerations that stop the ego, cap it, or neither inside the horizon."""
     params = pl.PlannerParams(leader_model=leader_model)
     st = broad_states(3000, 11)
     rng = np.random.default_rng(12)
@@ -68,7 +67,7 @@ def test_compiled_objective_where_the_sigmoid_saturates():
         got = np.array([solver.evaluate(x[k], a, c, True) for k in range(4)])
         np.testing.assert_allclose(
             got[:, :3],
-            np.column_stack(prob.terms(np.full(4, a)) + (prob.cost(np.full(4, a)),)),
+            np.column_stack((*prob.terms(np.full(4, a)), prob.cost(np.full(4, a)))),
             rtol=1e-12,
         )
         np.testing.assert_allclose(
@@ -142,3 +141,59 @@ def test_threads_plan_independently():
             both = list(pool.map(lambda st: pl.plan(params=P, **st).accel_mps2, states))
             for got, want in zip(both, alone, strict=True):
                 np.testing.assert_array_equal(got, want)
+
+
+NAMES = ("ego_speed_mps", "set_speed_mps", "gap_m", "leader_speed_mps", "mu")
+
+
+def _closing_states(n, rng):
+    """Slow or closing states, where J has a local minimum right of many v_eps kinks."""
+    v1 = rng.uniform(0.2, 20, n)
+    return {
+        "ego_speed_mps": v1,
+        "set_speed_mps": v1 * rng.uniform(0.9, 1.3, n),
+        "gap_m": rng.uniform(2, 40, n),
+        "leader_speed_mps": np.clip(v1 - rng.uniform(-1, 8, n), 0, None),
+        "mu": rng.uniform(0.3, 1.0, n),
+    }
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        pl.PlannerParams(k_s=0.3, standstill_hold=False),
+        pl.PlannerParams(k_v=3.0, standstill_hold=False),
+        pl.PlannerParams(v_eps_mps=1e-3, standstill_hold=False),
+    ],
+    ids=["k_s=0.3", "k_v=3", "v_eps=1e-3"],
+)
+def test_global_minimum_with_other_weights(params):
+    """Right of the last v_eps kink J can fall into a minimum near the kink, rise, and fall
+    again to the cell's end, so the slopes at the piece's ends do not both point inward; each
+    of these sets had such misses before that piece was refined from its left end. Dense grid
+    of 1e-3 m/s^2 of the compiled J (itself held to the NumPy J above)."""
+    st = _closing_states(500, np.random.default_rng(21))
+    r = pl.plan(params=params, **st)
+    _, lo, hi = search_interval(st, params)
+    v1 = st["ego_speed_mps"]
+    x, c, _ = pl.solver_inputs(
+        v1, st["set_speed_mps"], st["gap_m"], st["leader_speed_mps"], 0 * v1, params
+    )
+    for i in np.flatnonzero(r.mode == Mode.FOLLOW):
+        g = np.append(np.arange(lo[i], hi[i], 1e-3), hi[i])
+        jg = solver.cost(np.repeat(x[i : i + 1], g.size, axis=0), c, g).min()
+        assert r.cost[i] <= jg * (1 + 1e-9), (i, {k: v[i] for k, v in st.items()})
+
+
+def test_ego_at_its_cap_has_no_kinks_to_search():
+    """v1 = v_cap puts every cap kink at a = 0, a grid point or an end, never inside a cell:
+    no kinks (the search used to halve down to a = 0 forty times, then evaluate every v_eps
+    kink of a 1000 s horizon). The answer is still the dense-grid minimum."""
+    assert solver._kink_range(0.0, -1.25, 0.0, 0.1, 10_000) == (0, 1)
+    assert solver._kink_range(2.0, -1.25, 0.0, 0.1, 10_000)[0] == 0  # cap above: none below 0
+    params = pl.PlannerParams(horizon_s=100.0)
+    st = {k: np.array([v]) for k, v in zip(NAMES, (11.0, 10.0, 40.0, 11.0, 0.8), strict=True)}
+    r = pl.plan(params=params, **st)
+    prob, lo, hi = search_interval(st, params)
+    assert r.mode[0] == Mode.FOLLOW and hi[0] == 0.0  # at v_max = 1.1 v_des: no acceleration
+    assert r.cost[0] <= grid_minimum(prob, lo[0], hi[0], 1e-3) * (1 + 1e-9)
