@@ -1,4 +1,4 @@
-"""The paper's predictive planner: objective eqs. 15-19, constraints eqs. 20-22, global solver."""
+"""The paper's predictive planner: objective (eqs. 15-19), constraints (eqs. 20-22), modes."""
 
 from __future__ import annotations
 

@@ -62,9 +62,8 @@ def work(n_steps):
     """Scratch for :func:`evaluate_into`: ``(t_i, g_i, exp bits, the same bits as floats,
     exp mantissa, v_i, tau_i)``."""
     bits = np.empty(n_steps, np.int64)
-    t = np.arange(1, n_steps + 1) * 1.0
     return (
-        t,
+        np.empty(n_steps),
         np.empty(n_steps),
         bits,
         bits.view(np.float64),
