@@ -204,6 +204,48 @@ def max_accel_within_reach(x, c, d_s):
     return best
 
 
+@_jit_sums
+def _slope_bound(x, c, w, a, b):
+    """An upper bound of dJ/da on ``[a, b]``, a piece without v_eps kinks.
+
+    There J1 is convex (its terms are ``1 / v^2`` of a speed linear in a, or constant; the cap
+    kinks are convex), so ``J1' <= J1'(b)``; and ``J2' = w n sum S'(x_i) ds1_i/da`` with
+    ``ds1_i/da <= t_i^2 / 2`` and ``S'(x) = e^x / (1 + e^x)^2`` at most its value at the
+    point of ``[x_i(b), x_i(a)]`` nearest 0 (``x_i`` falls as a rises). A negative bound
+    proves J falls across the piece: its minimum is the right end.
+    """
+    v1, vc, w_s = x[V1], x[VC], x[W_S]
+    n, k_v, eps = c[2], c[3], c[4]
+    t_a = _acting_time(v1, a, vc if a > 0.0 else 0.0)
+    t_b = _acting_time(v1, b, vc if b > 0.0 else 0.0)
+    t, g, bits, scale, mant, speed, _ = w
+    dj1 = 0.0
+    for i in range(t.size):
+        ti = t[i]
+        tau = min(ti, t_a)
+        xa = n * (g[i] - ((tau * tau) * (-0.5 * a) + (a * tau + v1) * ti))
+        tau = min(ti, t_b)
+        vb = b * tau + v1
+        xb = n * (g[i] - ((tau * tau) * (-0.5 * b) + vb * ti))
+        if tau >= ti and vb > eps:
+            dj1 += ti / (vb * vb * vb)
+        xi = min(max(xb if xb > 0.0 else (xa if xa < 0.0 else 0.0), -EXP_CAP), EXP_CAP)
+        k = math.floor(xi * _INV_LN2 + 0.5)
+        r = (xi - k * _LN2_HI) - k * _LN2_LO
+        p = _E[12]
+        for j in range(11, -1, -1):
+            p = p * r + _E[j]
+        mant[i] = p
+        bits[i] = (np.int64(k) + 1023) << 52
+        speed[i] = 0.5 * ti * ti
+    dj2 = 0.0
+    for i in range(t.size):
+        e = scale[i] * mant[i]
+        q = 1.0 + e
+        dj2 += e / (q * q) * speed[i]
+    return -2.0 * k_v * dj1 + w_s * n * dj2
+
+
 @_jit
 def _refine(x, c, w, a, lo, hi):
     """Safeguarded Newton on dJ/da inside ``lo <= a <= hi``, a bracket holding one minimum.
@@ -378,6 +420,9 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2, kind):
                 grid[kl], grid[kb], grid[kr], g1[kl] + g2[kl], best_j, g1[kr] + g2[kr]
             )
         best_a, best_j = _refine(x, c, w, start, grid[kl], grid[kr])
+        # a refine that ended at its bracket's end leaves the cells' insides unexplored
+        tol = X_TOL * (1.0 + abs(best_a))
+        smooth = abs(best_a - grid[kl]) > tol and abs(best_a - grid[kr]) > tol
     # 2. the cells still in doubt, as a stack of segments (a, b, J1(a), J2(a), J1(b), J2(b),
     # depth), searched lowest bound first
     cap = 64 + 4 * MAX_LEVELS
@@ -477,14 +522,16 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2, kind):
             # toward the right end (as right of the last v_eps kink, where the piece is wide)
             nudge = 1e-6 * (pr - pl)
             al, ar = pl + nudge, pr - nudge
-            gl = evaluate_into(x, al, c, True, w)[3]
+            _, _, _, gl, hl = evaluate_into(x, al, c, True, w)
             if not gl < 0.0:
                 continue
             gr = evaluate_into(x, ar, c, True, w)[3]
             if gr > 0.0:
                 x0 = _hermite_min(pl, pr, q1[u] + q2[u], q1[u + 1] + q2[u + 1], gl, gr)
-            elif kind[u] == 3:
-                x0 = al
+            elif _slope_bound(x, c, w, al, ar) < 0.0:
+                continue  # J falls across the whole piece
+            elif hl > 0.0 and al - gl / hl < ar:
+                x0 = al - gl / hl  # J may dip inside and fall again to the right end
             else:
                 continue
             ra, rj = _refine(x, c, w, min(max(x0, al), ar), pl, pr)
