@@ -419,10 +419,13 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2, kind):
             start = _parabola_min(
                 grid[kl], grid[kb], grid[kr], g1[kl] + g2[kl], best_j, g1[kr] + g2[kr]
             )
-        best_a, best_j = _refine(x, c, w, start, grid[kl], grid[kr])
-        # a refine that ended at its bracket's end leaves the cells' insides unexplored
-        tol = X_TOL * (1.0 + abs(best_a))
-        smooth = abs(best_a - grid[kl]) > tol and abs(best_a - grid[kr]) > tol
+        ra, rj = _refine(x, c, w, start, grid[kl], grid[kr])
+        # the parabola's vertex may start worse than the grid point; and a refine that ended
+        # at its bracket's end (or no better) leaves the cells' insides unexplored
+        tol = X_TOL * (1.0 + abs(ra))
+        smooth = rj <= best_j and abs(ra - grid[kl]) > tol and abs(ra - grid[kr]) > tol
+        if rj <= best_j:
+            best_a, best_j = ra, rj
     # 2. the cells still in doubt, as a stack of segments (a, b, J1(a), J2(a), J1(b), J2(b),
     # depth), searched lowest bound first
     cap = 64 + 4 * MAX_LEVELS
