@@ -197,3 +197,22 @@ def test_ego_at_its_cap_has_no_kinks_to_search():
     prob, lo, hi = search_interval(st, params)
     assert r.mode[0] == Mode.FOLLOW and hi[0] == 0.0  # at v_max = 1.1 v_des: no acceleration
     assert r.cost[0] <= grid_minimum(prob, lo[0], hi[0], 1e-3) * (1 + 1e-9)
+
+
+@pytest.mark.parametrize(
+    "state",
+    [  # (v1, v_des, gap, v2, mu): a slow ego, a small gap, the leader pulling away
+        (0.5018175054484392, 20.258185097641995, 6.193727596841704, 2.565044566086459, 0.5088),
+        (0.5728897613692366, 10.842768133090114, 8.541535144532993, 2.047467808911062, 0.4538),
+    ],
+)
+def test_global_minimum_where_j_dips_inside_a_smooth_cell(state):
+    """With the default weights J can fall, dip and fall again inside one kink-free cell, so
+    both of the cell's end slopes point right (an adversarial review found these; plan() gave
+    a 47 % and 34 % higher J at the interval's end or at 0)."""
+    st = {k: np.array([v]) for k, v in zip(NAMES, state, strict=True)}
+    params = pl.PlannerParams(standstill_hold=False)
+    r = pl.plan(params=params, **st)
+    prob, lo, hi = search_interval(st, params)
+    assert r.mode[0] == Mode.FOLLOW and 0.0 < r.accel_mps2[0] < hi[0] - 0.1
+    assert r.cost[0] <= grid_minimum(prob, lo[0], hi[0], 1e-4) * (1 + 1e-9)
