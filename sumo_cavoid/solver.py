@@ -90,6 +90,24 @@ def set_vehicle(x, c, w):
         g[i] = (x[S0] + ((v2 + a2 * tau2) * t[i] - 0.5 * a2 * tau2 * tau2)) - s_min
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _exp_parts(x):
+    """``exp(min(max(x, -700), 700))`` as ``(bits, mantissa)``: the float with ``bits`` times
+    ``mantissa``.
+
+    Without a library call, so that the loops calling it run in SIMD lanes: ``exp(x) = 2^k
+    exp(r)`` with ``k = round(x / ln 2)`` (written as the bits of a float) and a degree-12
+    Taylor polynomial on ``|r| <= ln 2 / 2`` (relative error 2e-15 for |x| < 50, 3e-14 at 700).
+    """
+    xi = min(max(x, -EXP_CAP), EXP_CAP)
+    k = math.floor(xi * _INV_LN2 + 0.5)
+    r = (xi - k * _LN2_HI) - k * _LN2_LO
+    p = _E[12]
+    for j in range(11, -1, -1):
+        p = p * r + _E[j]
+    return (np.int64(k) + 1023) << 52, p
+
+
 @_jit_sums
 def evaluate_into(x, a, c, deriv, w):
     """``(J1, J2, J, dJ/da, d2J/da2)`` of one vehicle at one acceleration ``a``.
@@ -103,22 +121,12 @@ def evaluate_into(x, a, c, deriv, w):
     n, k_v, eps = c[2], c[3], c[4]
     t_lim = _acting_time(v1, a, vc if a > 0.0 else 0.0)  # the ego stops or reaches its cap
     t, g, bits, scale, mant, speed, tau_at = w
-    # exp(x_i) without a library call, so that the loop runs in SIMD lanes: exp(x) = 2^k exp(r)
-    # with k = round(x / ln 2) (written as the bits of a float) and a degree-12 Taylor
-    # polynomial on |r| <= ln 2 / 2 (relative error 2e-15 for |x| < 50, 3e-14 at 700)
     for i in range(t.size):
         ti = t[i]
         tau = min(ti, t_lim)
         v = a * tau + v1
         s1 = (tau * tau) * (-0.5 * a) + v * ti  # eqs. 10-11 with the stop or cap
-        xi = min(max(n * (g[i] - s1), -EXP_CAP), EXP_CAP)
-        k = math.floor(xi * _INV_LN2 + 0.5)
-        r = (xi - k * _LN2_HI) - k * _LN2_LO
-        p = _E[12]
-        for j in range(11, -1, -1):
-            p = p * r + _E[j]
-        mant[i] = p
-        bits[i] = (np.int64(k) + 1023) << 52
+        bits[i], mant[i] = _exp_parts(n * (g[i] - s1))
         speed[i] = v
         tau_at[i] = tau
     j1 = j2 = dj1 = d2j1 = dj2 = d2j2 = tail = 0.0
@@ -229,14 +237,7 @@ def _slope_bound(x, c, w, a, b):
         xb = n * (g[i] - ((tau * tau) * (-0.5 * b) + vb * ti))
         if tau >= ti and vb > eps:
             dj1 += ti / (vb * vb * vb)
-        xi = min(max(xb if xb > 0.0 else (xa if xa < 0.0 else 0.0), -EXP_CAP), EXP_CAP)
-        k = math.floor(xi * _INV_LN2 + 0.5)
-        r = (xi - k * _LN2_HI) - k * _LN2_LO
-        p = _E[12]
-        for j in range(11, -1, -1):
-            p = p * r + _E[j]
-        mant[i] = p
-        bits[i] = (np.int64(k) + 1023) << 52
+        bits[i], mant[i] = _exp_parts(xb if xb > 0.0 else (xa if xa < 0.0 else 0.0))
         speed[i] = 0.5 * ti * ti
     dj2 = 0.0
     for i in range(t.size):
