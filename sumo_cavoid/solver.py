@@ -347,7 +347,7 @@ def _kink_range(cc, lo, hi, dt, n_steps):
 
 
 @_jit
-def _minimise(x, c, w, lo, hi, pts, q1, q2, kind):
+def _minimise(x, c, w, lo, hi, pts, q1, q2):
     """Global minimum ``(a, J)`` of J over ``[lo, hi]`` for one vehicle (branch and bound).
 
     J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
@@ -367,14 +367,14 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2, kind):
        best J; a segment with fewer is split at all of its kinks into smooth pieces. Every
        kink is a candidate, and a piece whose bound is still below the best J is refined if
        J' points inward at both of its ends (from the minimiser of its cubic Hermite
-       interpolant), or if it starts at the last v_eps kink and J' points inward there (from
-       that end: right of it J can fall into a minimum near the kink, rise and fall again to
-       the piece's end, which may be a whole cell away); else its minimum is an end, already a
-       candidate.
+       interpolant). A piece whose end slopes both point right may still dip inside and fall
+       again to its right end: it is skipped only if :func:`_slope_bound` proves J' < 0
+       across it, else refined from its left end's Newton point when that lies inside. Any
+       other piece has its minimum at an end, already a candidate.
 
     The result is the global minimum provided no other smooth piece (between kinks, at most one
     coarse cell wide) holds a minimum that neither end's slope points to; everything else is
-    excluded by bounds. ``pts``, ``q1``, ``q2``, ``kind`` are scratch arrays of at least
+    excluded by bounds. ``pts``, ``q1``, ``q2`` are scratch arrays of at least
     ``2 N + 2`` entries.
     """
     dt, n_steps = c[0], int(c[1])
@@ -485,7 +485,7 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2, kind):
             continue
         # split at every kink: the ends and the kinks inside, sorted
         npt = 0
-        pts[npt], q1[npt], q2[npt], kind[npt] = A, ja1, ja2, 0
+        pts[npt], q1[npt], q2[npt] = A, ja1, ja2
         npt += 1
         for fam in range(2):
             cnt, first = (n0, i0) if fam == 0 else (n1, i1)
@@ -496,34 +496,25 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2, kind):
                 k1, k2, kj, _, _ = evaluate_into(x, kv, c, False, w)
                 if kj < best_j:
                     best_a, best_j = kv, kj
-                # 1: a v_eps kink (3: the last one, v_N = v_eps), 2: a cap kink
-                pts[npt], q1[npt], q2[npt], kind[npt] = (
-                    kv,
-                    k1,
-                    k2,
-                    2 if fam else (3 if idx == n_steps else 1),
-                )
+                pts[npt], q1[npt], q2[npt] = kv, k1, k2
                 npt += 1
-        pts[npt], q1[npt], q2[npt], kind[npt] = B, jb1, jb2, 0
+        pts[npt], q1[npt], q2[npt] = B, jb1, jb2
         npt += 1
         # insertion sort by a
         for u in range(1, npt):
-            pu, r1, r2, ru = pts[u], q1[u], q2[u], kind[u]
+            pu, r1, r2 = pts[u], q1[u], q2[u]
             b = u - 1
             while b >= 0 and pts[b] > pu:
-                pts[b + 1], q1[b + 1], q2[b + 1], kind[b + 1] = pts[b], q1[b], q2[b], kind[b]
+                pts[b + 1], q1[b + 1], q2[b + 1] = pts[b], q1[b], q2[b]
                 b -= 1
-            pts[b + 1], q1[b + 1], q2[b + 1], kind[b + 1] = pu, r1, r2, ru
+            pts[b + 1], q1[b + 1], q2[b + 1] = pu, r1, r2
         for u in range(npt - 1):
             pl, pr = pts[u], pts[u + 1]
             thr = best_j - CERT_RTOL * abs(best_j)
             if not (q1[u + 1] + q2[u] < thr) or not (pr - pl > X_TOL * (1.0 + abs(pr))):
                 continue
             # start just inside the piece: at a kink the one-sided derivative belongs to the
-            # neighbour. A piece whose slope points inward at both ends has an interior
-            # minimum; so may one that J falls into from a concave (v_eps) kink on its left,
-            # where 1 / max(v, v_eps)^2 is steep and strongly convex, even if J falls again
-            # toward the right end (as right of the last v_eps kink, where the piece is wide)
+            # neighbour
             nudge = 1e-6 * (pr - pl)
             al, ar = pl + nudge, pr - nudge
             _, _, _, gl, hl = evaluate_into(x, al, c, True, w)
@@ -552,11 +543,10 @@ def solve(x, c, lo, hi):
     j = np.empty(n)
     size = 2 * int(c[1]) + 2  # the ends and every kink of a segment
     pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
-    kind = np.empty(size, np.int64)
     w = work(int(c[1]))
     for k in range(n):
         set_vehicle(x[k], c, w)
-        a[k], j[k] = _minimise(x[k], c, w, lo[k], hi[k], pts, q1, q2, kind)
+        a[k], j[k] = _minimise(x[k], c, w, lo[k], hi[k], pts, q1, q2)
     return a, j
 
 

@@ -170,7 +170,7 @@ def _closing_states(n, rng):
 def test_global_minimum_with_other_weights(params):
     """Right of the last v_eps kink J can fall into a minimum near the kink, rise, and fall
     again to the cell's end, so the slopes at the piece's ends do not both point inward; each
-    of these sets had such misses before that piece was refined from its left end. Dense grid
+    of these sets had such misses before such pieces were searched further. Dense grid
     of 1e-3 m/s^2 of the compiled J (itself held to the NumPy J above)."""
     st = _closing_states(500, np.random.default_rng(21))
     r = pl.plan(params=params, **st)
