@@ -6,7 +6,8 @@ on demand (cached by their parameters); these copies are for opening in sumo-gui
 
 from pathlib import Path
 
-from sumo_cavoid.roads import EDGE_ID, Road, build_network
+from sumo_cavoid.scenario.road import EDGE_ID, Road
+from sumo_cavoid.sim.roads import build_network
 
 ROOT = Path(__file__).resolve().parent.parent
 ROADS = {

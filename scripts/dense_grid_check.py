@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from sumo_cavoid.bench_solver import broad_states, grid_minimum, search_interval
-from sumo_cavoid.modes import Mode
-from sumo_cavoid.planner import PlannerParams, plan
+from sumo_cavoid.bench.solver import broad_states, grid_minimum, search_interval
+from sumo_cavoid.control.modes import Mode
+from sumo_cavoid.control.planner import PlannerParams, plan
 
 P = PlannerParams(standstill_hold=False)
 

@@ -1,8 +1,9 @@
 """Write the calibration tables (paper Fig. 10) from the NOMINAL vehicle model into the package.
 
 Usage: ``python scripts/make_calibration.py [--check]``. The tables are the inverse of the
-steady-state force balance of :data:`sumo_cavoid.vehicle.NOMINAL` (see
-:func:`sumo_cavoid.actuation.build_calibration`); run this after changing that model or the grid.
+steady-state force balance of :data:`sumo_cavoid.control.vehicle.NOMINAL` (see
+:func:`sumo_cavoid.control.calibration.build_calibration`); run it after changing that model
+or the grid.
 ``--check`` writes nothing and exits 1 if the shipped files differ from what would be written.
 """
 
@@ -12,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from sumo_cavoid.actuation import build_calibration
+from sumo_cavoid.control.calibration import build_calibration
 
 OUT_DIR = Path(__file__).resolve().parent.parent / "sumo_cavoid" / "data" / "calibration"
 

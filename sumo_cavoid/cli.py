@@ -69,7 +69,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         return _fail(f"{', '.join(sorted(dup))}: name: two scenarios would write the same output")
-    from sumo_cavoid import loop, results
+    from sumo_cavoid.run import loop
+    from sumo_cavoid.study import results
 
     problem = results.out_dir_problem(Path(args.out), names)
     if problem:
@@ -103,7 +104,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
-    from sumo_cavoid import batch, results
+    from sumo_cavoid.study import batch, results
 
     try:
         jobs = batch.expand(Path(args.grid))
@@ -139,8 +140,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from sumo_cavoid import reproduce, results
-    from sumo_cavoid.report import PAPER_RUNS, claims_markdown
+    from sumo_cavoid.study import reproduce, results
+    from sumo_cavoid.study.report import PAPER_RUNS, claims_markdown
 
     problem = results.out_dir_problem(Path(args.out), PAPER_RUNS)
     if problem:
@@ -158,7 +159,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from sumo_cavoid import report
+    from sumo_cavoid.study import report
 
     out = Path(args.dir)
     if not out.is_dir():
@@ -174,7 +175,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from sumo_cavoid import bench, results
+    from sumo_cavoid.bench import core as bench
+    from sumo_cavoid.study import results
 
     problem = results.out_dir_problem(Path(args.out)) if args.out else None
     if problem:

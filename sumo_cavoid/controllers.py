@@ -1,149 +1,37 @@
-"""The controller plug-in interface: arrays of vehicle states in, commanded accelerations out.
+"""The plug-in interface under its original import path, for controllers written against it.
 
-A controller drives many vehicles at once. Each step the loop hands it an :class:`Observation` (the
-ground truth of every vehicle, which a controller may sense as it likes) and takes back a
-:class:`Command`: the acceleration each controlled vehicle has over the next step, plus values
-for the time series' control columns. SUMO's safety guard is off for these vehicles, so a bad
-controller really crashes.
-
-A scenario names its controller as ``"cavoid"`` (this package's), a name registered with
-:func:`register`, or ``"package.module:factory"`` for a controller of the user's own.
+``from sumo_cavoid.controllers import Command, Observation`` keeps working; new code imports
+``sumo_cavoid.control.interface`` (the types) and ``sumo_cavoid.control.registry`` (the names).
 """
 
-from __future__ import annotations
+from sumo_cavoid.control.baselines import ConstantSpeed
+from sumo_cavoid.control.interface import (
+    Command,
+    Controller,
+    Observation,
+    World,
+    can_reindex,
+    reindex_state,
+)
+from sumo_cavoid.control.registry import (
+    Factory,
+    is_plugin_name,
+    register,
+    registered,
+    resolve,
+)
 
-import importlib
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Protocol
-
-import numpy as np
-
-if TYPE_CHECKING:
-    from sumo_cavoid.scenario import Scenario
-    from sumo_cavoid.sim import World
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What a controller is given each step (arrays of shape (n,) over the controlled vehicles)."""
-
-    time_s: float
-    step_s: float
-    mu: float
-    ids: tuple[str, ...]  # the controlled vehicles
-    index: np.ndarray  # their rows in ``world``
-    world: World  # ground truth of every vehicle
-    set_speed_mps: np.ndarray  # v_des of each controlled vehicle
-    leader_gap_m: np.ndarray  # SUMO's lane leader (ground truth; NaN: none within range)
-    leader_speed_mps: np.ndarray
-
-    @property
-    def speed_mps(self) -> np.ndarray:
-        return self.world.speed_mps[self.index]
-
-
-@dataclass(frozen=True)
-class Command:
-    """The acceleration of each controlled vehicle over the next step, and optional log columns.
-
-    ``log`` fills the time series' control columns (``target, gap_m, range_rate_mps, d_des_m,
-    a_des_mps2, throttle_pct, brake_mpa, mode, target_lateral_m``; loop.CONTROL_COLUMNS and
-    EXTRA_COLUMNS), one value per controlled vehicle; other keys are not written.
-    """
-
-    accel_mps2: np.ndarray
-    log: Mapping[str, np.ndarray] = field(default_factory=dict)
-
-
-class Controller(Protocol):
-    """Drives a set of vehicles; ``reindex`` (optional) lets the set change during a run."""
-
-    def step(self, obs: Observation) -> Command: ...
-
-
-def can_reindex(controller: Controller) -> bool:
-    """Whether ``controller`` takes ``reindex(ids, speed_mps)``: vehicles joining and leaving.
-
-    ``reindex`` gets the new ids (kept vehicles keep their state, new ones start fresh at the
-    speeds given); a controller without it drives a fixed set, and a run ends when one of its
-    vehicles leaves the road.
-    """
-    return callable(getattr(controller, "reindex", None))
-
-
-Factory = Callable[["Scenario", tuple[str, ...]], Controller]
-_REGISTRY: dict[str, Factory] = {}
-
-
-def reindex_state(obj: object, rows: np.ndarray, fresh: object) -> None:
-    """Re-form ``obj``'s per-vehicle state in place for a new set of vehicles.
-
-    Vehicle ``i`` of the result is ``obj``'s vehicle ``rows[i]``, or, where ``rows[i] < 0``, the
-    next vehicle of ``fresh`` (an object of the same class built for the new vehicles alone).
-    Classes name their per-vehicle arrays in ``VEHICLE_STATE`` (the vehicle is the last axis)
-    and their stateful parts in ``VEHICLE_PARTS``; everything else (parameters, the random
-    generator, a ring buffer's head) is shared and kept.
-    """
-    rows = np.asarray(rows, dtype=np.intp)
-    new = rows < 0
-    for name in type(obj).VEHICLE_STATE:  # type: ignore[attr-defined]
-        old, add = getattr(obj, name), getattr(fresh, name)
-        out = np.empty(old.shape[:-1] + rows.shape, dtype=np.result_type(old, add))
-        out[..., ~new] = old[..., rows[~new]]
-        out[..., new] = add
-        setattr(obj, name, out)
-    for name in getattr(type(obj), "VEHICLE_PARTS", ()):
-        part = getattr(obj, name)
-        if part is not None:  # a part built lazily may not exist yet
-            reindex_state(part, rows, getattr(fresh, name))
-    if "n" in vars(obj):
-        obj.n = rows.size  # type: ignore[attr-defined]
-
-
-def register(name: str, factory: Factory) -> None:
-    """Make ``factory(scenario, ids) -> Controller`` available to scenarios as ``name``."""
-    _REGISTRY[name] = factory
-
-
-def registered() -> dict[str, Factory]:
-    return dict(_REGISTRY)
-
-
-def resolve(name: str) -> Factory:
-    """The factory of a controller name: registered, ``cavoid``, or ``module:attribute``."""
-    if name == "cavoid":
-        from sumo_cavoid.cavoid import CavoidController
-
-        return CavoidController
-    if name in _REGISTRY:
-        return _REGISTRY[name]
-    if ":" in name:
-        module, _, attr = name.partition(":")
-        return getattr(importlib.import_module(module), attr)
-    raise KeyError(name)
-
-
-def is_plugin_name(name: str) -> bool:
-    """Whether ``name`` resolves to a callable factory (checked when a scenario is loaded)."""
-    try:
-        factory = resolve(name)
-    except (KeyError, ImportError, AttributeError, ValueError):
-        return False
-    return callable(factory)
-
-
-class ConstantSpeed:
-    """A controller that never brakes (test and demonstration: it runs into a slower leader)."""
-
-    def __init__(self, scenario: Scenario, ids: tuple[str, ...]) -> None:
-        self.n = len(ids)
-
-    def step(self, obs: Observation) -> Command:
-        return Command(np.zeros(self.n))
-
-    def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
-        self.n = len(ids)  # no state: any set of vehicles
-
-
-register("never_brake", ConstantSpeed)
+__all__ = [
+    "Command",
+    "ConstantSpeed",
+    "Controller",
+    "Factory",
+    "Observation",
+    "World",
+    "can_reindex",
+    "is_plugin_name",
+    "register",
+    "registered",
+    "reindex_state",
+    "resolve",
+]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sumo_cavoid.controllers import Command, Observation
+from sumo_cavoid.controllers import Command, Observation  # the plug-in import path
 
 
 class Sine:

@@ -8,23 +8,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sumo_cavoid import config
-from sumo_cavoid.actuation import (
+from sumo_cavoid.common import config
+from sumo_cavoid.control.actuation import (
     ACTUATION_PREFIXES,
     AccelerationPID,
     ActuationParams,
-    CalibrationTable,
     LagActuator,
     Pedal,
-    build_calibration,
-    load_calibration,
     make_actuator,
-    pedal_switches,
-    rms_tracking_error,
     switch_pedals,
 )
-from sumo_cavoid.modes import Mode
-from sumo_cavoid.vehicle import (
+from sumo_cavoid.control.calibration import CalibrationTable, build_calibration, load_calibration
+from sumo_cavoid.control.modes import Mode
+from sumo_cavoid.control.vehicle import (
     G_MPS2,
     NOMINAL,
     coast_accel,
@@ -32,6 +28,7 @@ from sumo_cavoid.vehicle import (
     resistance_force_n,
     steady_accel,
 )
+from sumo_cavoid.study.metrics import pedal_switches, rms_tracking_error
 
 DT_S = 0.1  # the SUMO step the loop runs at
 TABLES = load_calibration()

@@ -13,9 +13,11 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from sumo_cavoid import controllers, loop, metrics, scenario
-from sumo_cavoid.cavoid import CavoidController
-from sumo_cavoid.vehicle import G_MPS2
+from sumo_cavoid import controllers, scenario
+from sumo_cavoid.control.cavoid import CavoidController, config_of
+from sumo_cavoid.control.vehicle import G_MPS2
+from sumo_cavoid.run import loop
+from sumo_cavoid.study import metrics
 
 pytestmark = pytest.mark.sumo
 
@@ -81,7 +83,7 @@ def recorded_run():
             records.append((float(command.accel_mps2[0]), float(self.actuator.speed_mps[0])))
             return command
 
-    controllers.register(RECORDER, Recorder)
+    controllers.register(RECORDER, lambda s, ids: Recorder(config_of(s), ids))
     sc = paper_scenario("s51_straight_const_ego108.toml")
     sc = dataclasses.replace(sc, ego=dataclasses.replace(sc.ego, controller=RECORDER))
     result = loop.run(sc)

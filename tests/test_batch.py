@@ -9,7 +9,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from sumo_cavoid import batch, cli
+from sumo_cavoid import cli
+from sumo_cavoid.study import batch
 from tests.conftest import straight_scenario, write
 
 

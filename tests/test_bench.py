@@ -9,7 +9,7 @@ import json
 
 import pytest
 
-from sumo_cavoid.bench import STAGES, run_bench
+from sumo_cavoid.bench.core import STAGES, run_bench
 
 pytestmark = pytest.mark.sumo
 

@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 
 from sumo_cavoid import scenario
-from sumo_cavoid.cavoid import CavoidController
-from sumo_cavoid.controllers import Observation
-from sumo_cavoid.planner import PlannerParams
-from sumo_cavoid.sim import World
+from sumo_cavoid.control.cavoid import from_scenario
+from sumo_cavoid.control.interface import Observation, World
+from sumo_cavoid.control.planner import PlannerParams
 from tests.conftest import straight_scenario
 
 MU = 0.9
@@ -42,7 +41,7 @@ def world(t: float, ego_x: float, lead_x: float, **faults: tuple[float, float]) 
 def test_nan_readings_never_give_a_non_finite_or_out_of_range_command(tmp_path, actuation):
     sc = scenario.load(straight_scenario(tmp_path, "s", actuation=actuation, mu=MU))
     sc = dataclasses.replace(sc, planner=PlannerParams(leader_model="constant_accel"))
-    ctrl = CavoidController(sc, ("ego",))
+    ctrl = from_scenario(sc, ("ego",))
     nan = float("nan")
     faults = [
         {},
@@ -107,7 +106,7 @@ def test_reindexed_vehicles_continue_exactly_as_before(tmp_path, actuation):
     sc = scenario.load(straight_scenario(tmp_path, "s", actuation=actuation, mu=MU))
     names = ("a", "b", "c", "d")
     steady, changing, newcomer = (
-        CavoidController(sc, ids) for ids in (("a", "b", "c"), ("a", "b", "c"), ("d",))
+        from_scenario(sc, ids) for ids in (("a", "b", "c"), ("a", "b", "c"), ("d",))
     )
     for k in range(30):
         t = 0.1 * k

@@ -12,8 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from sumo_cavoid import loop, metrics, scenario
-from sumo_cavoid.vehicle import G_MPS2
+from sumo_cavoid import scenario
+from sumo_cavoid.control.vehicle import G_MPS2
+from sumo_cavoid.run import loop
+from sumo_cavoid.study import metrics
 from tests.conftest import straight_scenario
 
 pytestmark = pytest.mark.sumo

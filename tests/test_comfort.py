@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sumo_cavoid.comfort import comfort_exceed_share, comfort_limits
+from sumo_cavoid.control.comfort import comfort_exceed_share, comfort_limits
 
 
 def test_limits_interpolate_between_5_and_20():

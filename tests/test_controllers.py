@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sumo_cavoid import controllers
-from sumo_cavoid.cavoid import CavoidController
+from sumo_cavoid import controllers  # the plug-in import path, kept as a re-export
+from sumo_cavoid.control.cavoid import from_scenario
 
 
 class Part:
@@ -41,7 +41,7 @@ def test_reindex_state_keeps_reorders_and_adds():
 
 
 def test_names_resolve_to_factories():
-    assert controllers.resolve("cavoid") is CavoidController
+    assert controllers.resolve("cavoid") is from_scenario
     assert controllers.is_plugin_name("never_brake")
     assert controllers.is_plugin_name("tests.plugins:Sine")
     assert not controllers.is_plugin_name("os:path")  # importable, but not a factory
@@ -54,7 +54,7 @@ def test_only_controllers_with_reindex_can_change_their_vehicles(tmp_path):
     from tests.conftest import straight_scenario
 
     sc = scenario.load(straight_scenario(tmp_path, "s"))
-    assert controllers.can_reindex(CavoidController(sc, ("ego",)))
+    assert controllers.can_reindex(from_scenario(sc, ("ego",)))
     from tests.plugins import Sine
 
     assert controllers.can_reindex(controllers.ConstantSpeed(sc, ("ego",)))  # stateless

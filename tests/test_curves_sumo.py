@@ -32,7 +32,9 @@ import math
 import numpy as np
 import pytest
 
-from sumo_cavoid import loop, metrics, scenario
+from sumo_cavoid import scenario
+from sumo_cavoid.run import loop
+from sumo_cavoid.study import metrics
 from tests.conftest import write
 
 pytestmark = pytest.mark.sumo

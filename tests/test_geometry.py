@@ -8,8 +8,8 @@ from decimal import Decimal, getcontext
 import numpy as np
 import pytest
 
-from sumo_cavoid.geometry import path_coordinates, point_on_path
-from sumo_cavoid.targeting import select_targets
+from sumo_cavoid.control.geometry import path_coordinates, point_on_path
+from sumo_cavoid.control.targeting import select_targets
 
 RADII_M = [250.0, -250.0, 500.0, -500.0, 1000.0, -1000.0]
 

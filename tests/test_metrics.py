@@ -6,7 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sumo_cavoid import loop, metrics, scenario, sim
+from sumo_cavoid import scenario, sim
+from sumo_cavoid.run import loop
+from sumo_cavoid.study import metrics
 from tests.conftest import straight_scenario
 
 

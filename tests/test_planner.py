@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from sumo_cavoid.bench_solver import broad_states, grid_minimum, search_interval
-from sumo_cavoid.config import ConfigError, build
-from sumo_cavoid.modes import Mode
-from sumo_cavoid.planner import G_MPS2, PlannerParams, follow_problem, plan
+from sumo_cavoid.bench.solver import broad_states, grid_minimum, search_interval
+from sumo_cavoid.common.config import ConfigError, build
+from sumo_cavoid.control.modes import Mode
+from sumo_cavoid.control.planner import G_MPS2, PlannerParams, follow_problem, plan
 
 P = PlannerParams()
 # The objective alone, for comparisons with a dense grid: without the standstill hold, which

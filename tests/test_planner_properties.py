@@ -9,9 +9,9 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from sumo_cavoid.bench_solver import search_interval
-from sumo_cavoid.modes import Mode
-from sumo_cavoid.planner import G_MPS2, PlannerParams, follow_problem, plan
+from sumo_cavoid.bench.solver import search_interval
+from sumo_cavoid.control.modes import Mode
+from sumo_cavoid.control.planner import G_MPS2, PlannerParams, follow_problem, plan
 
 P = PlannerParams()
 speed = st.floats(0.0, 45.0)

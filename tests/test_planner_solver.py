@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from sumo_cavoid import planner as pl
-from sumo_cavoid import solver
-from sumo_cavoid.bench_solver import (
+from sumo_cavoid.bench.solver import (
     broad_states,
     grid_minimum,
     random_following_states,
     search_interval,
 )
-from sumo_cavoid.modes import Mode
+from sumo_cavoid.control import planner as pl
+from sumo_cavoid.control import solver
+from sumo_cavoid.control.modes import Mode
 
 P = pl.PlannerParams()
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sumo_cavoid.prediction import (
+from sumo_cavoid.control.prediction import (
     ego_motion,
     horizon_times,
     leader_displacement,

@@ -13,8 +13,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from sumo_cavoid import reproduce
-from sumo_cavoid.report import (
+from sumo_cavoid.study import reproduce
+from sumo_cavoid.study.report import (
     ACCEL_TOL_MPS2,
     FINAL_GAP_TOL_M,
     PAPER_FINAL_GAP_M,
@@ -109,7 +109,9 @@ def test_52_final_gap_about_25_m(by_id):
 def constant_accel() -> dict[str, tuple[float, float]]:
     """``(final dv, last-window speed std)`` of the two runs that miss a claim, re-run with the
     switchable constant-acceleration leader prediction (DESIGN 1.3)."""
-    from sumo_cavoid import loop, metrics, scenario
+    from sumo_cavoid import scenario
+    from sumo_cavoid.run import loop
+    from sumo_cavoid.study import metrics
 
     out = {}
     with reproduce.scenario_files() as paths:

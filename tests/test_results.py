@@ -6,7 +6,8 @@ import os
 
 import pytest
 
-from sumo_cavoid import cli, results
+from sumo_cavoid import cli
+from sumo_cavoid.study import results
 from tests.conftest import straight_scenario
 
 

@@ -7,30 +7,32 @@ import math
 import numpy as np
 import pytest
 
-from sumo_cavoid import roads, scenario, sim
-from sumo_cavoid.sensors import SensorParams, YawRateSensor, curvature
+from sumo_cavoid import scenario, sim
+from sumo_cavoid.control.sensors import SensorParams, YawRateSensor, curvature
+from sumo_cavoid.scenario import road as road_geometry
+from sumo_cavoid.sim import roads
 from tests.conftest import write
 
 
 @pytest.mark.parametrize("radius_m", [250.0, -250.0])
 def test_centreline_arc_has_the_radius_and_turns_the_right_way(radius_m):
-    road = roads.Road(kind="curved", radius_m=radius_m, arc_deg=90.0, lead_in_m=100.0)
-    pts = np.array(roads.centreline(road))
+    road = road_geometry.Road(kind="curved", radius_m=radius_m, arc_deg=90.0, lead_in_m=100.0)
+    pts = np.array(road_geometry.centreline(road))
     arc = pts[1:-1]  # between the lead-in start and the run-out end
     centre = np.array([100.0, radius_m])  # the circle is tangent to +x at the end of the lead-in
     np.testing.assert_allclose(np.hypot(*(arc - centre).T), abs(radius_m), rtol=1e-12)
     assert np.sign(pts[-1, 1]) == np.sign(radius_m)  # left curves end up at +y, right at -y
     seg = np.hypot(*np.diff(arc, axis=0).T)
-    assert seg.max() <= roads.ARC_STEP_M + 1e-9
+    assert seg.max() <= road_geometry.ARC_STEP_M + 1e-9
 
 
 def test_build_is_cached_by_parameters(tmp_path, monkeypatch):
     monkeypatch.setenv("SUMO_CAVOID_CACHE", str(tmp_path))
-    a = roads.build_network(roads.Road(length_m=500.0))
+    a = roads.build_network(road_geometry.Road(length_m=500.0))
     mtime = a.stat().st_mtime_ns
-    assert roads.build_network(roads.Road(length_m=500.0)) == a
+    assert roads.build_network(road_geometry.Road(length_m=500.0)) == a
     assert a.stat().st_mtime_ns == mtime  # not rebuilt
-    b = roads.build_network(roads.Road(length_m=600.0))
+    b = roads.build_network(road_geometry.Road(length_m=600.0))
     assert b != a and b.exists()
     net = a.read_text()
     assert 'id="road_0"' in net and 'id="road_1"' in net and 'length="500.0000"' in net
@@ -41,7 +43,7 @@ def test_roads_build_after_libsumo_has_set_a_data_only_sumo_home(tmp_path, monke
 
     monkeypatch.setenv("SUMO_CAVOID_CACHE", str(tmp_path))
     monkeypatch.setenv("SUMO_HOME", str(tmp_path / "sumo_data"))  # what libsumo does
-    assert roads.build_network(roads.Road(length_m=1234.0)).exists()
+    assert roads.build_network(road_geometry.Road(length_m=1234.0)).exists()
 
 
 @pytest.mark.sumo

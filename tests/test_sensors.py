@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from sumo_cavoid import config
-from sumo_cavoid.sensors import (
+from sumo_cavoid.common import config
+from sumo_cavoid.control.sensors import (
     SensorParams,
     YawRateSensor,
     _gated_pairs,
@@ -412,7 +412,7 @@ def test_curvature_estimate_stays_on_the_curve_while_braking_to_a_stop():
     """Braking at 8 m/s^2 on R = 150 m: C stays near 1/R, and is held once the car has stopped.
 
     (Dividing the lagged yaw rate by the current speed read up to 4.2 / R here.)"""
-    from sumo_cavoid.sensors import CurvatureEstimator
+    from sumo_cavoid.control.sensors import CurvatureEstimator
 
     r, dt = 150.0, 0.1
     params = SensorParams()

@@ -13,7 +13,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sumo_cavoid import cli, loop, metrics, scenario
+from sumo_cavoid import cli, scenario
+from sumo_cavoid.run import loop
+from sumo_cavoid.study import metrics
 from tests.conftest import straight_scenario, write
 
 pytestmark = pytest.mark.sumo
@@ -403,8 +405,8 @@ def test_gui_run_through_sumo_gui_gives_the_libsumo_result(tmp_path):
 def test_importing_the_package_changes_no_environment_and_no_path():
     code = (
         "import os, sys; path, env = list(sys.path), dict(os.environ)\n"
-        "import sumo_cavoid.cli, sumo_cavoid.loop, sumo_cavoid.batch, sumo_cavoid.bench\n"
-        "import sumo_cavoid.reproduce, sumo_cavoid.figures\n"
+        "import sumo_cavoid.cli, sumo_cavoid.run.loop, sumo_cavoid.study.batch, sumo_cavoid.bench.core\n"
+        "import sumo_cavoid.study.reproduce, sumo_cavoid.study.figures\n"
         "assert sys.path == path and dict(os.environ) == env\n"
         "assert 'libsumo' not in sys.modules and 'traci' not in sys.modules\n"
         "assert 'matplotlib.pyplot' not in sys.modules\n"

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from sumo_cavoid.planner import PlannerParams
-from sumo_cavoid.spacing import desired_distance
+from sumo_cavoid.control.planner import PlannerParams
+from sumo_cavoid.control.spacing import desired_distance
 
 P = PlannerParams()
 

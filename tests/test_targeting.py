@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from sumo_cavoid.sensors import Detections, SensorParams, radar
-from sumo_cavoid.targeting import (
+from sumo_cavoid.control.sensors import Detections, SensorParams, radar
+from sumo_cavoid.control.targeting import (
     TargetTracker,
     count_target_switches,
     select_targets,

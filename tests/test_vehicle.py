@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from sumo_cavoid.vehicle import (
+from sumo_cavoid.control.vehicle import (
     DEFAULT_PLANT,
     G_MPS2,
     NOMINAL,

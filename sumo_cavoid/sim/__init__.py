@@ -10,7 +10,6 @@ Reads are bulk: every vehicle is subscribed once to the variables the controller
 
 from __future__ import annotations
 
-import functools
 import itertools
 import tempfile
 from dataclasses import dataclass
@@ -20,9 +19,10 @@ from typing import Literal
 
 import numpy as np
 
-from sumo_cavoid.roads import build_network, sumo_binary, sumo_home
+from sumo_cavoid.control.interface import World
 from sumo_cavoid.scenario import Scenario
 from sumo_cavoid.sim import protocol as tc
+from sumo_cavoid.sim.roads import build_network, sumo_binary, sumo_home
 from sumo_cavoid.sim.routes import route_xml
 
 Backend = Literal["libsumo", "traci"]
@@ -40,42 +40,6 @@ _VARS = (
 SPEED_MODE_UNCHECKED = 32  # all of SUMO's safety checks off: a bad controller really crashes
 LANE_CHANGE_MODE_NONE = 0  # SUMO changes no lane by itself; scripted changes happen as asked
 _labels = itertools.count()
-
-
-@dataclass(frozen=True)
-class World:
-    """Ground truth of every vehicle at one instant (arrays in the order of ``ids``)."""
-
-    time_s: float
-    ids: tuple[str, ...]
-    x_m: np.ndarray  # front bumper centre, network frame
-    y_m: np.ndarray
-    heading_rad: (
-        np.ndarray
-    )  # counter-clockwise from +x (SUMO's angle: degrees clockwise from north)
-    speed_mps: np.ndarray
-    accel_mps2: np.ndarray
-    lane: np.ndarray
-    lane_pos_m: np.ndarray
-    length_m: np.ndarray
-    width_m: np.ndarray
-
-    @functools.cached_property
-    def id_set(self) -> frozenset[str]:
-        return frozenset(self.ids)
-
-    @functools.cached_property
-    def _where(self) -> dict[str, int]:
-        return {vid: i for i, vid in enumerate(self.ids)}
-
-    def row(self, vid: str) -> int:
-        """The row of one vehicle (-1 if it is not on the road)."""
-        return self._where.get(vid, -1)
-
-    def index(self, ids: list[str] | tuple[str, ...]) -> np.ndarray:
-        """Rows of ``ids`` (-1 where a vehicle is not on the road)."""
-        where = self._where
-        return np.array([where.get(v, -1) for v in ids], dtype=int)
 
 
 @dataclass(frozen=True)

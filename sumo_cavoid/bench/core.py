@@ -3,9 +3,9 @@
 DESIGN.md section 6. Everything is measured in the same process and run, so the figures are
 comparable as ratios on whatever machine runs them:
 
-- **controller**: :class:`~sumo_cavoid.cavoid.CavoidController` ``step`` per controlled vehicle
+- **controller**: :class:`~sumo_cavoid.control.cavoid.CavoidController` ``step`` per controlled vehicle
   per step, for 1, 10, 100 and 1000 controlled vehicles, on synthetic ground-truth snapshots
-  (:class:`~sumo_cavoid.sim.World`: each ego with a leader ahead in its lane and a neighbour in
+  (:class:`~sumo_cavoid.control.interface.World`: each ego with a leader ahead in its lane and a neighbour in
   the next lane, on a straight two-lane road), advanced kinematically between steps so that the
   tracker, the filters and the plant see a moving scene. It is broken down by stage: radar,
   tracking (target selection and compensation), planner, actuation, and the rest (yaw-rate
@@ -14,10 +14,10 @@ comparable as ratios on whatever machine runs them:
   ``carFollowModel="ACC"``, and for the same ``N`` vehicles commanded by ``setSpeed`` (what the
   co-simulation loop pays on top of the controller: SUMO's step plus the subscription read and
   one ``setSpeed`` per vehicle).
-- **solver**: :func:`sumo_cavoid.bench_solver.solver_benchmark` (``plan()`` per vehicle against
+- **solver**: :func:`sumo_cavoid.bench.solver.solver_benchmark` (``plan()`` per vehicle against
   SciPy SLSQP per solve and a dense-grid reference).
 - **closed loop**: simulated seconds per wall second of every shipped paper scenario through
-  :func:`sumo_cavoid.loop.run`, and of one scenario with many cavoid-driven vehicles through
+  :func:`sumo_cavoid.run.loop.run`, and of one scenario with many cavoid-driven vehicles through
   the same loop (logging included: the path a user's run takes).
 
 libsumo runs one simulation at a time per process: the SUMO parts start and close their
@@ -43,9 +43,11 @@ from unittest import mock
 
 import numpy as np
 
-from sumo_cavoid import cavoid, roads, scenario
-from sumo_cavoid.controllers import Observation
-from sumo_cavoid.sim import Simulation, World
+from sumo_cavoid import scenario
+from sumo_cavoid.control import cavoid
+from sumo_cavoid.control.interface import Observation, World
+from sumo_cavoid.scenario.road import EDGE_ID, Road
+from sumo_cavoid.sim import Simulation, roads
 
 STEP_S = 0.1  # [s] the paper scenarios' SUMO step
 LANE_WIDTH_M = 4.0  # [m] as the paper's road
@@ -136,7 +138,7 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
     table = format_table(out)
     print(table)
     if out_dir is not None:
-        from sumo_cavoid.results import write_json, write_text  # pandas only when writing
+        from sumo_cavoid.study.results import write_json, write_text  # pandas only when writing
 
         write_json(Path(out_dir) / "bench.json", _finite(out))
         write_text(Path(out_dir) / "bench.md", table + "\n")
@@ -294,7 +296,7 @@ class _StageClock:
 def _timed_stages(controller: cavoid.CavoidController, clock: _StageClock) -> Iterator[None]:
     """Time the controller's four stages without changing what it computes.
 
-    ``radar`` and ``plan`` are looked up in :mod:`sumo_cavoid.cavoid`'s namespace at each call, so
+    ``radar`` and ``plan`` are looked up in :mod:`sumo_cavoid.control.cavoid`'s namespace at each call, so
     patching them there (restored on exit) times exactly the calls ``step`` makes; the tracker's
     and the actuator's methods are shadowed on those instances only.
     """
@@ -317,7 +319,7 @@ def controller_cost(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> dic
     traffic = SyntheticTraffic.build(n, rng)
     ids = traffic.ids[:n]
     index = np.arange(n)
-    controller = cavoid.CavoidController(base, ids)
+    controller = cavoid.from_scenario(base, ids)
     for _ in range(sizes.warmup_steps):  # builds the actuator, fills the filters and tracker
         cmd = controller.step(_observation(traffic.world(), ids, index, base, traffic.time_s))
         traffic.advance(cmd.accel_mps2, base.step_s)
@@ -378,7 +380,7 @@ def _route_file(vehicles: list[tuple[str, str, int, float, float]], types: dict[
             f'    <vType id="{tid}" {attrs} length="{VEHICLE_LENGTH_M:g}" '
             f'width="{VEHICLE_WIDTH_M:g}" minGap="2.5"/>'
         )
-    lines.append(f'    <route id="main" edges="{roads.EDGE_ID}"/>')
+    lines.append(f'    <route id="main" edges="{EDGE_ID}"/>')
     for vid, tid, lane, pos, speed in vehicles:
         lines.append(
             f'    <vehicle id="{vid}" type="{tid}" route="main" depart="0" departLane="{lane}" '
@@ -391,7 +393,7 @@ def _route_file(vehicles: list[tuple[str, str, int, float, float]], types: dict[
 @contextlib.contextmanager
 def _sumo(road_length_m: float, routes_xml: str) -> Iterator[Simulation]:
     """A libsumo simulation of these routes on a straight two-lane road, closed on exit."""
-    net = roads.build_network(roads.Road(kind="straight", lanes=2, lane_width_m=LANE_WIDTH_M,
+    net = roads.build_network(Road(kind="straight", lanes=2, lane_width_m=LANE_WIDTH_M,
                               length_m=road_length_m))  # fmt: skip
     import libsumo
 
@@ -477,8 +479,8 @@ def sumo_cost(n: int, sizes: Sizes = FULL) -> dict[str, Any]:
 
 
 def solver_cost(sizes: Sizes = FULL) -> dict[str, Any]:
-    """:func:`sumo_cavoid.bench_solver.solver_benchmark`, with a summary of its per-state J."""
-    from sumo_cavoid.bench_solver import solver_benchmark  # imports SciPy when called
+    """:func:`sumo_cavoid.bench.solver.solver_benchmark`, with a summary of its per-state J."""
+    from sumo_cavoid.bench.solver import solver_benchmark  # imports SciPy when called
 
     result = dict(solver_benchmark(**sizes.solver))
     j_plan = np.asarray(result.get("j_plan", []), dtype=float)
@@ -507,12 +509,12 @@ def _paper_scenario_paths() -> list[Path]:
 
 
 def paper_closed_loop(sizes: Sizes = FULL) -> dict[str, Any]:
-    """Simulated s per wall s of each shipped scenario through :func:`sumo_cavoid.loop.run`.
+    """Simulated s per wall s of each shipped scenario through :func:`sumo_cavoid.run.loop.run`.
 
     ``wall_s`` is the run's whole wall time (SUMO start, the loop with its logging, SUMO close):
     what a user waits for. The network is built (and cached) before the clock starts.
     """
-    from sumo_cavoid import loop  # pandas: only when the closed loop is measured
+    from sumo_cavoid.run import loop  # pandas: only when the closed loop is measured
 
     paths = _paper_scenario_paths()[: sizes.paper_scenarios]
     out: dict[str, Any] = {}
@@ -534,7 +536,7 @@ def paper_closed_loop(sizes: Sizes = FULL) -> dict[str, Any]:
 
 
 def many_closed_loop(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> dict[str, Any]:
-    """``n`` cavoid-driven vehicles in one :func:`sumo_cavoid.loop.run`: simulated s per wall s.
+    """``n`` cavoid-driven vehicles in one :func:`sumo_cavoid.run.loop.run`: simulated s per wall s.
 
     ``n`` groups as in :class:`SyntheticTraffic` (ego and leader in lane 0, a neighbour in lane
     1), written as one scenario: the first ego is the scenario's ego, the others are
@@ -580,7 +582,7 @@ def many_closed_loop(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> di
         finally:
             control_s += time.perf_counter() - t0
 
-    from sumo_cavoid import loop  # pandas: only when the closed loop is measured
+    from sumo_cavoid.run import loop  # pandas: only when the closed loop is measured
 
     with mock.patch.object(cavoid.CavoidController, "step", timed_step):
         result = loop.run(sc)

@@ -3,25 +3,24 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sumo_cavoid import solver
-from sumo_cavoid.comfort import comfort_limits
-from sumo_cavoid.config import non_negative, positive, within
-from sumo_cavoid.modes import Mode
-from sumo_cavoid.prediction import (
+from sumo_cavoid.common.units import G_MPS2
+from sumo_cavoid.control import solver
+from sumo_cavoid.control.comfort import comfort_limits
+from sumo_cavoid.control.modes import Mode
+from sumo_cavoid.control.params import PlannerParams
+from sumo_cavoid.control.prediction import (
     horizon_times,
     leader_displacement,
     max_accel_within_reach,
 )
-from sumo_cavoid.spacing import desired_distance
+from sumo_cavoid.control.spacing import desired_distance
 
 FloatArray = NDArray[np.float64]
 
-G_MPS2 = 9.81  # gravity: the tyre-road limit of eq. 22 is mu * g
 SIGMOID_SLOPE_PER_M = 1.0  # the paper's n in eq. 17
 # exp() overflows above ~709; S_j is 1 / (1 + e^x), so capping x at 700 changes it only from
 # 0 to e^-700 (~1e-304), far below anything that counts in J.
@@ -32,51 +31,6 @@ MU_FALLBACK = 0.5
 MU_RANGE = (0.05, 1.5)
 STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill (see _plan)
 LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
-
-
-@dataclass(frozen=True)
-class PlannerParams:
-    """Planner parameters; field names are the scenario's ``[controller]`` TOML keys.
-
-    Defaults are the paper's (eqs. 1-4: ``t_h``, ``d0``, ``k``, ``d_max``, ``d_min``; eq. 9:
-    horizon and step) and DESIGN 1.4's weights (``k_v``, ``k_s``, ``s_min``, ``d_s``,
-    ``v_eps``), which the kinematic closed-loop test checks against the paper's claims.
-    """
-
-    t_h_s: float = 1.6  # time headway (eq. 1), allowed 1.2-3 s
-    d0_m: float = 5.0  # standstill distance (eq. 1), allowed 2-5 m
-    k_buffer_s: float = 0.375  # the paper's k: weight of the range rate in d_des (eq. 3)
-    d_max_m: float = 100.0  # saturation of d_des (eq. 4)
-    d_min_m: float = 5.0
-    horizon_s: float = 10.0  # prediction horizon T (eq. 9)
-    dt_s: float = 0.1  # prediction step dt (eq. 9)
-    k_v: float = 1.0  # speed-cost weight (eq. 15)
-    k_s: float = 1.0  # distance-cost weight (eq. 18)
-    s_min_m: float = 15.0  # centre of the distance activation S_j (eq. 17)
-    d_s_m: float = 5.0  # smallest predicted gap allowed (eq. 20)
-    v_eps_mps: float = 0.5  # J1 uses 1 / max(v, v_eps)^2: no singularity at standstill
-    v_max_factor: float = 1.1  # v_max = factor * v_des (eq. 21)
-    leader_model: Literal["constant_speed", "constant_accel"] = "constant_speed"
-    comfort: Literal["none", "iso15622"] = "none"
-    cruise_gain_per_s: float = 0.5  # cruise (no target): a = gain * (v_des - v), ISO-limited
-    standstill_hold: bool = True  # a stopped ego stays stopped behind a standing target
-
-    def problems(self) -> list[tuple[str, str]]:
-        """Range checks, as ``(field, message)`` pairs (empty when all is well)."""
-        out = positive(
-            self, "d_min_m", "horizon_s", "dt_s", "v_eps_mps", "cruise_gain_per_s"
-        ) + non_negative(self, "k_buffer_s", "k_v", "k_s", "s_min_m", "d_s_m")
-        out += within(self, "t_h_s", 1.2, 3.0) + within(self, "d0_m", 2.0, 5.0)
-        out += within(self, "v_max_factor", 1.0, 2.0)
-        if not self.d_max_m >= self.d_min_m:
-            out.append(("d_max_m", f"must be >= d_min_m ({self.d_min_m!r}), got {self.d_max_m!r}"))
-        if self.k_v == 0 and self.k_s == 0:
-            out.append(("k_v", "k_v and k_s must not both be 0"))
-        if self.horizon_s > 0 and self.dt_s > 0:
-            steps = self.horizon_s / self.dt_s
-            if not (1 <= round(steps) <= 10_000 and abs(steps - round(steps)) < 1e-9 * steps):
-                out.append(("horizon_s", "must be a whole number (1-10000) of dt_s steps"))
-        return out
 
 
 @dataclass(frozen=True)
@@ -102,7 +56,7 @@ class FollowProblem:
 
     Build it with :func:`follow_problem`; ``terms``, ``cost`` and ``derivatives`` evaluate it
     for candidate accelerations. This is the reference statement of J in NumPy: plan()
-    searches the same J with the compiled :mod:`sumo_cavoid.solver`, and the tests hold one
+    searches the same J with the compiled :mod:`sumo_cavoid.control.solver`, and the tests hold one
     to the other; the dense-grid references use it, and the benchmark's SLSQP its ``min_gap``.
     """
 
@@ -305,7 +259,7 @@ def solver_inputs(
     a2: FloatArray,
     params: PlannerParams,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The rows ``x`` and constants ``c`` of :mod:`sumo_cavoid.solver`, and ``d_des`` (eq. 4).
+    """The rows ``x`` and constants ``c`` of :mod:`sumo_cavoid.control.solver`, and ``d_des`` (eq. 4).
 
     For finite, sanitised states. The leader's acceleration is used only with
     ``leader_model = "constant_accel"`` (else the paper's constant-speed leader). d_des at the

@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from sumo_cavoid import solver
-from sumo_cavoid.comfort import comfort_limits
-from sumo_cavoid.planner import (
+from sumo_cavoid.control import solver
+from sumo_cavoid.control.comfort import comfort_limits
+from sumo_cavoid.control.planner import (
     G_MPS2,
     FollowProblem,
     PlannerParams,

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sumo_cavoid import controllers, sim
-from sumo_cavoid.controllers import Observation
+from sumo_cavoid import sim
+from sumo_cavoid.control import registry
+from sumo_cavoid.control.interface import Controller, Observation, World, can_reindex
 from sumo_cavoid.scenario import SUMO_MODELS, Scenario
 
 EGO_ID = "ego"
@@ -82,14 +83,14 @@ class _Group:
     """
 
     members: dict[str, float]
-    controller: controllers.Controller | None  # None: SUMO's own model drives them
+    controller: Controller | None  # None: SUMO's own model drives them
     ids: tuple[str, ...]
 
     @property
     def set_speed_mps(self) -> np.ndarray:
         return np.array([self.members[v] for v in self.ids])
 
-    def update(self, simulation: sim.Simulation, world: sim.World, arrivals: set[str]) -> bool:
+    def update(self, simulation: sim.Simulation, world: World, arrivals: set[str]) -> bool:
         """Take on the members among this step's ``arrivals`` and let go of those that left.
 
         Returns False when the run must end: the ego left, or a vehicle of a controller that
@@ -110,7 +111,7 @@ class _Group:
                 simulation.take_control(vid)
         ids = kept + joined
         if self.controller is not None:
-            if not controllers.can_reindex(self.controller):
+            if not can_reindex(self.controller):
                 return False
             self.controller.reindex(ids, world.speed_mps[world.index(ids)])
         self.ids = ids
@@ -140,7 +141,7 @@ def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
         # the ground truth the selection is scored against: SUMO's lane leader within radar
         # range (subscribed when each vehicle first appears, so later arrivals get it too)
         simulation.watch_leaders(tuple(members), scenario.sensors.radar_range_m)
-        factory = None if name in SUMO_MODELS else controllers.resolve(name)
+        factory = None if name in SUMO_MODELS else registry.resolve(name)
         groups.append(_Group(members, factory(scenario, ids) if factory else None, ids))
     return groups
 
@@ -213,13 +214,13 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
     return rows, list(collisions.values()), ended_early, driven
 
 
-def _speeds(world: sim.World, ids: list[str | None]) -> np.ndarray:
+def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
     """Speeds of ``ids`` (NaN for None: no leader)."""
     index = world.index([i if i is not None else "" for i in ids])
     return np.where(index >= 0, world.speed_mps[index], np.nan)
 
 
-def _rows(t: float, world: sim.World, parts) -> dict[str, np.ndarray]:
+def _rows(t: float, world: World, parts) -> dict[str, np.ndarray]:
     """One step's rows: every vehicle, and the control columns of each driven group."""
     n_all = len(world.ids)
     row: dict[str, np.ndarray] = {

@@ -1,10 +1,8 @@
-"""Scenario files (TOML, DESIGN section 3): parsed once into frozen dataclasses, checked per field.
+"""Scenario files (TOML): parsed once into the frozen dataclasses of ``model``, checked per field.
 
 A bad file raises :class:`ScenarioError` naming the file and the dotted field, before SUMO starts;
-the command line prints it as one line ``error: FILE: FIELD: what is wrong`` and exits with 2.
-
-Lanes are SUMO's lane indices: 0 is the rightmost lane. Gaps and positions are measured along the
-road (SUMO's lane positions), bumper to bumper.
+the command line prints it as one line ``error: FILE: FIELD: what is wrong`` and exits with 2
+(docs/scenarios.md).
 """
 
 from __future__ import annotations
@@ -15,223 +13,25 @@ import itertools
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-import numpy as np
-
-from sumo_cavoid import config, controllers
-from sumo_cavoid.actuation import ActuationParams
-from sumo_cavoid.config import ConfigError
-from sumo_cavoid.planner import PlannerParams
-from sumo_cavoid.roads import Road
-from sumo_cavoid.sensors import SensorParams
-
-SUMO_MODELS = ("sumo:ACC", "sumo:CACC", "sumo:IDM", "sumo:EIDM", "sumo:Krauss")
-VEHICLE_LENGTH_M = 4.5
-VEHICLE_WIDTH_M = 1.8
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot be run: ``file``, the dotted ``field`` and the ``message``."""
-
-    def __init__(self, file: str, field: str, message: str) -> None:
-        super().__init__(f"{file}: {field}: {message}")
-        self.file, self.field, self.message = file, field, message
-
-
-@dataclass(frozen=True)
-class Ego:
-    """The scenario's ``[ego]`` table: the vehicle under test."""
-
-    speed_kmh: float = 72.0
-    set_speed_kmh: float | None = None  # v_des; default: speed_kmh
-    lane: int = 0
-    start_m: float = 20.0  # position of the front bumper along the route at t = 0
-    controller: str = "cavoid"  # "cavoid", a registered plug-in, or one of SUMO_MODELS
-    compensation: Literal["exact", "paper", "none"] = "exact"
-    actuation: Literal["plant", "lag", "ideal"] = "plant"
-    length_m: float = VEHICLE_LENGTH_M
-    width_m: float = VEHICLE_WIDTH_M
-
-    @property
-    def set_speed_mps(self) -> float:
-        kmh = self.speed_kmh if self.set_speed_kmh is None else self.set_speed_kmh
-        return kmh / 3.6
-
-    def problems(self) -> list[tuple[str, str]]:
-        out = config.within(self, "speed_kmh", 0.0, 200.0)
-        if self.set_speed_kmh is not None:
-            out += config.within(self, "set_speed_kmh", 1.0, 200.0)
-        out += config.non_negative(self, "lane", "start_m") + config.positive(self, "length_m")
-        out += config.positive(self, "width_m")
-        return out
-
-
-@dataclass(frozen=True)
-class Vehicle:
-    """One ``[[vehicle]]`` entry: other traffic, placed by its gap ahead of the ego."""
-
-    id: str = ""
-    lane: int = 0
-    gap_m: float = 65.0  # initial bumper-to-bumper distance ahead of the ego (negative: behind it)
-    speed_kmh: float = 36.0
-    speed_profile: tuple[tuple[float, ...], ...] = ()  # (time s, km/h) breakpoints
-    lane_changes: tuple[tuple[float, ...], ...] = ()  # (time s, lane)
-    length_m: float = VEHICLE_LENGTH_M
-    width_m: float = VEHICLE_WIDTH_M
-    controller: str = ""  # "": follows speed_profile; else driven like the ego ("cavoid", ...)
-    set_speed_kmh: float | None = None  # v_des of a driven vehicle; default: speed_kmh
-    depart_s: float = 0.0  # > 0: enters at the road's start then (gap_m is not used)
-
-    @property
-    def set_speed_mps(self) -> float:
-        kmh = self.speed_kmh if self.set_speed_kmh is None else self.set_speed_kmh
-        return kmh / 3.6
-
-    def problems(self) -> list[tuple[str, str]]:
-        out = []
-        if not self.id:
-            out.append(("id", "is required (a non-empty string)"))
-        if self.controller and self.speed_profile:
-            out.append(("speed_profile", "is for vehicles without a controller"))
-        if self.set_speed_kmh is not None:
-            out += config.within(self, "set_speed_kmh", 1.0, 200.0)
-        out += config.non_negative(self, "lane") + config.within(self, "speed_kmh", 0.0, 200.0)
-        out += config.positive(self, "length_m", "width_m") + config.non_negative(self, "depart_s")
-        for i, point in enumerate(self.speed_profile):
-            if len(point) != 2:
-                out.append((f"speed_profile[{i}]", "must be a pair [time_s, speed_kmh]"))
-            elif point[0] < 0 or point[1] < 0 or point[1] > 200:
-                out.append((f"speed_profile[{i}]", "needs time >= 0 and 0 <= speed <= 200 km/h"))
-            elif i and point[0] <= self.speed_profile[i - 1][0]:
-                out.append((f"speed_profile[{i}]", "times must increase strictly"))
-        for i, change in enumerate(self.lane_changes):
-            if len(change) != 2 or change[0] < 0 or change[1] != int(change[1]) or change[1] < 0:
-                out.append((f"lane_changes[{i}]", "must be a pair [time_s >= 0, lane index]"))
-        return out
-
-    def speed_mps_at(self, t_s: float) -> float:
-        """The speed profile (linear between breakpoints, held outside); constant without one."""
-        if not self.speed_profile:
-            return self.speed_kmh / 3.6
-        times, kmh = zip(*self.speed_profile, strict=True)
-        return float(np.interp(t_s, times, kmh)) / 3.6
-
-
-def front_position_m(ego: Ego, vehicle: Vehicle) -> float:
-    """Position of ``vehicle``'s front bumper along the route at t = 0 (SUMO's departPos)."""
-    if vehicle.gap_m >= 0:
-        return ego.start_m + vehicle.gap_m + vehicle.length_m
-    return ego.start_m - ego.length_m + vehicle.gap_m
-
-
-@dataclass(frozen=True)
-class Traffic:
-    """The optional ``[traffic]`` table: background traffic for traffic-level studies.
-
-    The road is filled at t = 0, every lane, with vehicles at the ego's speed spaced for
-    ``flow_veh_h`` per lane (spacing = speed * 3600 / flow), from the road's start to as far as
-    none of them can reach the road's end within the run. With ``inflow = true`` the fill runs
-    to the road's end instead, and during the run vehicles keep entering at the road's start,
-    every lane, one per ``3600 / flow_veh_h`` s (lanes staggered), at the same speed, as soon as
-    there is room (SUMO's insertion checks), and leave at its end. A ``cavoid_share`` of the
-    fill and of the inflow (chosen with the scenario's seed) is driven by the cavoid controller,
-    the rest by ``other_controller`` (one of SUMO's models). No vehicle is placed within 10 m
-    of the ego or of a ``[[vehicle]]`` in its lane, nor alongside the ego.
-    """
-
-    flow_veh_h: float = 0.0  # per lane
-    cavoid_share: float = 0.0
-    other_controller: Literal[SUMO_MODELS] = "sumo:Krauss"  # type: ignore[valid-type]
-    inflow: bool = False
-
-    def problems(self) -> list[tuple[str, str]]:
-        out = config.within(self, "flow_veh_h", 0.0, 5000.0)
-        out += config.within(self, "cavoid_share", 0.0, 1.0)
-        if self.inflow and self.flow_veh_h <= 0:
-            out.append(("inflow", "needs flow_veh_h > 0"))
-        return out
-
-    def vehicles(
-        self, road: Road, ego: Ego, placed: tuple[Vehicle, ...], duration_s: float, seed: int
-    ) -> tuple[Vehicle, ...]:
-        """The background vehicles, ids ``traffic0``, ``traffic1``, ... (see the class)."""
-        if self.flow_veh_h <= 0:
-            return ()
-        v = max(ego.speed_kmh / 3.6, 1.0)
-        spacing = max(v * 3600.0 / self.flow_veh_h, VEHICLE_LENGTH_M + 5.0)
-        if self.inflow:
-            end = road.route_length_m - 50.0
-        else:
-            reach = 1.1 * max(ego.speed_kmh, ego.set_speed_kmh or 0.0) / 3.6 * duration_s
-            end = road.route_length_m - reach - 50.0
-        # (lane, rear, front) of the bodies already on the road at t = 0
-        taken = [(ego.lane, ego.start_m - ego.length_m, ego.start_m)]
-        for o in placed:
-            if o.depart_s == 0.0:
-                front = front_position_m(ego, o)
-                taken.append((o.lane, front - o.length_m, front))
-        slots = []
-        for lane in range(road.lanes):
-            for front in np.arange(VEHICLE_LENGTH_M + lane * spacing / road.lanes, end, spacing):
-                beside = (
-                    ego.start_m - ego.length_m - 10.0
-                    < front
-                    < ego.start_m + VEHICLE_LENGTH_M + 10.0
-                )
-                clash = any(
-                    ln == lane and front - VEHICLE_LENGTH_M - 10.0 < f and r < front + 10.0
-                    for ln, r, f in taken
-                )
-                if not (beside or clash):
-                    slots.append((lane, float(front), 0.0))
-        if self.inflow:
-            headway = spacing / v
-            for lane in range(road.lanes):
-                first = headway * (1.0 + lane / road.lanes)
-                slots += [(lane, 0.0, float(t)) for t in np.arange(first, duration_s, headway)]
-        rng = np.random.default_rng(seed)
-        cavoid = set(rng.permutation(len(slots))[: round(self.cavoid_share * len(slots))].tolist())
-        out = []
-        for k, (lane, front, depart) in enumerate(slots):
-            ahead = front > ego.start_m
-            gap = (
-                front - ego.start_m - VEHICLE_LENGTH_M
-                if ahead
-                else front - ego.start_m + ego.length_m
-            )
-            out.append(Vehicle(
-                id=f"traffic{k}", lane=lane, gap_m=gap, speed_kmh=v * 3.6, depart_s=depart,
-                controller="cavoid" if k in cavoid else self.other_controller,
-            ))  # fmt: skip
-        return tuple(out)
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A validated scenario: everything a run needs, nothing left to check."""
-
-    name: str
-    path: Path
-    duration_s: float
-    step_s: float
-    mu: float
-    seed: int
-    road: Road
-    ego: Ego
-    vehicles: tuple[Vehicle, ...]
-    planner: PlannerParams
-    actuation: ActuationParams
-    sensors: SensorParams
-    traffic: Traffic
-    net_path: Path | None = None  # kind = "net": the resolved network file
-
-    @property
-    def steps(self) -> int:
-        return round(self.duration_s / self.step_s)
-
+from sumo_cavoid.common import config
+from sumo_cavoid.common.config import ConfigError
+from sumo_cavoid.control import registry
+from sumo_cavoid.control.actuation import ActuationParams
+from sumo_cavoid.control.params import PlannerParams
+from sumo_cavoid.control.sensors import SensorParams
+from sumo_cavoid.scenario.model import (
+    SUMO_MODELS,
+    Ego,
+    Scenario,
+    ScenarioError,
+    Traffic,
+    Vehicle,
+    front_position_m,
+)
+from sumo_cavoid.scenario.road import Road
 
 TOP_KEYS = ("name", "duration_s", "step_s", "mu", "seed")
 NAME_MAX = 200  # the run directory's name, with room for the temporary prefix of a file name
@@ -277,18 +77,12 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
 
 
 def _takes_new_vehicles(name: str) -> bool:
-    """Whether vehicles may join ``name``'s set during a run: SUMO's models and the cavoid
-    controller take them; a plug-in class only with a ``reindex`` (a factory function that is
-    not a class cannot be told apart here, and is trusted)."""
-    if name in SUMO_MODELS:
-        return True
-    factory = controllers.resolve(name)
-    return not isinstance(factory, type) or hasattr(factory, "reindex")
+    return name in SUMO_MODELS or registry.takes_new_vehicles(name)
 
 
 def _check_controller(name: str, field: str) -> None:
-    if name not in SUMO_MODELS and not controllers.is_plugin_name(name):
-        choices = ", ".join(["cavoid", *SUMO_MODELS, *sorted(controllers.registered())])
+    if name not in SUMO_MODELS and not registry.is_plugin_name(name):
+        choices = ", ".join([*registry.BUILTINS, *SUMO_MODELS, *sorted(registry.registered())])
         raise ConfigError(
             field, f"unknown controller {name!r}; choose from {choices} or 'module:factory'"
         )

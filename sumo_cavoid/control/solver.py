@@ -1,6 +1,6 @@
 """Compiled global minimiser of the planner's objective J (eqs. 15-22), vehicle by vehicle.
 
-:class:`sumo_cavoid.planner.FollowProblem` states J in NumPy; this module evaluates the same J
+:class:`sumo_cavoid.control.planner.FollowProblem` states J in NumPy; this module evaluates the same J
 and searches it with Numba-compiled loops, because the search is sequential per vehicle (a
 grid, Newton steps, a branch and bound over kinks) and in NumPy the per-call overhead and the
 passes over ``(vehicles, horizon)`` temporaries cost several times the arithmetic. The inputs

@@ -11,11 +11,12 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 
-from sumo_cavoid.actuation import pedal_switches, rms_tracking_error
-from sumo_cavoid.comfort import comfort_exceed_share
-from sumo_cavoid.loop import EGO_ID, RunResult
-from sumo_cavoid.targeting import count_target_switches, target_agreement
+from sumo_cavoid.control.actuation import Pedal
+from sumo_cavoid.control.comfort import comfort_exceed_share
+from sumo_cavoid.control.targeting import count_target_switches, target_agreement
+from sumo_cavoid.run.loop import EGO_ID, RunResult
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -131,3 +132,24 @@ def summary(result: RunResult) -> dict[str, Any]:
         # a_des at step k is realised over step k, which SUMO reports at step k + 1
         out["rms_accel_error_mps2"] = rms_tracking_error(a_des[:-1], accel[1:])
     return out
+
+
+def pedal_switches(throttle_pct: ArrayLike, brake_mpa: ArrayLike) -> int:
+    """How often a time series changes between throttle and brake.
+
+    A step with neither pedal applied (both 0 or NaN) keeps the last pedal, so coasting between
+    two brake applications is not a switch. A step with both applied counts as brake (a brake
+    override, as production cars implement it).
+    """
+    throttle_on = np.nan_to_num(np.asarray(throttle_pct, dtype=float), nan=0.0) > 0
+    brake_on = np.nan_to_num(np.asarray(brake_mpa, dtype=float), nan=0.0) > 0
+    engaged = np.where(brake_on, Pedal.BRAKE, np.where(throttle_on, Pedal.THROTTLE, -1))
+    engaged = engaged[engaged >= 0]
+    return int(np.count_nonzero(np.diff(engaged)))
+
+
+def rms_tracking_error(a_des_mps2: ArrayLike, a_real_mps2: ArrayLike) -> float:
+    """Root mean square of ``a_des - a_real`` over the steps where both are finite (NaN if none)."""
+    diff = np.asarray(a_des_mps2, dtype=float) - np.asarray(a_real_mps2, dtype=float)
+    diff = diff[np.isfinite(diff)]
+    return float(np.sqrt(np.mean(diff**2))) if diff.size else math.nan

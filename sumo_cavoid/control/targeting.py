@@ -18,8 +18,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sumo_cavoid.geometry import Compensation, ego_frame, path_coordinates
-from sumo_cavoid.sensors import Detections, SensorParams
+from sumo_cavoid.control.geometry import Compensation, ego_frame, path_coordinates
+from sumo_cavoid.control.sensors import Detections, SensorParams
 
 
 def candidate_mask(

@@ -31,7 +31,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from sumo_cavoid import report, results
+from sumo_cavoid.study import report, results
 
 SCENARIO_PACKAGE = "sumo_cavoid"
 SCENARIO_DIR = ("data", "scenarios")
@@ -90,7 +90,8 @@ def _run_one(path: str, out_dir: str) -> RunOutcome:
     t0 = time.perf_counter()
     name = Path(path).stem
     try:
-        from sumo_cavoid import loop, scenario
+        from sumo_cavoid import scenario
+        from sumo_cavoid.run import loop
 
         sc = scenario.load(path)
         name = sc.name

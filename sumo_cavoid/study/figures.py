@@ -18,11 +18,10 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from sumo_cavoid.loop import EGO_ID
-from sumo_cavoid.planner import G_MPS2
+from sumo_cavoid.common.units import G_MPS2, KMH_PER_MPS
+from sumo_cavoid.run.loop import EGO_ID
 from sumo_cavoid.scenario import VEHICLE_LENGTH_M
 
-KMH_PER_MPS = 3.6
 DPI = 90
 
 

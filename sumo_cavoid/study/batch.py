@@ -41,8 +41,8 @@ from typing import Any
 
 import pandas as pd
 
-from sumo_cavoid import config
-from sumo_cavoid.config import ConfigError
+from sumo_cavoid.common import config
+from sumo_cavoid.common.config import ConfigError
 from sumo_cavoid.scenario import NAME_MAX, ScenarioError, load
 
 GRID_KEYS = ("scenarios", "seeds", "grid")
@@ -129,7 +129,8 @@ def expand(grid_file: Path) -> list[Job]:
 
 def run_job(job: Job, out_dir: str) -> dict[str, Any]:
     """Run one job and write its outputs (in a worker process); returns its summary row."""
-    from sumo_cavoid import loop, results
+    from sumo_cavoid.run import loop
+    from sumo_cavoid.study import results
 
     with _LIBSUMO_LOCK:
         try:
@@ -169,7 +170,7 @@ def run_batch(
     Raises :class:`ScenarioError` before anything is written when ``scheduler`` cannot be
     reached.
     """
-    from sumo_cavoid.results import write_csv
+    from sumo_cavoid.study.results import write_csv
 
     client = connect(scheduler) if scheduler else None
     out_dir.mkdir(parents=True, exist_ok=True)

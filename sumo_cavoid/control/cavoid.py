@@ -11,35 +11,72 @@ SUMO's own lane leader is never consulted (the loop reads it only to score the s
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
 import numpy as np
 
-from sumo_cavoid.actuation import make_actuator
-from sumo_cavoid.controllers import Command, Observation, reindex_state
-from sumo_cavoid.modes import Mode
-from sumo_cavoid.planner import plan
-from sumo_cavoid.scenario import Scenario
-from sumo_cavoid.sensors import CurvatureEstimator, radar
-from sumo_cavoid.targeting import TargetTracker
+from sumo_cavoid.control.actuation import ActuationParams, make_actuator
+from sumo_cavoid.control.interface import Command, Observation, reindex_state
+from sumo_cavoid.control.modes import Mode
+from sumo_cavoid.control.params import PlannerParams
+from sumo_cavoid.control.planner import plan
+from sumo_cavoid.control.sensors import CurvatureEstimator, SensorParams, radar
+from sumo_cavoid.control.targeting import TargetTracker
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
 LEADER_ACCEL_TIME_CONSTANT_S = 0.5  # smoothing of the range-rate derivative (constant_accel leader)
 
 
+@dataclass(frozen=True)
+class CavoidConfig:
+    """Everything the cavoid controller is built from (the scenario's parameter tables)."""
+
+    step_s: float  # SUMO's step: the controller runs once per step
+    planner: PlannerParams = field(default_factory=PlannerParams)
+    actuation_params: ActuationParams = field(default_factory=ActuationParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    compensation: Literal["exact", "paper", "none"] = "exact"
+    actuation: Literal["plant", "lag", "ideal"] = "plant"
+    lane_width_m: float = 4.0  # the target corridor is half a lane width either side of the path
+    seed: int = 0  # sensor noise and dropout
+
+
+def config_of(scenario: Any) -> CavoidConfig:
+    """The controller's configuration from a scenario's tables (read by attribute, so the core
+    needs no import of the scenario layer)."""
+    return CavoidConfig(
+        step_s=scenario.step_s,
+        planner=scenario.planner,
+        actuation_params=scenario.actuation,
+        sensors=scenario.sensors,
+        compensation=scenario.ego.compensation,
+        actuation=scenario.ego.actuation,
+        lane_width_m=scenario.road.lane_width_m,
+        seed=scenario.seed,
+    )
+
+
+def from_scenario(scenario: Any, ids: tuple[str, ...]) -> CavoidController:
+    """The registry's ``"cavoid"`` factory: a controller from a scenario's parameter tables."""
+    return CavoidController(config_of(scenario), ids)
+
+
 class CavoidController:
-    """Plug-in controller (``controller = "cavoid"``) built from a scenario's parameters."""
+    """The paper's controller for the vehicles ``ids`` (``controller = "cavoid"``)."""
 
     VEHICLE_STATE = ("prev_a_des", "prev_rate", "leader_accel")
     VEHICLE_PARTS = ("curvature", "tracker", "actuator")
 
-    def __init__(self, scenario: Scenario, ids: tuple[str, ...]) -> None:
-        self.scenario = scenario
+    def __init__(self, config: CavoidConfig, ids: tuple[str, ...]) -> None:
+        self.config = config
         self.ids = ids
         n = len(ids)
         self.n = n
-        dt = scenario.step_s
-        self.rng = np.random.default_rng(scenario.seed)
-        self.curvature = CurvatureEstimator(n, scenario.sensors, dt, self.rng)
-        self.tracker = TargetTracker(n, scenario.sensors, dt)
+        dt = config.step_s
+        self.rng = np.random.default_rng(config.seed)
+        self.curvature = CurvatureEstimator(n, config.sensors, dt, self.rng)
+        self.tracker = TargetTracker(n, config.sensors, dt)
         self.actuator = None  # built at the first step, from the speed SUMO reports
         self.prev_a_des = np.zeros(n)
         self.prev_rate = np.full(n, np.nan)
@@ -51,44 +88,41 @@ class CavoidController:
         where = {vid: k for k, vid in enumerate(self.ids)}
         rows = np.array([where.get(vid, -1) for vid in ids], dtype=np.intp)
         added = rows < 0
-        fresh = CavoidController(self.scenario, tuple(np.array(ids, dtype=object)[added]))
+        fresh = CavoidController(self.config, tuple(np.array(ids, dtype=object)[added]))
         if self.actuator is not None:
-            sc = self.scenario
             speed = np.asarray(speed_mps, dtype=float)[added]
-            fresh.actuator = make_actuator(
-                sc.ego.actuation, sc.actuation, fresh.n, sc.step_s, speed
-            )
+            fresh.actuator = fresh._make_actuator(speed)
         reindex_state(self, rows, fresh)
         self.ids = tuple(ids)
 
     def step(self, obs: Observation) -> Command:
-        sc, world, i = self.scenario, obs.world, obs.index
+        cfg, world, i = self.config, obs.world, obs.index
         speed = world.speed_mps[i]
         if self.actuator is None:
-            self.actuator = make_actuator(sc.ego.actuation, sc.actuation, self.n, sc.step_s, speed)
+            self.actuator = self._make_actuator(speed)
         c = self.curvature.update(world.heading_rad[i], speed)
         # SUMO's heading is the back-to-front chord; on a curve the front bumper, where the radar
         # sits, moves C L / 2 further round. The predicted path (eqs. 6-8) is tangent to that
         # motion, so the compensating modes turn the radar frame with it (else a leader at s
         # looks s L / 2R off the path); "none" is the naive radar along the body axis.
         heading = world.heading_rad[i]
-        if sc.ego.compensation != "none":
+        if cfg.compensation != "none":
             heading = heading + c * world.length_m[i] / 2.0
         detections = radar(
             np.column_stack((world.x_m[i], world.y_m[i])), heading, speed,
             np.column_stack((world.x_m, world.y_m)), world.heading_rad, world.speed_mps,
-            world.length_m, world.width_m, sc.sensors, self.rng, exclude=i,
+            world.length_m, world.width_m, cfg.sensors, self.rng, exclude=i,
         )  # fmt: skip
         sel = self.tracker.update(
-            detections, c, sc.ego.compensation, sc.road.lane_width_m, speed, world.ids
+            detections, c, cfg.compensation, cfg.lane_width_m, speed, world.ids
         )
         leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
         leader_accel = None  # the paper's constant-speed leader needs no acceleration estimate
-        if sc.planner.leader_model == "constant_accel":
+        if cfg.planner.leader_model == "constant_accel":
             leader_accel = self._leader_accel(sel.range_rate_mps, world.accel_mps2[i], obs.step_s)
         result = plan(
             speed, obs.set_speed_mps, sel.gap_m, leader_speed, np.full(self.n, obs.mu),
-            sc.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
+            cfg.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
             dt_s=obs.step_s,
         )  # fmt: skip
         self.prev_a_des = result.accel_mps2
@@ -109,6 +143,10 @@ class CavoidController:
                 "target_lateral_m": sel.lateral_m,
             },
         )
+
+    def _make_actuator(self, speed_mps: np.ndarray):
+        cfg = self.config
+        return make_actuator(cfg.actuation, cfg.actuation_params, self.n, cfg.step_s, speed_mps)
 
     def _leader_accel(self, rate: np.ndarray, ego_accel: np.ndarray, dt: float) -> np.ndarray:
         """Leader acceleration = ego acceleration + d(range rate)/dt, low-pass filtered."""

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-G_MPS2 = 9.81  # [m/s^2] standard gravity, rounded as the paper's mu g bound uses it
+from sumo_cavoid.common.units import G_MPS2
 
 FloatArray = NDArray[np.float64]
 

@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sumo_cavoid import figures, metrics, results
-from sumo_cavoid.planner import G_MPS2  # the mu g bound of eq. 22, as the planner applies it
+from sumo_cavoid.common.units import G_MPS2
+from sumo_cavoid.study import figures, metrics, results
 
 PAPER_MU = 0.9  # all four of the paper's scenario families use mu = 0.9 (DESIGN section 5)
 ACCEL_TOL_MPS2 = 1e-6  # float slack on |a| <= mu g

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sumo_cavoid import metrics
-from sumo_cavoid.loop import RunResult
+from sumo_cavoid.run.loop import RunResult
+from sumo_cavoid.study import metrics
 
 
 def _json_default(o: Any) -> Any:
@@ -128,7 +128,7 @@ def write_run(result: RunResult, out_dir: Path, figures: bool = True) -> dict[st
         write_csv(tmp / "timeseries.csv", result.timeseries)
         write_json(tmp / "summary.json", summary)
         if figures:
-            from sumo_cavoid.figures import run_figure
+            from sumo_cavoid.study.figures import run_figure
 
             run_figure(result.timeseries, result.scenario.name, tmp / "run.png")
 

@@ -31,19 +31,18 @@ results to the direct formulas.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from dataclasses import dataclass
 from enum import IntEnum
-from importlib import resources
 from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sumo_cavoid import config
-from sumo_cavoid.modes import Mode
-from sumo_cavoid.vehicle import (
+from sumo_cavoid.common import config
+from sumo_cavoid.control.calibration import CalibrationTables, load_calibration
+from sumo_cavoid.control.modes import Mode
+from sumo_cavoid.control.vehicle import (
     G_MPS2,
     NOMINAL,
     PLANT_DRAG_FACTOR,
@@ -51,8 +50,6 @@ from sumo_cavoid.vehicle import (
     LongitudinalModel,
     VehicleParams,
     coast_accel,
-    max_engine_force_n,
-    resistance_force_n,
 )
 
 FloatArray = NDArray[np.float64]
@@ -115,227 +112,6 @@ class ActuationParams:
         """The simulated car: ``nominal`` with this model error (mass, drag) and grade."""
         scaled = nominal.scaled(self.plant_mass_factor, self.plant_drag_factor)
         return dataclasses.replace(scaled, grade_pct=self.plant_grade_pct)
-
-
-# ----------------------------------------------------------------------------------------------
-# Calibration tables (paper Table 1 "open-loop control of calibration scale", Fig. 10)
-
-_CALIBRATION_FILES = {"throttle_pct": "throttle_pct.csv", "brake_mpa": "brake_mpa.csv"}
-_UNITS = {"throttle_pct": "%", "brake_mpa": "MPa"}
-_CORNER = "accel_mps2 \\ speed_mps"
-
-
-_Located = tuple[NDArray[np.intp], FloatArray]
-"""Where values lie on an axis: the cell index ``i`` and the fraction ``t`` in ``[0, 1]``."""
-
-
-@dataclass(frozen=True)
-class _Cells:
-    """The cells of one ascending table axis, precomputed for the plant's per-substep lookups."""
-
-    first: float
-    last: float
-    cells: int  # points - 1
-    points: FloatArray
-    lower: FloatArray  # points[:-1]
-    width: FloatArray  # points[1:] - points[:-1]
-
-    @classmethod
-    def of(cls, points: FloatArray) -> _Cells:
-        return cls(
-            first=float(points[0]),
-            last=float(points[-1]),
-            cells=points.size - 1,
-            points=points,
-            lower=points[:-1].copy(),
-            width=np.diff(points),
-        )
-
-    def locate(self, x: ArrayLike) -> _Located:
-        """Cell and fraction of each ``x``; outside the axis the nearest edge holds (t = 0 or 1)."""
-        x = np.minimum(np.maximum(np.asarray(x, dtype=float), self.first), self.last)
-        # x >= points[0], so searchsorted(side="right") >= 1: only the top needs a bound (x at
-        # the last point belongs to the last cell, with t = 1).
-        i = np.minimum(self.points.searchsorted(x, side="right") - 1, self.cells - 1)
-        # take(): the same gather as indexing, without fancy indexing's per-call dispatch.
-        return i, (x - self.lower.take(i)) / self.width.take(i)
-
-
-@dataclass(frozen=True)
-class CalibrationTable:
-    """One surface of Fig. 10: a pedal value over (commanded acceleration, speed).
-
-    ``values[i, j]`` is the pedal value at ``accel_mps2[i]`` and ``speed_mps[j]``. Between grid
-    points it is interpolated bilinearly; outside the grid the nearest edge holds. The arrays are
-    treated as immutable: the first lookup caches the cells and corner values derived from them.
-    """
-
-    quantity: str  # "throttle_pct" or "brake_mpa"
-    accel_mps2: FloatArray
-    speed_mps: FloatArray
-    values: FloatArray
-
-    def lookup(self, accel_mps2: ArrayLike, speed_mps: ArrayLike) -> FloatArray:
-        """Bilinear interpolation at each (acceleration, speed) pair, vectorised."""
-        return self.interpolate(accel_mps2, self.speed_cells.locate(speed_mps))
-
-    @functools.cached_property
-    def accel_cells(self) -> _Cells:
-        return _Cells.of(self.accel_mps2)
-
-    @functools.cached_property
-    def speed_cells(self) -> _Cells:
-        return _Cells.of(self.speed_mps)
-
-    @functools.cached_property
-    def _corners(self) -> FloatArray:
-        """``(cells, 4)``: each cell's corner values ``z[i, j], z[i, j+1], z[i+1, j], z[i+1, j+1]``.
-
-        Cell ``(i, j)`` is row ``i * (speeds - 1) + j``: one gather fetches all four corners.
-        """
-        z = self.values
-        corners = np.stack((z[:-1, :-1], z[:-1, 1:], z[1:, :-1], z[1:, 1:]), axis=-1)
-        return np.ascontiguousarray(corners.reshape(-1, 4))
-
-    @functools.cached_property
-    def _max_value(self) -> float:
-        return float(self.values.max())
-
-    def interpolate(self, accel_mps2: ArrayLike, speed: _Located) -> FloatArray:
-        """:meth:`lookup` with the speed already located (tables sharing a speed axis share it)."""
-        i, ta = self.accel_cells.locate(accel_mps2)
-        j, tv = speed
-        # take(axis=0) rather than c[rows]: a row gather ~10x cheaper for 1000 vehicles.
-        c = self._corners.take(i * (self.speed_mps.size - 1) + j, axis=0)
-        sv = 1.0 - tv
-        value = (1.0 - ta) * (sv * c[..., 0] + tv * c[..., 1]) + ta * (
-            sv * c[..., 2] + tv * c[..., 3]
-        )
-        # Pedal values are >= 0, and rounding can step a hair past the end stop (100.00000000001).
-        return np.minimum(np.maximum(value, 0.0), self._max_value)
-
-    def to_csv(self) -> str:
-        """The table as CSV text: ``#`` comment lines, a header row of speeds, a row per accel."""
-        unit = _UNITS[self.quantity]
-        lines = [
-            f"# {self.quantity} [{unit}]: steady-state pedal value giving the commanded"
-            " acceleration (rows) at the speed (columns)",
-            "# rows: accel_mps2 [m/s^2]; columns: speed_mps [m/s]; bilinear between grid points,"
-            " nearest edge outside",
-            "# generated by scripts/make_calibration.py from sumo_cavoid.vehicle.NOMINAL;"
-            " do not edit by hand",
-            ",".join([_CORNER, *(f"{v:g}" for v in self.speed_mps)]),
-        ]
-        for a, row in zip(self.accel_mps2, self.values, strict=True):
-            lines.append(",".join([f"{a:.2f}", *(f"{x:.4f}" for x in row)]))
-        return "\n".join(lines) + "\n"
-
-    @classmethod
-    def from_csv(cls, quantity: str, text: str) -> CalibrationTable:
-        rows = [line.split(",") for line in text.splitlines() if line and not line.startswith("#")]
-        header, body = rows[0], rows[1:]
-        if header[0] != _CORNER:
-            raise ValueError(f"{quantity} table: first header cell must be {_CORNER!r}")
-        data = np.array(body, dtype=float)
-        return cls(
-            quantity=quantity,
-            accel_mps2=data[:, 0].copy(),
-            speed_mps=np.array(header[1:], dtype=float),
-            values=data[:, 1:].copy(),
-        )
-
-
-@dataclass(frozen=True)
-class CalibrationTables:
-    """The throttle and brake surfaces and the car they were built from."""
-
-    throttle: CalibrationTable
-    brake: CalibrationTable
-    vehicle: VehicleParams
-
-    def lookup(
-        self, accel_mps2: ArrayLike, speed_mps: ArrayLike, throttle: bool = True, brake: bool = True
-    ) -> tuple[FloatArray | float, FloatArray | float]:
-        """``(throttle_pct, brake_mpa)`` at each (acceleration, speed) pair, from both tables.
-
-        Equal to the two tables' own :meth:`CalibrationTable.lookup`; when they share a speed axis
-        (the shipped ones do), the speed is located once. A table switched off (``throttle`` or
-        ``brake`` false) is not evaluated and gives 0.0.
-        """
-        throttle_value: FloatArray | float = 0.0
-        brake_value: FloatArray | float = 0.0
-        located = None
-        if throttle:
-            located = self.throttle.speed_cells.locate(speed_mps)
-            throttle_value = self.throttle.interpolate(accel_mps2, located)
-        if brake:
-            if located is None or not self._shared_speed_axis:
-                located = self.brake.speed_cells.locate(speed_mps)
-            brake_value = self.brake.interpolate(accel_mps2, located)
-        return throttle_value, brake_value
-
-    @functools.cached_property
-    def _shared_speed_axis(self) -> bool:
-        return np.array_equal(self.throttle.speed_mps, self.brake.speed_mps)
-
-    def csv_files(self) -> dict[str, str]:
-        """File name -> CSV text, as shipped under ``sumo_cavoid/data/calibration/``."""
-        return {
-            _CALIBRATION_FILES["throttle_pct"]: self.throttle.to_csv(),
-            _CALIBRATION_FILES["brake_mpa"]: self.brake.to_csv(),
-        }
-
-
-# Grid: speed 0..50 m/s every 1 m/s plus the corner of the engine envelope (where the torque
-# limit hands over to the power limit: a kink that interpolation would smear by ~2 % of the
-# force); acceleration every 0.1 m/s^2, throttle from below the coasting acceleration at 50 m/s
-# (-0.8) up to first gear's limit (+6.3 at NOMINAL), brake from beyond 1 g up to 0. The 0.1
-# step bounds the rounding of the throttle/coast kink to 0.025 m/s^2.
-SPEED_GRID_MPS = np.linspace(0.0, 50.0, 51)
-THROTTLE_ACCEL_AXIS_MPS2 = np.round(np.linspace(-1.0, 6.5, 76), 10)
-BRAKE_ACCEL_AXIS_MPS2 = np.round(np.linspace(-10.0, 0.0, 101), 10)
-
-
-def calibration_speed_axis(vehicle: VehicleParams) -> FloatArray:
-    """The speed grid with the envelope's corner speed added (rounded as the CSV writes it)."""
-    corner = vehicle.engine_max_power_w * vehicle.driveline_efficiency / vehicle.traction_limit_n
-    return np.unique(np.round(np.append(SPEED_GRID_MPS, corner), 4))
-
-
-def build_calibration(vehicle: VehicleParams = NOMINAL) -> CalibrationTables:
-    """Invert the steady-state force balance of ``vehicle`` on the grid (Fig. 10's surfaces).
-
-    At steady state ``m a = F_engine(throttle, v) - K_b p - F_resist(v)``, so the throttle that
-    gives ``a`` is ``(m a + F_resist) / F_max(v)`` and the pressure is ``-(m a + F_resist) / K_b``,
-    each clipped to its pedal's range (0 where the other pedal or coasting applies).
-    """
-
-    speed = calibration_speed_axis(vehicle)
-
-    def needed_force(accel: FloatArray) -> FloatArray:
-        a, v = np.meshgrid(accel, speed, indexing="ij")
-        return vehicle.mass_kg * a + resistance_force_n(v, vehicle)
-
-    throttle_force = needed_force(THROTTLE_ACCEL_AXIS_MPS2)
-    throttle = 100.0 * np.clip(throttle_force / max_engine_force_n(speed, vehicle), 0.0, 1.0)
-    brake_force = -needed_force(BRAKE_ACCEL_AXIS_MPS2)
-    brake = np.clip(brake_force / vehicle.brake_gain_npmpa, 0.0, vehicle.brake_max_mpa)
-    return CalibrationTables(
-        throttle=CalibrationTable("throttle_pct", THROTTLE_ACCEL_AXIS_MPS2, speed, throttle),
-        brake=CalibrationTable("brake_mpa", BRAKE_ACCEL_AXIS_MPS2, speed, brake),
-        vehicle=vehicle,
-    )
-
-
-@functools.cache
-def load_calibration() -> CalibrationTables:
-    """The shipped tables (built from :data:`NOMINAL`), read with importlib.resources."""
-    folder = resources.files("sumo_cavoid") / "data" / "calibration"
-    tables = {
-        quantity: CalibrationTable.from_csv(quantity, (folder / name).read_text(encoding="utf-8"))
-        for quantity, name in _CALIBRATION_FILES.items()
-    }
-    return CalibrationTables(tables["throttle_pct"], tables["brake_mpa"], NOMINAL)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -658,24 +434,3 @@ def make_actuator(
 
 # ----------------------------------------------------------------------------------------------
 # Metrics for the run summary
-
-
-def pedal_switches(throttle_pct: ArrayLike, brake_mpa: ArrayLike) -> int:
-    """How often a time series changes between throttle and brake.
-
-    A step with neither pedal applied (both 0 or NaN) keeps the last pedal, so coasting between
-    two brake applications is not a switch. A step with both applied counts as brake (a brake
-    override, as production cars implement it).
-    """
-    throttle_on = np.nan_to_num(np.asarray(throttle_pct, dtype=float), nan=0.0) > 0
-    brake_on = np.nan_to_num(np.asarray(brake_mpa, dtype=float), nan=0.0) > 0
-    engaged = np.where(brake_on, Pedal.BRAKE, np.where(throttle_on, Pedal.THROTTLE, -1))
-    engaged = engaged[engaged >= 0]
-    return int(np.count_nonzero(np.diff(engaged)))
-
-
-def rms_tracking_error(a_des_mps2: ArrayLike, a_real_mps2: ArrayLike) -> float:
-    """Root mean square of ``a_des - a_real`` over the steps where both are finite (NaN if none)."""
-    diff = np.asarray(a_des_mps2, dtype=float) - np.asarray(a_real_mps2, dtype=float)
-    diff = diff[np.isfinite(diff)]
-    return float(np.sqrt(np.mean(diff**2))) if diff.size else math.nan

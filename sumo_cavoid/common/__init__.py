@@ -1,0 +1,1 @@
+"""The bottom layer: validation helpers and shared units, imported by every other layer."""

@@ -1,0 +1,1 @@
+"""Running scenarios: the co-simulation loop and the crash-isolating process runner."""

@@ -1,0 +1,1 @@
+"""What users read: metrics, run outputs, figures, reports, the paper reproduction, batches."""
