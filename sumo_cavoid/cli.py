@@ -1,4 +1,4 @@
-"""The ``sumo-cavoid`` command line (DESIGN section 4).
+"""The ``sumo-cavoid`` command line (docs/outputs.md section 5).
 
 Exit status: 0 done; 2 bad input (one line ``error: FILE: FIELD: what is wrong``, nothing written);
 1 a run failed (the others still finish); 130 interrupted (finished runs are kept).

@@ -1,4 +1,4 @@
-"""The cavoid controller without SUMO: sensor faults in the world it reads (DESIGN section 8)."""
+"""The cavoid controller without SUMO: sensor faults in the world it reads (docs/method.md section 10)."""
 
 from __future__ import annotations
 

@@ -43,7 +43,7 @@ RADII_M = [250.0, 500.0, 1000.0, -250.0, -500.0, -1000.0]
 LANE_WIDTH_M = 4.0
 EGO_LENGTH_M = 4.5
 BODY_HALF_WIDTH_M = 0.9
-D_S_M = 5.0  # the planner's smallest predicted gap (DESIGN 1.4, eq. 20)
+D_S_M = 5.0  # the planner's smallest predicted gap (docs/method.md section 4, eq. 20)
 ARC_M = 700.0  # along the centre line: more than any vehicle travels in a run
 LEADER, OUTER, PARKED = "lead1", "lead2", "parked"
 

@@ -1,4 +1,4 @@
-"""The paper's claims (DESIGN section 5) on real SUMO runs of the shipped scenarios, and the report.
+"""The paper's claims (docs/reproduction.md section 2) on real SUMO runs of the shipped scenarios, and the report.
 
 One module-scoped fixture runs ``reproduce.run_all`` once; every test reads that directory. The
 assertions are on the numbers in each claim's ``values`` (so a failure shows the number), with the
@@ -108,7 +108,7 @@ def test_52_final_gap_about_25_m(by_id):
 @pytest.fixture(scope="module")
 def constant_accel() -> dict[str, tuple[float, float]]:
     """``(final dv, last-window speed std)`` of the two runs that miss a claim, re-run with the
-    switchable constant-acceleration leader prediction (DESIGN 1.3)."""
+    switchable constant-acceleration leader prediction (docs/method.md section 3)."""
     from sumo_cavoid import scenario
     from sumo_cavoid.run import loop
     from sumo_cavoid.study import metrics

@@ -1,6 +1,6 @@
 """Performance benchmark (``sumo-cavoid bench``): the controller beside SUMO's own ACC, in one run.
 
-DESIGN.md section 6. Everything is measured in the same process and run, so the figures are
+docs/performance.md section 1. Everything is measured in the same process and run, so the figures are
 comparable as ratios on whatever machine runs them:
 
 - **controller**: :class:`~sumo_cavoid.control.cavoid.CavoidController` ``step`` per controlled vehicle
@@ -103,7 +103,7 @@ QUICK = Sizes(
 
 
 def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any]:
-    """Measure everything of DESIGN.md section 6 in one run; print it as a table.
+    """Measure everything of docs/performance.md section 1 in one run; print it as a table.
 
     Parameters
     ----------
@@ -607,7 +607,7 @@ def many_closed_loop(base: scenario.Scenario, n: int, sizes: Sizes = FULL) -> di
 
 
 def ratios(out: dict[str, Any]) -> dict[str, Any]:
-    """The comparisons DESIGN section 6 asks for, at the sizes both sides were measured at."""
+    """The comparisons docs/performance.md section 1 names, at the sizes both sides were measured at."""
     r: dict[str, Any] = {"controller_per_acc": {}, "loop_per_acc": {}}
     for key, sumo in out["sumo"].items():
         acc = sumo["acc_us_per_vehicle_step"]

@@ -1,6 +1,6 @@
 """Acceleration compensation and actuation: PID, calibration tables, pedal switching, actuators.
 
-Paper section 4 (Table 1, Figs. 9-11) and DESIGN.md section 1.5. The planner's desired
+Paper section 4 (Table 1, Figs. 9-11) and docs/method.md section 6. The planner's desired
 acceleration ``a_des`` reaches the road through one of three actuators, chosen per scenario
 (``[ego] actuation``), all behind one interface (:func:`make_actuator`)::
 

@@ -1,4 +1,4 @@
-"""ISO 15622 comfort limits for ACC (DESIGN section 7) and the share of time spent beyond them."""
+"""ISO 15622 comfort limits for ACC (docs/method.md section 9) and the share of time spent beyond them."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-# ISO 15622:2018 as reported by secondary sources (DESIGN section 7): the limits hold below
+# ISO 15622:2018 as reported by secondary sources (docs/method.md section 9): the limits hold below
 # LOW_SPEED_MPS and above HIGH_SPEED_MPS and are interpolated linearly in between.
 LOW_SPEED_MPS = 5.0  # [m/s]
 HIGH_SPEED_MPS = 20.0  # [m/s]

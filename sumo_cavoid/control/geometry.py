@@ -6,7 +6,7 @@ points ahead along the ego's heading and ``y`` to the left, in metres. The ego's
 is the circle of signed curvature ``C = 1/R`` (left positive) tangent to the heading at the
 origin; its centre is at ``(0, R)``. ``C = 0`` is the straight line ``y = 0``.
 
-Three ways of placing an object relative to that path (DESIGN 1.2), chosen per scenario:
+Three ways of placing an object relative to that path (docs/method.md section 2), chosen per scenario:
 
 ``"none"``
     The straight-line corridor of a naive radar: along = ``x``, lateral = ``y``.
@@ -77,7 +77,7 @@ def path_coordinates_none(
 def path_coordinates_paper(
     x_m: ArrayLike, y_m: ArrayLike, curvature_1pm: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Yin et al.'s distance compensation, eqs. 6-8 as DESIGN 1.2 reads them.
+    """Yin et al.'s distance compensation, eqs. 6-8 as docs/method.md section 2 reads them.
 
     With ``rho = hypot(x, y)``, an object at straight-line range ``rho`` *on* the path is the end
     of a chord of length ``rho``, so its central angle ``2 phi`` has

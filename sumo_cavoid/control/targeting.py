@@ -6,7 +6,7 @@ lateral offset is within half a lane width and it is ahead; the target is the ne
 by along-path distance, chosen as an argmin over the stacked candidates (data, not branches, as
 openpilot's lead selection). A :class:`TargetTracker` holds a target through a short dropout by
 predicting its gap forward. Also here: the summary figures ``target_switches`` and
-``target_agreement`` of DESIGN section 4.
+``target_agreement`` of docs/outputs.md section 2.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from sumo_cavoid.control.sensors import Detections, SensorParams
 def candidate_mask(
     along_m: ArrayLike, lateral_m: ArrayLike, valid: ArrayLike, lane_width_m: ArrayLike
 ) -> NDArray[np.bool_]:
-    """Following-target candidates: detected, ``|lateral| <= w/2`` and ``along > 0`` (DESIGN 1.2).
+    """Following-target candidates: detected, ``|lateral| <= w/2`` and ``along > 0`` (docs/method.md section 2).
 
     For ``(n, m)`` coordinates ``lane_width_m`` is a scalar or one width per ego row ``(n,)``;
     for coordinates of single detections, one width per detection (or a scalar). NaN
@@ -291,7 +291,7 @@ def _normalise(ids: Sequence[object]) -> list[object]:
 
 
 def count_target_switches(target_ids: Sequence[str | None]) -> int:
-    """``target_switches`` of DESIGN section 4: how often the target changes to another vehicle.
+    """``target_switches`` of docs/outputs.md section 2: how often the target changes to another vehicle.
 
     A step counts when its target is a vehicle different from the last vehicle that was the
     target. Acquiring a first target is not a switch, nor is losing one (a step without a
@@ -312,7 +312,7 @@ def count_target_switches(target_ids: Sequence[str | None]) -> int:
 
 
 def target_agreement(selected_ids: Sequence[str | None], truth_ids: Sequence[str | None]) -> float:
-    """``target_agreement`` of DESIGN section 4: share of steps with the right target.
+    """``target_agreement`` of docs/outputs.md section 2: share of steps with the right target.
 
     The truth is SUMO's own lane leader within radar range (None when there is none). A step
     agrees when the selected target is that vehicle, or when both are None (no leader and no

@@ -1,7 +1,7 @@
 """The ego's longitudinal dynamics (the part CarSim modelled in the paper): parameters and a plant.
 
 SUMO moves vehicles kinematically, so the powertrain, the brakes, the resistances and the tyre-road
-limit live here (DESIGN.md section 1.5). Everything is pure NumPy and vectorised over vehicles:
+limit live here (docs/method.md section 7). Everything is pure NumPy and vectorised over vehicles:
 state arrays have shape ``(n,)``; one :class:`VehicleParams` is shared by all ``n`` vehicles.
 
 Force model (SI units; ``v`` speed, ``m`` mass, ``g`` gravity)::

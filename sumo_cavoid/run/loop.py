@@ -25,7 +25,7 @@ from sumo_cavoid.scenario import SUMO_MODELS, Scenario
 
 EGO_ID = "ego"
 
-# Columns of controlled vehicles, in DESIGN section 4's order, then this package's extras.
+# Columns of controlled vehicles, in docs/outputs.md section 1's order, then this package's extras.
 CONTROL_COLUMNS = (
     "target", "gap_m", "range_rate_mps", "d_des_m", "a_des_mps2", "throttle_pct", "brake_mpa",
     "ttc_s", "mode",

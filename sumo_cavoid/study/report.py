@@ -1,4 +1,5 @@
-"""The reproduction report: the paper's claims checked on real runs, figures, tables (DESIGN 5).
+"""The reproduction report: the paper's claims checked on real runs, figures, tables
+(docs/reproduction.md section 2).
 
 Everything here works from an output directory's files alone (``NAME/summary.json`` and
 ``NAME/timeseries.csv`` of each run, plus ``reproduce.json`` if ``reproduce.run_all`` wrote it),
@@ -32,7 +33,7 @@ import pandas as pd
 from sumo_cavoid.common.units import G_MPS2
 from sumo_cavoid.study import figures, metrics, results
 
-PAPER_MU = 0.9  # all four of the paper's scenario families use mu = 0.9 (DESIGN section 5)
+PAPER_MU = 0.9  # all four of the paper's scenario families use mu = 0.9 (docs/reproduction.md section 1)
 ACCEL_TOL_MPS2 = 1e-6  # float slack on |a| <= mu g
 SETTLED_DIFF_MPS = 0.5  # "settled at the leader's speed": |leader - ego| at the end below this
 REACH_TOL_MPS = 0.5  # time_to_speed tolerance: "reached the leader's speed"
@@ -180,7 +181,7 @@ def _fmt(x: float | None, spec: str = "{:.2f}") -> str:
 def claims(
     summaries: Mapping[str, Mapping[str, Any]], timeseries: Mapping[str, pd.DataFrame]
 ) -> list[Claim]:
-    """The paper's claims (DESIGN section 5) measured on the runs, in the paper's order.
+    """The paper's claims (docs/reproduction.md section 2) measured on the runs, in the paper's order.
 
     Parameters
     ----------

@@ -68,7 +68,7 @@ class ReproduceResult:
 
     @property
     def exit_status(self) -> int:
-        """DESIGN section 4: 1 when a run failed, else 0 (a failed claim is a finding, not an
+        """docs/outputs.md section 5: 1 when a run failed, else 0 (a failed claim is a finding, not an
         error of the tool: it is in the report)."""
         return 1 if self.failed else 0
 
