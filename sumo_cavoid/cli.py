@@ -144,6 +144,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from sumo_cavoid.study.report import PAPER_RUNS, claims_markdown
 
     problem = results.out_dir_problem(Path(args.out), PAPER_RUNS)
+    if not problem and args.docs:
+        from sumo_cavoid.study import docblock
+
+        problem = docblock.problem(Path(args.docs), "claims")
     if problem:
         return _fail(problem)
 
@@ -155,6 +159,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(claims_markdown(result.claims))
     held = sum(c.passed for c in result.claims)
     print(f"{held}/{len(result.claims)} claims hold; report: {Path(args.out) / 'report.html'}")
+    if args.docs:
+        docblock.replace_block(Path(args.docs), "claims", claims_markdown(result.claims))
+        print(f"{args.docs}: claims table rewritten")
     return result.exit_status
 
 
@@ -179,9 +186,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from sumo_cavoid.study import results
 
     problem = results.out_dir_problem(Path(args.out)) if args.out else None
+    if not problem and args.docs:
+        from sumo_cavoid.study import docblock
+
+        problem = docblock.problem(Path(args.docs), "bench")
     if problem:
         return _fail(problem)
-    bench.run_bench(Path(args.out) if args.out else None, quick=args.quick)
+    out = bench.run_bench(Path(args.out) if args.out else None, quick=args.quick)
+    if args.docs:
+        docblock.replace_block(Path(args.docs), "bench", bench.format_table(out))
+        print(f"{args.docs}: benchmark tables rewritten")
     return EXIT_OK
 
 
@@ -228,6 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--workers", type=_workers, default=None, help="parallel processes (default: CPUs)"
     )
+    rep.add_argument(
+        "--docs",
+        metavar="FILE",
+        help="also rewrite the claims table in FILE (docs/reproduction.md)",
+    )
     rep.set_defaults(func=cmd_reproduce)
 
     bat = sub.add_parser("batch", help="run a grid of scenario variants (local processes or Dask)")
@@ -243,6 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     ben = sub.add_parser("bench", help="measure speed against SUMO's models and SciPy")
     ben.add_argument("--out", metavar="DIR", help="also write bench.json and bench.md here")
     ben.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
+    ben.add_argument(
+        "--docs", metavar="FILE", help="also rewrite the tables in FILE (docs/performance.md)"
+    )
     ben.set_defaults(func=cmd_bench)
 
     rpt = sub.add_parser("report", help="rebuild figures, claims and report from a DIR")
