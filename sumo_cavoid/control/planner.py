@@ -258,8 +258,9 @@ def solver_inputs(
     v2: FloatArray,
     a2: FloatArray,
     params: PlannerParams,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The rows ``x`` and constants ``c`` of :mod:`sumo_cavoid.control.solver`, and ``d_des`` (eq. 4).
+) -> tuple[FloatArray, solver.Constants, FloatArray]:
+    """The rows ``x`` and :class:`~sumo_cavoid.control.solver.Constants` ``c`` of the solver, and
+    ``d_des`` (eq. 4).
 
     For finite, sanitised states. The leader's acceleration is used only with
     ``leader_model = "constant_accel"`` (else the paper's constant-speed leader). d_des at the
@@ -274,9 +275,13 @@ def solver_inputs(
         x[:, solver.A2] = a2
     d_des = desired_distance(v1, v2, params)
     x[:, solver.W_S] = params.k_s * d_des
-    steps = round(params.horizon_s / params.dt_s)
-    c = np.array(
-        [params.dt_s, steps, SIGMOID_SLOPE_PER_M, params.k_v, params.v_eps_mps, params.s_min_m]
+    c = solver.Constants(
+        dt_s=float(params.dt_s),
+        n_steps=round(params.horizon_s / params.dt_s),  # as prediction.horizon_times
+        slope_per_m=SIGMOID_SLOPE_PER_M,
+        k_v=float(params.k_v),
+        v_eps_mps=float(params.v_eps_mps),
+        s_min_m=float(params.s_min_m),
     )
     return x, c, d_des
 

@@ -68,8 +68,8 @@ def leader_displacement(
     """Leader's distance ``s2(t_i)`` travelled (eq. 12).
 
     ``a2_mps2=None`` (or 0) is the paper's constant-speed leader, ``s2 = v2 t``; a measured
-    constant acceleration is the switchable improvement of docs/method.md section 3: a braking leader stops
-    and stays stopped, an accelerating one is not capped.
+    constant acceleration is the switchable improvement of docs/method.md section 3: a braking
+    leader stops and stays stopped, an accelerating one is not capped.
     """
     v2 = np.asarray(v2_mps, dtype=float)
     t = np.asarray(t_s, dtype=float)

@@ -1,11 +1,11 @@
 """Compiled global minimiser of the planner's objective J (eqs. 15-22), vehicle by vehicle.
 
-:class:`sumo_cavoid.control.planner.FollowProblem` states J in NumPy; this module evaluates the same J
-and searches it with Numba-compiled loops, because the search is sequential per vehicle (a
-grid, Newton steps, a branch and bound over kinks) and in NumPy the per-call overhead and the
-passes over ``(vehicles, horizon)`` temporaries cost several times the arithmetic. The inputs
-are the plain per-vehicle scalars of the prediction (eqs. 9-14, one row of ``x`` per vehicle),
-so nothing of size ``(vehicles, horizon)`` is built.
+:class:`sumo_cavoid.control.planner.FollowProblem` states J in NumPy; this module evaluates the
+same J and searches it with Numba-compiled loops, because the search is sequential per vehicle
+(a grid, Newton steps, a branch and bound over kinks) and in NumPy the per-call overhead and
+the passes over ``(vehicles, horizon)`` temporaries cost several times the arithmetic. The inputs
+are the plain per-vehicle scalars of the prediction (eqs. 9-14, one row of ``x`` per vehicle)
+and the :class:`Constants` they share, so nothing of size ``(vehicles, horizon)`` is built.
 
 One evaluation of J is two loops over the horizon that LLVM runs in SIMD lanes: the first
 predicts the ego's motion and ``exp(x_i)`` (eq. 17, ``x_i = n (s_i - s_min)``) without a
@@ -17,6 +17,7 @@ The planner's NumPy code, the tests and the benchmark call :func:`solve`,
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -47,6 +48,19 @@ ENUM_KINKS = 8  # a cell with more kinks than this is halved first (branch and b
 # Columns of the per-vehicle state array ``x`` (one row per vehicle).
 V1, VC, S0, V2, A2, W_S = range(6)
 N_FIELDS = 6
+
+
+class Constants(NamedTuple):
+    """What J shares across vehicles; Numba passes it to the compiled functions as a typed
+    namedtuple, so every use names its field. Build it with floats and an int ``n_steps``
+    (another field type compiles another specialisation)."""
+
+    dt_s: float  # prediction step (eq. 9)
+    n_steps: int  # N, the prediction instants t_i = i dt, i = 1..N (eq. 9)
+    slope_per_m: float  # the sigmoid's n (eq. 17)
+    k_v: float  # speed-cost weight (eq. 15)
+    v_eps_mps: float  # J1 uses 1 / max(v, v_eps)^2
+    s_min_m: float  # centre of S_j (eq. 17)
 
 
 @_jit
@@ -82,7 +96,7 @@ def set_vehicle(x, c, w):
     """
     t, g = w[0], w[1]
     v2, a2 = x[V2], x[A2]
-    dt, s_min = c[0], c[5]
+    dt, s_min = c.dt_s, c.s_min_m
     t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
     for i in range(t.size):
         t[i] = (i + 1) * dt  # as prediction.horizon_times
@@ -112,13 +126,13 @@ def _exp_parts(x):
 def evaluate_into(x, a, c, deriv, w):
     """``(J1, J2, J, dJ/da, d2J/da2)`` of one vehicle at one acceleration ``a``.
 
-    ``x`` is the vehicle's row (``V1 .. W_S``), ``c`` the constants ``(dt, N, n, k_v, v_eps,
-    s_min)``, ``w`` its :func:`work` after :func:`set_vehicle`. J1 and J2 are eqs. 15 and 18
+    ``x`` is the vehicle's row (``V1 .. W_S``), ``c`` the :class:`Constants`, ``w`` its
+    :func:`work` after :func:`set_vehicle`. J1 and J2 are eqs. 15 and 18
     with their weights; the derivatives (only when ``deriv``; else 0) are
     FollowProblem.derivatives': one-sided at a kink, on the side the point lies on.
     """
     v1, vc, w_s = x[V1], x[VC], x[W_S]
-    n, k_v, eps = c[2], c[3], c[4]
+    n, k_v, eps = c.slope_per_m, c.k_v, c.v_eps_mps
     t_lim = _acting_time(v1, a, vc if a > 0.0 else 0.0)  # the ego stops or reaches its cap
     t, g, bits, scale, mant, speed, tau_at = w
     for i in range(t.size):
@@ -178,7 +192,7 @@ def evaluate_into(x, a, c, deriv, w):
 @_jit
 def evaluate(x, a, c, deriv):
     """:func:`evaluate_into` with its own scratch (for tests and one-off calls)."""
-    w = work(int(c[1]))
+    w = work(c.n_steps)
     set_vehicle(x, c, w)
     return evaluate_into(x, a, c, deriv, w)
 
@@ -191,7 +205,7 @@ def max_accel_within_reach(x, c, d_s):
     some ``L_i < 0``, ``+inf`` when no ``L_i`` binds.
     """
     v1, vc, s0, v2, a2 = x[V1], x[VC], x[S0], x[V2], x[A2]
-    dt, n_steps = c[0], int(c[1])
+    dt, n_steps = c.dt_s, c.n_steps
     t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
     best = math.inf
     for i in range(1, n_steps + 1):
@@ -223,7 +237,7 @@ def _slope_bound(x, c, w, a, b):
     proves J falls across the piece: its minimum is the right end.
     """
     v1, vc, w_s = x[V1], x[VC], x[W_S]
-    n, k_v, eps = c[2], c[3], c[4]
+    n, k_v, eps = c.slope_per_m, c.k_v, c.v_eps_mps
     t_a = _acting_time(v1, a, vc if a > 0.0 else 0.0)
     t_b = _acting_time(v1, b, vc if b > 0.0 else 0.0)
     t, g, bits, scale, mant, speed, _ = w
@@ -377,8 +391,8 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
     excluded by bounds. ``pts``, ``q1``, ``q2`` are scratch arrays of at least
     ``2 N + 2`` entries.
     """
-    dt, n_steps = c[0], int(c[1])
-    eps = c[4]
+    dt, n_steps = c.dt_s, c.n_steps
+    eps = c.v_eps_mps
     kinks_c = (eps - x[V1], x[VC] - x[V1])
     # 1. the grid, with a = 0 in its sorted place
     grid = np.empty(GRID_POINTS + 1)
@@ -541,9 +555,9 @@ def solve(x, c, lo, hi):
     n = x.shape[0]
     a = np.empty(n)
     j = np.empty(n)
-    size = 2 * int(c[1]) + 2  # the ends and every kink of a segment
+    size = 2 * c.n_steps + 2  # the ends and every kink of a segment
     pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
-    w = work(int(c[1]))
+    w = work(c.n_steps)
     for k in range(n):
         set_vehicle(x[k], c, w)
         a[k], j[k] = _minimise(x[k], c, w, lo[k], hi[k], pts, q1, q2)
@@ -563,7 +577,7 @@ def feasible_accel(x, c, d_s):
 def cost(x, c, a):
     """``J`` (eq. 19) of every vehicle at its acceleration ``a[k]``."""
     out = np.empty(x.shape[0])
-    w = work(int(c[1]))
+    w = work(c.n_steps)
     for k in range(x.shape[0]):
         set_vehicle(x[k], c, w)
         out[k] = evaluate_into(x[k], a[k], c, False, w)[2]

@@ -9,7 +9,8 @@ from numpy.typing import ArrayLike, NDArray
 
 
 class SpacingParams(Protocol):
-    """The fields of :class:`sumo_cavoid.control.planner.PlannerParams` that the spacing policy reads."""
+    """The fields of :class:`sumo_cavoid.control.params.PlannerParams` that the spacing policy
+    reads."""
 
     t_h_s: float
     d0_m: float
