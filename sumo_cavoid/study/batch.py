@@ -15,27 +15,24 @@ run writes ``DIR/NAME/`` atomically; ``DIR/summary.csv`` has one row per run, fa
 with their error. ``--resume`` skips runs whose ``summary.json`` exists, so a batch cut short by an
 interrupt or a killed worker finishes where it stopped.
 
-libsumo runs one simulation per process: local runs use a process pool (spawned, one run at a
-time per process); on Dask, a per-process lock keeps a worker with several threads to one
-simulation at a time.
+libsumo runs one simulation per process: local runs go to worker processes (one run at a time
+each, a crash failing that run alone); on Dask, a per-process lock keeps a worker with several
+threads to one simulation at a time.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
-import multiprocessing
 import os
 import re
-import shutil
-import signal
 import socket
 import threading
 import tomllib
 import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from multiprocessing import connection as mp_connection
 from pathlib import Path
 from typing import Any
 
@@ -204,61 +201,21 @@ def run_batch(
 
 
 def _run_local(jobs: list[Job], out_dir: Path, workers: int, take) -> None:
-    """Run ``jobs`` on up to ``workers`` spawned processes at once, one process per run.
+    """Run ``jobs`` on up to ``workers`` processes (:func:`sumo_cavoid.run.process.run_isolated`):
+    a run whose process dies (a crash in SUMO or in a plug-in, or a kill) fails alone, with the
+    exit code, and the batch goes on; after Ctrl-C the partial outputs of the runs in flight
+    are dropped."""
+    from sumo_cavoid.run.process import run_isolated
+    from sumo_cavoid.study.results import discard_partial
 
-    Each run's process hands back its summary row through a pipe; a process that ends without
-    one (a crash in SUMO or in a plug-in, or a kill) fails that run alone, with its exit code,
-    and the batch goes on.
-    """
-    ctx = multiprocessing.get_context("spawn")  # libsumo state must never be forked
-    waiting = list(jobs)
-    running: dict[Any, tuple[Job, Any]] = {}  # receiving pipe end -> (job, process)
-    try:
-        while waiting or running:
-            while waiting and len(running) < workers:
-                job = waiting.pop(0)
-                receive, send = ctx.Pipe(duplex=False)
-                process = ctx.Process(target=_child, args=(job, str(out_dir), send), daemon=True)
-                _start_deaf_to_ctrl_c(process)
-                send.close()  # the child holds the only sending end: EOF when it ends
-                running[receive] = (job, process)
-            # readable: the row arrived, or the child ended without one (end of file)
-            for receive in mp_connection.wait(list(running)):
-                job, process = running.pop(receive)
-                try:
-                    row = receive.recv()
-                except EOFError:
-                    row = None
-                receive.close()
-                process.join()
-                if row is None:
-                    row = {"scenario": job.name, "status": "failed",
-                           "error": f"worker died: exit code {process.exitcode}"}  # fmt: skip
-                take(row)
-    finally:  # an interrupt: stop the runs in flight, and drop what they were writing
-        for job, process in running.values():
-            process.terminate()
-            process.join()
-            for partial in out_dir.glob(f".{job.name}.tmp-*"):
-                shutil.rmtree(partial, ignore_errors=True)
+    def finish(end) -> None:
+        take(end.result if end.ok else {"scenario": end.job.name, "status": "failed",
+                                        "error": end.error})  # fmt: skip
 
-
-def _start_deaf_to_ctrl_c(process) -> None:
-    """Start ``process`` ignoring SIGINT (inherited through exec): Ctrl-C reaches the whole
-    process group, and the parent alone should answer it, by ending its runs."""
-    if threading.current_thread() is not threading.main_thread():
-        process.start()  # only the main thread may change signal handlers
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        process.start()
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-def _child(job: Job, out_dir: str, send) -> None:
-    send.send(run_job(job, out_dir))
-    send.close()
+    run_isolated(
+        functools.partial(run_job, out_dir=str(out_dir)), jobs, workers, finish,
+        on_abandon=lambda job: discard_partial(out_dir / job.name),
+    )  # fmt: skip
 
 
 def connect(scheduler: str, timeout_s: float = 10.0):

@@ -1,17 +1,13 @@
 """Reproduce the paper: run all shipped paper scenarios in parallel, then write figures and report.
 
-libsumo holds one simulation per process, so runs go to separate worker processes
-(``ProcessPoolExecutor`` with the ``spawn`` context: a forked child would inherit whatever
-libsumo or matplotlib state the parent had). A worker runs its scenarios one after another,
+libsumo holds one simulation per process, so runs go to worker processes
+(:func:`sumo_cavoid.run.process.run_isolated`). A worker runs its scenarios one after another,
 each a fresh ``libsumo.start`` closed by ``loop.run`` (as ``sumo-cavoid run`` does in one
-process); a fresh process per run would cost about 1.5 s of imports each. A worker writes its
-run's outputs itself (``results.write_run``: ``NAME/timeseries.csv``, ``summary.json``,
-``run.png``) and sends back only the summary.
+process), writes each run's outputs itself (``results.write_run``: ``NAME/timeseries.csv``,
+``summary.json``, ``run.png``) and sends back only the summary.
 
-A run that raises is reported with its error and the others still finish. A worker that dies
-outright (libsumo aborting the process) breaks the whole pool in ``concurrent.futures``; the runs
-caught in that are tried once more, each alone in its own pool, so one crashing scenario cannot
-take its neighbours with it.
+A run that raises is reported with its error and the others still finish; a run whose worker
+dies outright (libsumo aborting the process) fails alone, and a fresh worker takes the rest.
 
 ``run_all`` = the runs + ``report.write_report`` on the directory, so ``sumo-cavoid report DIR``
 rebuilds the same report from the files.
@@ -19,9 +15,8 @@ rebuilds the same report from the files.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import functools
 import math
-import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -31,6 +26,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from sumo_cavoid.run.process import Finished, run_isolated
 from sumo_cavoid.study import report, results
 
 SCENARIO_PACKAGE = "sumo_cavoid"
@@ -68,8 +64,8 @@ class ReproduceResult:
 
     @property
     def exit_status(self) -> int:
-        """docs/outputs.md section 5: 1 when a run failed, else 0 (a failed claim is a finding, not an
-        error of the tool: it is in the report)."""
+        """docs/outputs.md section 5: 1 when a run failed, else 0 (a failed claim is a finding,
+        not an error of the tool: it is in the report)."""
         return 1 if self.failed else 0
 
 
@@ -99,30 +95,6 @@ def _run_one(path: str, out_dir: str) -> RunOutcome:
     except Exception as e:  # a failed run is reported, the others go on
         return RunOutcome(name, None, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
     return RunOutcome(name, summary, None, time.perf_counter() - t0)
-
-
-def _pool(workers: int) -> cf.ProcessPoolExecutor:
-    return cf.ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-    )
-
-
-def _run_in_pool(
-    paths: list[Path], out_dir: Path, workers: int, done: Callable[[RunOutcome], None]
-) -> list[Path]:
-    """Run ``paths`` in one pool; returns those lost to a broken pool (a worker died)."""
-    lost: list[Path] = []
-    with _pool(workers) as pool:
-        futures = {pool.submit(_run_one, str(p), str(out_dir)): p for p in paths}
-        for fut in cf.as_completed(futures):
-            try:
-                outcome = fut.result()
-            except cf.process.BrokenProcessPool:
-                lost.append(futures[fut])
-                continue
-            done(outcome)
-    return lost
 
 
 def run_all(
@@ -155,15 +127,20 @@ def run_all(
         total = len(paths)
         n_workers = max(1, min(workers or os.cpu_count() or 1, total))
 
-        def done(outcome: RunOutcome) -> None:
+        def done(end: Finished[str, RunOutcome]) -> None:
+            name = Path(end.job).stem
+            outcome = end.result if end.ok else RunOutcome(name, None, end.error, math.nan)
             outcomes[outcome.name] = outcome
             if progress is not None:
                 progress(outcome, len(outcomes), total)
 
-        lost = _run_in_pool(paths, out_dir, n_workers, done)
-        for path in lost:  # alone this time: if it dies again, only it is lost
-            if _run_in_pool([path], out_dir, 1, done):
-                done(RunOutcome(path.stem, None, "worker process died", math.nan))
+        run_isolated(
+            functools.partial(_run_one, out_dir=str(out_dir)),
+            [str(p) for p in paths],
+            n_workers,
+            done,
+            on_abandon=lambda path: results.discard_partial(out_dir / Path(path).stem),
+        )
     runs_wall = time.perf_counter() - t0
     failed = {n: o.error for n, o in outcomes.items() if o.error is not None}
     meta = {

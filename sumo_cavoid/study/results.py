@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import shutil
@@ -118,6 +119,12 @@ def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return final
+
+
+def discard_partial(final: Path) -> None:
+    """Remove what an interrupted :func:`publish_dir` of ``final`` left (its temporary siblings)."""
+    for partial in final.parent.glob(f".{glob.escape(final.name)}.tmp-*"):
+        shutil.rmtree(partial, ignore_errors=True)
 
 
 def write_run(result: RunResult, out_dir: Path, figures: bool = True) -> dict[str, Any]:

@@ -1,0 +1,150 @@
+"""Crash-isolating process runner: jobs on at most N spawned processes, results through pipes.
+
+libsumo holds one simulation per process, and a run can take its process down with it (libsumo
+aborting, a plug-in calling ``os._exit``). So every job runs in a worker process, which hands its
+result back through its own pipe; a worker whose pipe ends before the result came (end of file)
+has died, and that one job fails with the worker's exit code while a fresh worker takes on the
+rest. A worker lives on between jobs: a new process costs its imports (about 1.5 s) every time.
+
+Workers are started ``spawn``: a forked child would inherit whatever libsumo or matplotlib state
+the parent had. They ignore SIGINT: Ctrl-C reaches the whole process group, and the parent alone
+answers it, by ending the workers and reporting the jobs they held as abandoned.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import threading
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from multiprocessing import connection as mp_connection
+from typing import Any, Generic, TypeVar
+
+J = TypeVar("J")
+R = TypeVar("R")
+
+
+@dataclass(frozen=True)
+class Finished(Generic[J, R]):
+    """One job's end: its result, or why there is none."""
+
+    job: J
+    result: R | None
+    error: str | None  # None: ``result`` is what the job returned
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+@dataclass(frozen=True)
+class _Reply:
+    """What a worker sends back for one job."""
+
+    result: Any
+    error: str | None
+
+
+@dataclass
+class _Worker:
+    process: Any  # multiprocessing's SpawnProcess
+    pipe: mp_connection.Connection  # the parent's end; the child holds the only other one
+
+
+def run_isolated(
+    fn: Callable[[J], R],
+    jobs: Iterable[J],
+    workers: int,
+    on_finish: Callable[[Finished[J, R]], None],
+    on_abandon: Callable[[J], None] | None = None,
+) -> None:
+    """Run ``fn(job)`` for every job on at most ``workers`` processes; ``on_finish`` each end.
+
+    ``fn`` and the jobs must pickle (``fn`` a module-level function or a ``functools.partial``
+    of one). ``on_finish`` is called in the parent, in the order jobs end; a job that raised or
+    whose worker died gets ``error`` set. When this is interrupted (Ctrl-C), the workers are
+    ended and ``on_abandon`` is called for each job they were running before it re-raises.
+    """
+    ctx = multiprocessing.get_context("spawn")
+    waiting = deque(jobs)
+    idle: list[_Worker] = []
+    busy: dict[mp_connection.Connection, tuple[_Worker, J]] = {}
+    try:
+        while waiting or busy:
+            while waiting and len(busy) < workers:
+                worker = idle.pop() if idle else _start(ctx, fn)
+                job = waiting.popleft()
+                try:
+                    worker.pipe.send(job)
+                except (BrokenPipeError, ConnectionResetError):  # it died while idle
+                    _end(worker)
+                    waiting.appendleft(job)
+                    continue
+                busy[worker.pipe] = (worker, job)
+            # readable: the reply arrived, or the worker ended without one (end of file)
+            for pipe in mp_connection.wait(list(busy)):
+                worker, job = busy.pop(pipe)
+                try:
+                    reply: _Reply = pipe.recv()
+                except (EOFError, ConnectionResetError):
+                    _end(worker)
+                    died = f"worker died: exit code {worker.process.exitcode}"
+                    on_finish(Finished(job, None, died))
+                    continue
+                idle.append(worker)
+                on_finish(Finished(job, reply.result, reply.error))
+    finally:
+        for worker in idle:
+            _end(worker, done=True)
+        for worker, job in busy.values():  # only after an interrupt: stop the jobs in flight
+            _end(worker)
+            if on_abandon is not None:
+                on_abandon(job)
+
+
+def _start(ctx, fn) -> _Worker:
+    receive, send = ctx.Pipe()
+    process = ctx.Process(target=_serve, args=(fn, send), daemon=True)
+    if threading.current_thread() is threading.main_thread():
+        # SIGINT ignored is inherited through exec; only the main thread may change handlers
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            process.start()
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    else:
+        process.start()
+    send.close()  # the child holds the only other end: end of file when it ends
+    return _Worker(process, receive)
+
+
+def _end(worker: _Worker, done: bool = False) -> None:
+    """End ``worker``: asked to stop when ``done`` (it is between jobs), else terminated."""
+    if done:
+        try:
+            worker.pipe.send(None)
+        except OSError:
+            pass
+        worker.process.join(timeout=5.0)
+    if worker.process.is_alive():
+        worker.process.terminate()
+    worker.process.join()
+    worker.pipe.close()
+
+
+def _serve(fn, pipe) -> None:
+    """A worker: run the jobs the parent sends, one at a time, until it sends None (or ends)."""
+    while True:
+        try:
+            job = pipe.recv()
+        except EOFError:  # the parent is gone
+            return
+        if job is None:
+            return
+        try:
+            reply = _Reply(fn(job), None)
+        except Exception as e:  # the job fails, the worker goes on
+            reply = _Reply(None, f"{type(e).__name__}: {e}")
+        pipe.send(reply)
