@@ -141,7 +141,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from sumo_cavoid.study import reproduce, results
-    from sumo_cavoid.study.report import PAPER_RUNS, claims_markdown
+    from sumo_cavoid.study.claims import PAPER_RUNS
+    from sumo_cavoid.study.render import claims_markdown
 
     problem = results.out_dir_problem(Path(args.out), PAPER_RUNS)
     if not problem and args.docs:

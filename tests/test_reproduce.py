@@ -1,8 +1,9 @@
-"""The paper's claims (docs/reproduction.md section 2) on real SUMO runs of the shipped scenarios, and the report.
+"""The paper's claims (docs/reproduction.md section 2) on real SUMO runs of the shipped scenarios,
+and the report.
 
 One module-scoped fixture runs ``reproduce.run_all`` once; every test reads that directory. The
 assertions are on the numbers in each claim's ``values`` (so a failure shows the number), with the
-thresholds ``report`` states in the claim's text.
+thresholds ``claims`` states in the claim's text.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import pandas as pd
 import pytest
 
 from sumo_cavoid.study import reproduce
-from sumo_cavoid.study.report import (
+from sumo_cavoid.study.claims import (
     ACCEL_TOL_MPS2,
     FINAL_GAP_TOL_M,
     PAPER_FINAL_GAP_M,
@@ -27,10 +28,10 @@ from sumo_cavoid.study.report import (
     Claim,
     claim_records,
     claims,
-    load_dir,
     settled_speed_std,
-    write_report,
 )
+from sumo_cavoid.study.report import write_report
+from sumo_cavoid.study.rundir import load_dir
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -28,6 +28,8 @@ from typing import Any
 
 from sumo_cavoid.run.process import Finished, run_isolated
 from sumo_cavoid.study import report, results
+from sumo_cavoid.study.claims import Claim
+from sumo_cavoid.study.rundir import META_FILE
 
 SCENARIO_PACKAGE = "sumo_cavoid"
 SCENARIO_DIR = ("data", "scenarios")
@@ -53,7 +55,7 @@ class ReproduceResult:
 
     out_dir: Path
     outcomes: dict[str, RunOutcome]
-    claims: list[report.Claim]
+    claims: list[Claim]
     wall_s: float  # the whole set: runs, figures and report
     runs_wall_s: float  # the runs alone (in parallel)
     workers: int
@@ -149,7 +151,7 @@ def run_all(
         "wall_s": round(runs_wall, 3),
         "failed": failed,
     }
-    results.write_json(out_dir / report.META_FILE, meta)
+    results.write_json(out_dir / META_FILE, meta)
     claims = report.write_report(out_dir)
     return ReproduceResult(
         out_dir=out_dir,

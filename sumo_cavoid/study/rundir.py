@@ -1,0 +1,79 @@
+"""Reading an output directory: the runs that left files, and the ones that failed.
+
+Everything the report shows comes from the directory's files alone (``NAME/summary.json`` and
+``NAME/timeseries.csv`` of each run, plus ``reproduce.json`` if ``reproduce.run_all`` wrote it),
+so ``sumo-cavoid report DIR`` rebuilds exactly what ``sumo-cavoid reproduce`` wrote.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from sumo_cavoid.study.claims import PAPER_RUNS
+
+META_FILE = "reproduce.json"
+
+
+@dataclass(frozen=True)
+class RunSet:
+    """What an output directory holds: the runs that produced files, and the ones that failed."""
+
+    summaries: dict[str, dict[str, Any]]
+    timeseries: dict[str, pd.DataFrame]
+    failed: dict[str, str]  # name -> error
+    meta: dict[str, Any]  # reproduce.json, or {} when the directory was not made by run_all
+
+
+def load_dir(out_dir: Path) -> RunSet:
+    """Read every run under ``out_dir`` (a subdirectory with summary.json and timeseries.csv).
+
+    Runs that ``reproduce.json`` lists as failed are reported failed even if an older directory
+    of the same name is there: stale results must not stand in for a run that just failed.
+    Without it (a batch's directory) the failed rows of the batch's ``summary.csv`` are kept.
+    """
+    out_dir = Path(out_dir)
+    meta_path = out_dir / META_FILE
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    failed: dict[str, str] = dict(meta.get("failed", {}))
+    table = out_dir / "summary.csv"
+    if not meta and table.exists():
+        try:
+            rows = pd.read_csv(table, usecols=["scenario", "status", "error"], dtype=str,
+                               keep_default_na=False)  # fmt: skip
+        except (ValueError, pd.errors.ParserError):  # not a batch's table
+            rows = pd.DataFrame(columns=["scenario", "status", "error"])
+        for row in rows.itertuples():
+            if not str(row.status).startswith("ok"):  # an older NAME/ must not stand in for it
+                failed[str(row.scenario)] = str(row.error)
+    summaries: dict[str, dict[str, Any]] = {}
+    series: dict[str, pd.DataFrame] = {}
+    for sub in sorted(p for p in out_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if sub.name in failed or not (sub / "summary.json").exists():
+            continue
+        if not (sub / "timeseries.csv").exists():
+            failed[sub.name] = "timeseries.csv missing"
+            continue
+        try:
+            summary = json.loads((sub / "summary.json").read_text())
+            frame = pd.read_csv(sub / "timeseries.csv", low_memory=False)
+        except (ValueError, pd.errors.EmptyDataError) as e:  # a damaged file: that run fails
+            failed[sub.name] = f"unreadable output ({type(e).__name__})"
+            continue
+        if not isinstance(summary, dict) or not {"time_s", "vehicle"} <= set(frame.columns):
+            failed[sub.name] = "unreadable output (not this tool's files)"
+            continue
+        summaries[sub.name], series[sub.name] = summary, frame
+    for name in meta.get("runs", ()):
+        if name not in summaries and name not in failed:
+            failed[name] = "no output found"
+    return RunSet(summaries, series, failed, meta)
+
+
+def is_paper_set(runs: RunSet) -> bool:
+    """Whether a directory holds the paper's runs (or was made by ``reproduce``)."""
+    return bool(runs.meta) or any(n in PAPER_RUNS for n in (*runs.summaries, *runs.failed))
