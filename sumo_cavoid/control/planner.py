@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sumo_cavoid.common.units import G_MPS2
 from sumo_cavoid.control import solver
-from sumo_cavoid.control.comfort import comfort_limits
+from sumo_cavoid.control.comfort import ComfortLimits, comfort_limits
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.prediction import (
@@ -29,7 +29,7 @@ _EXP_CAP = solver.EXP_CAP
 # value, and any reading is held to a physically plausible range.
 MU_FALLBACK = 0.5
 MU_RANGE = (0.05, 1.5)
-STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill (see _plan)
+STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill (see follow_plan)
 LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
 
 
@@ -292,6 +292,82 @@ def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> F
     return np.broadcast_to(np.asarray(value, dtype=float), shape)  # read only, never written
 
 
+@dataclass(frozen=True)
+class Readings:
+    """The sensor readings of n vehicles after :func:`sanitise_readings`, flat arrays."""
+
+    v1_mps: FloatArray  # ego speed, >= 0 (0 where not ego_ok)
+    v_des_mps: FloatArray  # set speed, >= 0
+    gap_m: FloatArray  # as measured: see has_target and contact
+    v2_mps: FloatArray  # leader speed, >= 0
+    a2_mps2: FloatArray  # leader acceleration, finite and within LEADER_ACCEL_LIMIT_MPS2
+    prev_mps2: FloatArray  # last command within +-mu g; NaN: no jerk limit
+    mu_g_mps2: FloatArray  # mu g, mu within MU_RANGE
+    ego_ok: NDArray[np.bool_]  # the ego speed was finite
+    has_target: NDArray[np.bool_]  # the gap is neither NaN nor +inf
+    contact: NDArray[np.bool_]  # a target at a gap <= 0 (or -inf)
+
+    def take(self, idx: NDArray[np.intp]) -> Readings:
+        """The readings of the vehicles ``idx``."""
+        return Readings(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+
+
+def sanitise_readings(
+    ego_speed_mps: ArrayLike,
+    set_speed_mps: ArrayLike,
+    gap_m: ArrayLike,
+    leader_speed_mps: ArrayLike,
+    mu: ArrayLike,
+    leader_accel_mps2: ArrayLike | None = None,
+    prev_accel_mps2: ArrayLike | None = None,
+) -> Readings:
+    """Broadcast and flatten :func:`plan`'s inputs, with its sensor-fault fallbacks (its Notes).
+
+    The prediction (eqs. 9-14) and the spacing policy (eqs. 1-4) need finite speeds, eq. 12's
+    measured leader acceleration a plausible one, and the bound ``|a| <= mu g`` of eq. 22 a
+    plausible mu; the gap is kept as measured, its faults decide the mode (``has_target``,
+    ``contact``).
+    """
+    v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
+    shape = np.broadcast_shapes(
+        v1.shape,
+        np.shape(set_speed_mps),
+        np.shape(gap_m),
+        np.shape(leader_speed_mps),
+        np.shape(mu),
+    )
+    v1 = _as_array(v1, shape, 0.0).ravel()
+    v_des = _as_array(set_speed_mps, shape, 0.0).ravel()
+    s0 = _as_array(gap_m, shape, np.nan).ravel()
+    v2 = _as_array(leader_speed_mps, shape, 0.0).ravel()
+    mu_a = _as_array(mu, shape, MU_FALLBACK).ravel()
+    a2 = _as_array(leader_accel_mps2, shape, 0.0).ravel()
+    prev = _as_array(prev_accel_mps2, shape, np.nan).ravel()
+
+    ego_ok = np.isfinite(v1)
+    v1 = np.where(ego_ok, np.maximum(v1, 0.0), 0.0)
+    v_des = np.where(np.isfinite(v_des), np.maximum(v_des, 0.0), v1)
+    mu_a = np.clip(np.where(np.isfinite(mu_a), mu_a, MU_FALLBACK), *MU_RANGE)
+    mu_g = mu_a * G_MPS2
+    has_target = ~np.isnan(s0) & (s0 != np.inf)
+    v2 = np.where(np.isfinite(v2), np.maximum(v2, 0.0), 0.0)
+    a2 = np.clip(
+        np.where(np.isfinite(a2), a2, 0.0), -LEADER_ACCEL_LIMIT_MPS2, LEADER_ACCEL_LIMIT_MPS2
+    )
+    return Readings(
+        v1_mps=v1,
+        v_des_mps=v_des,
+        gap_m=s0,
+        v2_mps=v2,
+        a2_mps2=a2,
+        prev_mps2=np.clip(prev, -mu_g, mu_g),  # NaN stays NaN: no jerk limit
+        mu_g_mps2=mu_g,
+        ego_ok=ego_ok,
+        has_target=has_target,
+        contact=has_target & ~(s0 > 0),  # includes -inf
+    )
+
+
 def _accel_limits(
     v1: FloatArray, mu_g: FloatArray, params: PlannerParams, prev: FloatArray, dt_s: float | None
 ):
@@ -345,6 +421,68 @@ def follow_interval(
     return lo, top
 
 
+def cruise_accel(
+    r: Readings, lim: ComfortLimits, a_hi: FloatArray, c_lo: FloatArray, params: PlannerParams
+) -> FloatArray:
+    """The command without a target (Mode.CRUISE), for every vehicle of ``r``.
+
+    The paper plans only with a target; without one J2 (eq. 18) has no gap to act on, so a
+    proportional speed controller ``a = cruise_gain (v_des - v1)`` drives toward the set speed
+    within the ISO 15622 acceleration and deceleration limits and the bounds ``[c_lo, a_hi]``
+    (eq. 22's ``mu g``, and the comfort profile's limits). With no valid ego speed: ``a = 0``
+    within the same bounds.
+    """
+    gain = params.cruise_gain_per_s * (r.v_des_mps - r.v1_mps)
+    a_c = np.clip(np.clip(gain, -lim.decel_mps2, lim.accel_mps2), c_lo, a_hi)
+    return np.where(r.ego_ok, a_c, np.clip(0.0, c_lo, a_hi))
+
+
+def follow_plan(
+    r: Readings, a_hi: FloatArray, c_lo: FloatArray, decel_mps2: FloatArray, params: PlannerParams
+) -> PlanResult:
+    """The command behind a target (Mode.FOLLOW, or Mode.RISK), for every vehicle of ``r``.
+
+    For readings with a target at a positive gap and a valid ego speed. The feasible interval
+    ``[lo, top]`` is :func:`follow_interval`'s (eqs. 20-22, with eq. 20's closed-form bound
+    from the prediction of eqs. 9-14); the command is the global minimum of ``J = J1 + J2``
+    (eqs. 15-19) over it, by :func:`sumo_cavoid.control.solver.solve`. When even ``-mu g``
+    cannot keep ``s_i >= d_s`` (eq. 20) the collision-risk branch brakes with ``-mu g``
+    (Mode.RISK, paper Fig. 11). ``cost`` is J at the command, also where the command is not
+    the solver's (RISK, the standstill hold).
+    """
+    v1, v2, mg = r.v1_mps, r.v2_mps, r.mu_g_mps2
+    x, c, d_des = solver_inputs(v1, r.v_des_mps, r.gap_m, v2, r.a2_mps2, params)
+    a_feas = solver.feasible_accel(x, c, params.d_s_m)
+    lo, top = follow_interval(v1, r.v_des_mps, mg, a_hi, c_lo, decel_mps2, a_feas, params)
+    ok = ~(a_feas < -mg)
+    sol = np.full(v1.size, np.nan)
+    jsol = np.full(v1.size, np.nan)
+    if np.any(ok):
+        okk = np.flatnonzero(ok)
+        sol[okk], jsol[okk] = solver.solve(x[okk], c, lo[okk], top[okk])
+    sol = np.where(ok, sol, -mg)
+    # Standstill hold, as every stop-and-go ACC has: J1's 1 / max(v, v_eps)^2 rewards a
+    # stopped ego for moving at all, so behind a standing target the optimum creeps toward
+    # it, brakes hard and creeps again (a limit cycle). A stopped ego stays stopped until its
+    # target moves (a = 0 is feasible: a stopped ego that does not move keeps its gap).
+    held = np.zeros(v1.size, dtype=bool)
+    if params.standstill_hold:
+        held = ok & (v1 <= STANDSTILL_MPS) & (v2 <= STANDSTILL_MPS) & (sol > 0.0)
+        sol[held] = 0.0
+    again = np.flatnonzero(~ok | held)  # J at a command that is not the solver's
+    if again.size:
+        jsol[again] = solver.cost(x[again], c, sol[again])
+    tol = 1e-9 * (1.0 + np.abs(sol))
+    at_end = (np.abs(sol - top) <= tol) | (np.abs(sol - lo) <= tol)
+    return PlanResult(
+        accel_mps2=sol,
+        cost=jsol,
+        mode=np.where(ok, Mode.FOLLOW, Mode.RISK).astype(np.int8),
+        constraint_active=~ok | at_end | held,
+        d_des_m=d_des,
+    )
+
+
 def plan(
     ego_speed_mps: ArrayLike,
     set_speed_mps: ArrayLike,
@@ -367,7 +505,8 @@ def plan(
     When even ``-mu g`` cannot keep ``s_i >= d_s``, the collision-risk branch brakes with
     ``-mu g`` (Mode.RISK, paper Fig. 11). Without a target the ego cruises toward ``v_des``
     with ``a = cruise_gain (v_des - v)`` held to the ISO 15622 acceleration/deceleration limits
-    (and the jerk limit when ``comfort = "iso15622"``), Mode.CRUISE.
+    (and the jerk limit when ``comfort = "iso15622"``), Mode.CRUISE. The parts are
+    :func:`sanitise_readings`, :func:`cruise_accel` and :func:`follow_plan`.
 
     Parameters
     ----------
@@ -402,116 +541,39 @@ def plan(
     # absurd but finite readings (1e308) overflow intermediate products to inf; the fallbacks
     # and the final clip below handle them, so the warnings would only be noise
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        return _plan(
+        r = sanitise_readings(
             ego_speed_mps,
             set_speed_mps,
             gap_m,
             leader_speed_mps,
             mu,
-            params,
             leader_accel_mps2,
             prev_accel_mps2,
-            dt_s,
         )
-
-
-def _plan(
-    ego_speed_mps: ArrayLike,
-    set_speed_mps: ArrayLike,
-    gap_m: ArrayLike,
-    leader_speed_mps: ArrayLike,
-    mu: ArrayLike,
-    params: PlannerParams,
-    leader_accel_mps2: ArrayLike | None,
-    prev_accel_mps2: ArrayLike | None,
-    dt_s: float | None,
-) -> PlanResult:
-    v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
-    shape = np.broadcast_shapes(
-        v1.shape,
-        np.shape(set_speed_mps),
-        np.shape(gap_m),
-        np.shape(leader_speed_mps),
-        np.shape(mu),
-    )
-    v1 = _as_array(v1, shape, 0.0).ravel()
-    v_des = _as_array(set_speed_mps, shape, 0.0).ravel()
-    s0 = _as_array(gap_m, shape, np.nan).ravel()
-    v2 = _as_array(leader_speed_mps, shape, 0.0).ravel()
-    mu_a = _as_array(mu, shape, MU_FALLBACK).ravel()
-    a2 = _as_array(leader_accel_mps2, shape, 0.0).ravel()
-    prev = _as_array(prev_accel_mps2, shape, np.nan).ravel()
-    n = v1.size
-
-    ego_ok = np.isfinite(v1)
-    v1 = np.where(ego_ok, np.maximum(v1, 0.0), 0.0)
-    v_des = np.where(np.isfinite(v_des), np.maximum(v_des, 0.0), v1)
-    mu_a = np.clip(np.where(np.isfinite(mu_a), mu_a, MU_FALLBACK), *MU_RANGE)
-    mu_g = mu_a * G_MPS2
-    has_target = ~np.isnan(s0) & (s0 != np.inf)
-    contact = has_target & ~(s0 > 0)  # includes -inf
-    v2 = np.where(np.isfinite(v2), np.maximum(v2, 0.0), 0.0)
-    a2 = np.clip(
-        np.where(np.isfinite(a2), a2, 0.0), -LEADER_ACCEL_LIMIT_MPS2, LEADER_ACCEL_LIMIT_MPS2
-    )
-    prev = np.clip(prev, -mu_g, mu_g)  # NaN stays NaN: no jerk limit
-
-    lim, a_hi, c_lo = _accel_limits(v1, mu_g, params, prev, dt_s)
-    a_max = a_hi  # the largest command any mode may give
-
-    accel = np.zeros(n)
-    cost = np.full(n, np.nan)
-    mode = np.full(n, Mode.CRUISE, dtype=np.int8)
-    active = np.zeros(n, dtype=bool)
-    d_des = np.full(n, np.nan)
-
-    # Cruise: a proportional speed controller within the comfort limits (no J2 without target).
-    cruise = ~has_target
-    a_c = np.clip(params.cruise_gain_per_s * (v_des - v1), -lim.decel_mps2, lim.accel_mps2)
-    a_c = np.clip(a_c, c_lo, a_hi)
-    accel[cruise] = np.where(ego_ok, a_c, np.clip(0.0, c_lo, a_hi))[cruise]
-
-    risk = has_target & (contact | ~ego_ok)
-    follow = has_target & ~risk
-    idx = np.flatnonzero(follow)
-    if idx.size:
-        x, c, d_des[idx] = solver_inputs(v1[idx], v_des[idx], s0[idx], v2[idx], a2[idx], params)
-        a_feas = solver.feasible_accel(x, c, params.d_s_m)
-        mg = mu_g[idx]
-        lo, top = follow_interval(
-            v1[idx], v_des[idx], mg, a_hi[idx], c_lo[idx], lim.decel_mps2[idx], a_feas, params
-        )
-        no_way = a_feas < -mg
-        ok = ~no_way
-        sol = np.full(idx.size, np.nan)
-        jsol = np.full(idx.size, np.nan)
-        if np.any(ok):
-            okk = np.flatnonzero(ok)
-            sol[okk], jsol[okk] = solver.solve(x[okk], c, lo[okk], top[okk])
-        sol = np.where(ok, sol, -mg)
-        # Standstill hold, as every stop-and-go ACC has: J1's 1 / max(v, v_eps)^2 rewards a
-        # stopped ego for moving at all, so behind a standing target the optimum creeps toward
-        # it, brakes hard and creeps again (a limit cycle). A stopped ego stays stopped until its
-        # target moves (a = 0 is feasible: a stopped ego that does not move keeps its gap).
-        held = np.zeros(idx.size, dtype=bool)
-        if params.standstill_hold:
-            held = ok & (v1[idx] <= STANDSTILL_MPS) & (v2[idx] <= STANDSTILL_MPS) & (sol > 0.0)
-            sol[held] = 0.0
-        again = np.flatnonzero(~ok | held)  # J at a command that is not the solver's
-        if again.size:
-            jsol[again] = solver.cost(x[again], c, sol[again])
-        tol = 1e-9 * (1.0 + np.abs(sol))
-        at_end = (np.abs(sol - top) <= tol) | (np.abs(sol - lo) <= tol)
-        accel[idx] = sol
-        cost[idx] = jsol
-        mode[idx] = np.where(ok, Mode.FOLLOW, Mode.RISK)
-        active[idx] = ~ok | at_end | held
-        risk[idx] = no_way
-    accel[risk] = -mu_g[risk]
-    mode[risk] = Mode.RISK
-    active[risk] = True
-    # last line of defence: whatever happened above, the command is finite and in range
-    accel = np.clip(np.where(np.isnan(accel), 0.0, accel), -mu_g, a_max)
+        mu_g = r.mu_g_mps2
+        lim, a_hi, c_lo = _accel_limits(r.v1_mps, mu_g, params, r.prev_mps2, dt_s)
+        n = mu_g.size
+        accel = np.zeros(n)
+        cost = np.full(n, np.nan)
+        mode = np.full(n, Mode.CRUISE, dtype=np.int8)
+        active = np.zeros(n, dtype=bool)
+        d_des = np.full(n, np.nan)
+        cruise = ~r.has_target
+        accel[cruise] = cruise_accel(r, lim, a_hi, c_lo, params)[cruise]
+        risk = r.has_target & (r.contact | ~r.ego_ok)  # no prediction from these readings
+        idx = np.flatnonzero(r.has_target & ~risk)
+        if idx.size:
+            f = follow_plan(r.take(idx), a_hi[idx], c_lo[idx], lim.decel_mps2[idx], params)
+            accel[idx] = f.accel_mps2
+            cost[idx] = f.cost
+            mode[idx] = f.mode
+            active[idx] = f.constraint_active
+            d_des[idx] = f.d_des_m
+        accel[risk] = -mu_g[risk]
+        mode[risk] = Mode.RISK
+        active[risk] = True
+        # last line of defence: whatever happened above, the command is finite and in range
+        accel = np.clip(np.where(np.isnan(accel), 0.0, accel), -mu_g, a_hi)
     return PlanResult(
         accel_mps2=accel, cost=cost, mode=mode, constraint_active=active, d_des_m=d_des
     )
