@@ -57,20 +57,49 @@ def run(
     wall = time.perf_counter()
     simulation = sim.start(scenario, backend=backend, gui=gui)
     try:
-        rows, collisions, ended_early, driven = _loop(simulation, scenario, progress)
+        trace = _loop(simulation, scenario, progress)
     finally:
         simulation.close()
     ssm = read_ssm(simulation.ssm_file)
     simulation.cleanup()
     return RunResult(
         scenario=scenario,
-        timeseries=_frame(rows),
-        collisions=tuple(collisions),
+        timeseries=_frame(trace.rows),
+        collisions=trace.collisions,
         ssm=ssm,
         wall_s=time.perf_counter() - wall,
-        ended_early=ended_early,
-        driven=driven,
+        ended_early=trace.ended_early,
+        driven=trace.driven,
     )
+
+
+@dataclass(frozen=True)
+class _Trace:
+    """What the loop gathered: one row dict per step, and how the run went."""
+
+    rows: list[dict[str, np.ndarray]]
+    collisions: tuple[sim.Collision, ...]
+    ended_early: bool
+    driven: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class _GroupStep:
+    """One group's step: what it observed, what its controller logged and commanded."""
+
+    obs: Observation
+    log: dict[str, np.ndarray]
+    leaders: list[str | None]  # SUMO's lane leaders (None: none within radar range)
+    accel_mps2: np.ndarray | None  # None: SUMO's own model drives the group
+
+
+@dataclass(frozen=True, order=True)
+class _LaneChange:
+    """A scheduled lane change; ordered by time, then vehicle (deterministic)."""
+
+    time_s: float
+    vehicle: str
+    lane: int
 
 
 @dataclass
@@ -146,12 +175,14 @@ def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
     return groups
 
 
-def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
+def _loop(simulation: sim.Simulation, scenario: Scenario, progress) -> _Trace:
     simulation.step()  # SUMO inserts every vehicle departing at t = 0: this state is t = 0
     t0 = simulation.time_s
     profiled = {v.id: v for v in scenario.vehicles if not v.controller}
     groups = _groups(simulation, scenario)
-    pending = sorted((t, v.id, int(lane)) for v in scenario.vehicles for t, lane in v.lane_changes)
+    pending = sorted(
+        _LaneChange(t, v.id, int(lane)) for v in scenario.vehicles for t, lane in v.lane_changes
+    )
     rows: list[dict[str, np.ndarray]] = []
     collisions: dict[tuple[str, str], sim.Collision] = {}
     dt = scenario.step_s
@@ -167,7 +198,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
             ended_early = True
             break
         seen |= arrivals
-        parts = []
+        parts: list[_GroupStep] = []
         for g in groups:
             if not g.ids:
                 continue
@@ -182,27 +213,26 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
                 accel, log = np.asarray(command.accel_mps2, dtype=float), dict(command.log)
             else:
                 accel, log = None, {"target": np.array(leaders, dtype=object)}
-            parts.append((obs, log, leaders, accel))
+            parts.append(_GroupStep(obs, log, leaders, accel))
         rows.append(_rows(t, world, parts))
         if progress is not None:
             progress(t / scenario.duration_s)
         if k == scenario.steps:
             break
         # a change due before its vehicle entered waits for it; one whose vehicle left is dropped
-        due = [p for p in pending if p[0] <= t + 1e-9]
-        for change in due:
-            _, vid, lane = change
-            if vid in world.id_set:
-                simulation.change_lane(vid, lane)
-            if vid in seen:
+        for change in [c for c in pending if c.time_s <= t + 1e-9]:
+            if change.vehicle in world.id_set:
+                simulation.change_lane(change.vehicle, change.lane)
+            if change.vehicle in seen:
                 pending.remove(change)
         present = [vid for vid in profiled if vid in world.id_set]
         simulation.set_speeds(
             present, np.array([profiled[v].speed_mps_at(t + dt) for v in present])
         )
-        for obs, _, _, accel in parts:
-            if accel is not None:
-                simulation.set_speeds(obs.ids, np.maximum(obs.speed_mps + accel * dt, 0.0))
+        for part in parts:
+            if part.accel_mps2 is not None:
+                v_next = part.obs.speed_mps + part.accel_mps2 * dt
+                simulation.set_speeds(part.obs.ids, np.maximum(v_next, 0.0))
         simulation.step()
         for c in simulation.collisions():
             key = (c.collider, c.victim)
@@ -211,7 +241,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress):
                     simulation.time_s - t0, c.collider, c.victim, c.kind
                 )
     driven = tuple(vid for g in groups for vid in g.members if vid in seen)
-    return rows, list(collisions.values()), ended_early, driven
+    return _Trace(rows, tuple(collisions.values()), ended_early, driven)
 
 
 def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
@@ -220,7 +250,7 @@ def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
     return np.where(index >= 0, world.speed_mps[index], np.nan)
 
 
-def _rows(t: float, world: World, parts) -> dict[str, np.ndarray]:
+def _rows(t: float, world: World, parts: list[_GroupStep]) -> dict[str, np.ndarray]:
     """One step's rows: every vehicle, and the control columns of each driven group."""
     n_all = len(world.ids)
     row: dict[str, np.ndarray] = {
@@ -235,7 +265,8 @@ def _rows(t: float, world: World, parts) -> dict[str, np.ndarray]:
     for name in CONTROL_COLUMNS + EXTRA_COLUMNS:
         dtype = object if name in ("target", "mode", "leader") else float
         row[name] = np.full(n_all, None if dtype is object else np.nan, dtype=dtype)
-    for obs, log, leaders, _ in parts:
+    for part in parts:
+        obs, log, leaders = part.obs, part.log, part.leaders
         # Perceived gap and range rate where the controller logged them; ground truth otherwise.
         gap = np.asarray(log.get("gap_m", obs.leader_gap_m), dtype=float)
         rate = np.asarray(
