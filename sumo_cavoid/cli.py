@@ -183,7 +183,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from sumo_cavoid.bench import core as bench
+    from sumo_cavoid.bench import runner as bench
     from sumo_cavoid.study import results
 
     problem = results.out_dir_problem(Path(args.out)) if args.out else None

@@ -1,19 +1,28 @@
-"""Smoke test of the benchmark: it runs at tiny sizes and returns what `sumo-cavoid bench` prints.
+"""The benchmark: a smoke test at tiny sizes, and the two things it must share with a real run (the
+SUMO it starts, the controller it times).
 
-Not a timed test: no figure is checked against a threshold (the machine may be busy).
+No figure is checked against a threshold (the machine may be busy).
 """
 
 from __future__ import annotations
 
 import json
+import time
 
+import numpy as np
 import pytest
 
-from sumo_cavoid.bench.core import STAGES, run_bench
+from sumo_cavoid import scenario, sim
+from sumo_cavoid.bench.controller import StageClock
+from sumo_cavoid.bench.runner import run_bench
+from sumo_cavoid.bench.sumo import platoon_simulation
+from sumo_cavoid.bench.worlds import SyntheticTraffic, load_base_scenario
+from sumo_cavoid.control import cavoid
+from sumo_cavoid.control.cavoid import STAGES
+from tests.conftest import straight_scenario
 
-pytestmark = pytest.mark.sumo
 
-
+@pytest.mark.sumo
 def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path, capsys):
     out = run_bench(tmp_path, quick=True)
     assert {"machine", "controller", "sumo", "solver", "closed_loop", "ratios", "quick"} <= set(out)
@@ -34,6 +43,8 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert paper and all(p["sim_s_per_wall_s"] > 0 and p["collisions"] == 0 for p in paper.values())
     many = out["closed_loop"]["many"]
     assert many and all(m["sim_s"] > 0 for m in many.values())
+    # the controller runs inside the timed loop, which also starts SUMO and logs
+    assert all(0.0 < m["controller_share"] < 1.0 for m in many.values())
     assert set(out["ratios"]["controller_per_acc"]) == set(out["sumo"]) & set(out["controller"])
 
     saved = json.loads((tmp_path / "bench.json").read_text())
@@ -43,3 +54,67 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert "evaluations' worth" in table
     assert "plan() at most 5 µs per vehicle: not measured" in table  # quick: no 1000 vehicles
     assert "Controller cost" in capsys.readouterr().out
+
+
+# what a run's SUMO is started with, read back from SUMO itself
+OPTIONS = (
+    "step-length", "seed", "collision.action", "collision.mingap-factor",
+    "collision.check-junctions", "time-to-teleport",
+)  # fmt: skip
+
+
+def _options(simulation: sim.Simulation) -> dict[str, str]:
+    return {o: simulation.api.simulation.getOption(o) for o in OPTIONS}
+
+
+def _limits(simulation: sim.Simulation, type_id: str) -> tuple[float, ...]:
+    t = simulation.api.vehicletype
+    return t.getAccel(type_id), t.getDecel(type_id), t.getEmergencyDecel(type_id)
+
+
+@pytest.mark.sumo
+def test_the_benchs_sumo_is_started_as_a_runs(tmp_path):
+    """The bench's platoons run in a SUMO with a run's options, and its commanded vehicles have
+    the type a run gives a cavoid-driven ego (decel 4.5 m/s^2, a passenger car's)."""
+    sc = scenario.load(straight_scenario(tmp_path, step_s=0.1, duration_s=1.0))
+    run_sim = sim.start(sc)
+    try:
+        run_sim.step()
+        expected, ego_limits = _options(run_sim), _limits(run_sim, "ego")
+    finally:
+        run_sim.close()
+        run_sim.cleanup()
+    assert expected["collision.check-junctions"] == "true"
+    assert ego_limits == (20.0, 4.5, 20.0)
+    with platoon_simulation(4, "cavoid", duration_s=1.0) as bench_sim:
+        bench_sim.step()
+        assert _options(bench_sim) == expected
+        assert _limits(bench_sim, "t") == ego_limits
+
+
+def test_stage_timing_covers_the_step_and_changes_nothing():
+    """The stages the controller reports add up to (nearly) the step's whole wall time, and a
+    timed controller commands what an untimed one does."""
+    base = load_base_scenario()
+    n, steps = 10, 30
+    timed_traffic = SyntheticTraffic.build(n, np.random.default_rng(0))
+    plain_traffic = SyntheticTraffic.build(n, np.random.default_rng(0))
+    clock = StageClock()
+    config = cavoid.config_of(base)
+    timed = cavoid.CavoidController(config, timed_traffic.ids[:n], timer=clock)
+    plain = cavoid.CavoidController(config, plain_traffic.ids[:n])
+    whole_s, staged_s = 0.0, 0.0
+    for _ in range(steps):
+        obs = timed_traffic.observation(base)
+        t0 = time.perf_counter()
+        cmd = timed.step(obs)
+        whole_s += time.perf_counter() - t0
+        laps = clock.take()
+        assert set(laps) == {*STAGES, "other"} and all(s > 0.0 for s in laps.values())
+        staged_s += sum(laps.values())
+        reference = plain.step(plain_traffic.observation(base))
+        np.testing.assert_array_equal(cmd.accel_mps2, reference.accel_mps2)
+        timed_traffic.advance(cmd.accel_mps2, base.step_s)
+        plain_traffic.advance(reference.accel_mps2, base.step_s)
+    # the laps lie inside the timed call; only its entry and return fall outside them
+    assert 0.9 * whole_s <= staged_s <= whole_s

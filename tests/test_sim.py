@@ -405,7 +405,8 @@ def test_gui_run_through_sumo_gui_gives_the_libsumo_result(tmp_path):
 def test_importing_the_package_changes_no_environment_and_no_path():
     code = (
         "import os, sys; path, env = list(sys.path), dict(os.environ)\n"
-        "import sumo_cavoid.cli, sumo_cavoid.run.loop, sumo_cavoid.study.batch, sumo_cavoid.bench.core\n"
+        "import sumo_cavoid.cli, sumo_cavoid.run.loop, sumo_cavoid.study.batch\n"
+        "import sumo_cavoid.bench.runner\n"
         "import sumo_cavoid.study.reproduce, sumo_cavoid.study.figures\n"
         "assert sys.path == path and dict(os.environ) == env\n"
         "assert 'libsumo' not in sys.modules and 'traci' not in sys.modules\n"

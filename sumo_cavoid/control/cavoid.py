@@ -12,7 +12,7 @@ SUMO's own lane leader is never consulted (the loop reads it only to score the s
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -26,6 +26,20 @@ from sumo_cavoid.control.targeting import TargetTracker
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
 LEADER_ACCEL_TIME_CONSTANT_S = 0.5  # smoothing of the range-rate derivative (constant_accel leader)
+STAGES = ("radar", "tracking", "planner", "actuation")  # what a StageTimer is told, besides "other"
+
+
+class StageTimer(Protocol):
+    """Told where :meth:`CavoidController.step` spends its time (the benchmark's breakdown).
+
+    ``start`` is called as a step begins, then ``lap(stage)`` as each stretch of it ends, with one
+    of :data:`STAGES` or ``"other"`` (the yaw-rate sensor, the leader-acceleration filter, the
+    log columns); the stretches follow each other, so together they cover the whole step.
+    """
+
+    def start(self) -> None: ...
+
+    def lap(self, stage: str) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -68,8 +82,11 @@ class CavoidController:
     VEHICLE_STATE = ("prev_a_des", "prev_rate", "leader_accel")
     VEHICLE_PARTS = ("curvature", "tracker", "actuator")
 
-    def __init__(self, config: CavoidConfig, ids: tuple[str, ...]) -> None:
+    def __init__(
+        self, config: CavoidConfig, ids: tuple[str, ...], timer: StageTimer | None = None
+    ) -> None:
         self.config = config
+        self.timer = timer  # None: not timed, and nothing is spent on timing
         self.ids = ids
         n = len(ids)
         self.n = n
@@ -96,7 +113,9 @@ class CavoidController:
         self.ids = tuple(ids)
 
     def step(self, obs: Observation) -> Command:
-        cfg, world, i = self.config, obs.world, obs.index
+        cfg, world, i, timer = self.config, obs.world, obs.index, self.timer
+        if timer is not None:
+            timer.start()
         speed = world.speed_mps[i]
         if self.actuator is None:
             self.actuator = self._make_actuator(speed)
@@ -108,28 +127,40 @@ class CavoidController:
         heading = world.heading_rad[i]
         if cfg.compensation != "none":
             heading = heading + c * world.length_m[i] / 2.0
+        if timer is not None:
+            timer.lap("other")
         detections = radar(
             np.column_stack((world.x_m[i], world.y_m[i])), heading, speed,
             np.column_stack((world.x_m, world.y_m)), world.heading_rad, world.speed_mps,
             world.length_m, world.width_m, cfg.sensors, self.rng, exclude=i,
         )  # fmt: skip
+        if timer is not None:
+            timer.lap("radar")
         sel = self.tracker.update(
             detections, c, cfg.compensation, cfg.lane_width_m, speed, world.ids
         )
+        if timer is not None:
+            timer.lap("tracking")
         leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
         leader_accel = None  # the paper's constant-speed leader needs no acceleration estimate
         if cfg.planner.leader_model == "constant_accel":
             leader_accel = self._leader_accel(sel.range_rate_mps, world.accel_mps2[i], obs.step_s)
+        if timer is not None:
+            timer.lap("other")
         result = plan(
             speed, obs.set_speed_mps, sel.gap_m, leader_speed, np.full(self.n, obs.mu),
             cfg.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
             dt_s=obs.step_s,
         )  # fmt: skip
+        if timer is not None:
+            timer.lap("planner")
         self.prev_a_des = result.accel_mps2
         act = self.actuator.step(result.accel_mps2, result.mode, np.full(self.n, obs.mu))
+        if timer is not None:
+            timer.lap("actuation")
         # index -1 (no target) picks the trailing None
         target = np.array((*world.ids, None), dtype=object)[sel.index]
-        return Command(
+        command = Command(
             accel_mps2=act.accel_mps2,
             log={
                 "target": target,
@@ -143,6 +174,9 @@ class CavoidController:
                 "target_lateral_m": sel.lateral_m,
             },
         )
+        if timer is not None:
+            timer.lap("other")
+        return command
 
     def _make_actuator(self, speed_mps: np.ndarray):
         cfg = self.config

@@ -10,8 +10,10 @@ Reads are bulk: every vehicle is subscribed once to the variables the controller
 
 from __future__ import annotations
 
+import functools
 import itertools
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -153,16 +155,16 @@ class Simulation:
 
 
 def command(
-    scenario: Scenario, net: Path, routes: Path, ssm_file: Path, gui: bool = False
+    net: Path, routes: Path, step_s: float, seed: int, ssm_file: Path, gui: bool = False
 ) -> list[str]:
-    """SUMO's command line for ``scenario``: the one function that builds it."""
+    """SUMO's command line: the one function that builds it (runs and the benchmark alike)."""
     return [
         sumo_binary("sumo-gui" if gui else "sumo"),
         "--net-file", str(net),
         "--route-files", str(routes),
-        "--step-length", f"{scenario.step_s:g}",
+        "--step-length", f"{step_s:g}",
         "--begin", "0",
-        "--seed", str(scenario.seed),
+        "--seed", str(seed),
         "--collision.action", "warn",  # keep both vehicles: the collision is counted, not hidden
         "--collision.mingap-factor", "0",  # physical contact only
         "--collision.check-junctions", "true",
@@ -177,11 +179,25 @@ def command(
 def start(scenario: Scenario, backend: Backend = "libsumo", gui: bool = False) -> Simulation:
     """Build the road (cached), write the routes and start SUMO; vehicles enter at t = 0."""
     net = scenario.net_path or build_network(scenario.road)
+    routes = functools.partial(route_xml, scenario)
+    return launch(net, routes, scenario.step_s, scenario.seed, backend, gui)
+
+
+def launch(
+    net: Path,
+    routes: Callable[[str], str],
+    step_s: float,
+    seed: int = 0,
+    backend: Backend = "libsumo",
+    gui: bool = False,
+) -> Simulation:
+    """Start SUMO on ``net`` with the route file ``routes(ssm_file)`` (the text, given where the
+    SSM output goes); both live in a temporary directory :meth:`Simulation.cleanup` removes."""
     tmp = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
     ssm_file = Path(tmp.name) / "ssm.xml"
-    routes = Path(tmp.name) / "scenario.rou.xml"
-    routes.write_text(route_xml(scenario, str(ssm_file)))
-    cmd = command(scenario, net, routes, ssm_file, gui)
+    route_path = Path(tmp.name) / "scenario.rou.xml"
+    route_path.write_text(routes(str(ssm_file)))
+    cmd = command(net, route_path, step_s, seed, ssm_file, gui)
     if gui or backend == "traci":
         import os
 
@@ -193,4 +209,4 @@ def start(scenario: Scenario, backend: Backend = "libsumo", gui: bool = False) -
         import libsumo as api
 
         api.start(cmd)
-    return Simulation(api, scenario.step_s, ssm_file, tmp)
+    return Simulation(api, step_s, ssm_file, tmp)

@@ -1,7 +1,9 @@
-"""The route file of one scenario: vehicle types and the vehicles placed at t = 0."""
+"""Route files: vehicle types, and the vehicles of a scenario (or any list) placed on the road."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from dataclasses import dataclass
 from xml.sax.saxutils import quoteattr
 
 from sumo_cavoid.scenario import SUMO_MODELS, Scenario, front_position_m
@@ -31,7 +33,20 @@ SSM_PARAMS = {
 }
 
 
-def _vtype(type_id: str, controller: str, length_m: float, width_m: float, v_des: float) -> str:
+@dataclass(frozen=True)
+class Departure:
+    """One vehicle of a route file: when, where and how fast it enters."""
+
+    id: str
+    vtype: str
+    lane: int
+    front_m: float  # front bumper's lane position; later departures enter at the road's start
+    speed_mps: float
+    depart_s: float = 0.0
+    params: tuple[tuple[str, str], ...] = ()  # (key, value) of its <param> children
+
+
+def vtype(type_id: str, controller: str, length_m: float, width_m: float, v_des: float) -> str:
     """A vType: SUMO's own model for ``sumo:*`` drivers, an unchecked shell for the rest."""
     model = _MODEL_ATTRS.get(controller, _COMMANDED_ATTRS)
     max_speed = v_des if controller in SUMO_MODELS else 70.0
@@ -41,13 +56,33 @@ def _vtype(type_id: str, controller: str, length_m: float, width_m: float, v_des
     )
 
 
+def route_file(vtypes: Iterable[str], edges: Iterable[str], departures: Iterable[Departure]) -> str:
+    """A route file: ``vtypes`` (from :func:`vtype`), one route ``main`` along ``edges``, and
+    the vehicles on it."""
+    lines = ["<routes>", *vtypes, f'    <route id="main" edges={quoteattr(" ".join(edges))}/>']
+    # SUMO reads a route file in order of departure; the stable sort keeps the given order
+    for d in sorted(departures, key=lambda d: d.depart_s):
+        # at t = 0 exactly where they are put; later arrivals enter at the road's start once
+        # SUMO's insertion checks find room (a queue forms, as on a real on-ramp)
+        where = (
+            f'depart="0" departLane="{d.lane}" departPos="{d.front_m:.6f}" insertionChecks="none"'
+            if d.depart_s == 0.0
+            else f'depart="{d.depart_s:.3f}" departLane="{d.lane}" departPos="base"'
+        )
+        lines.append(
+            f'    <vehicle id={quoteattr(d.id)} type="{d.vtype}" route="main" {where} '
+            f'departSpeed="{d.speed_mps:.6f}">'
+        )
+        lines += [f'        <param key="{k}" value={quoteattr(v)}/>' for k, v in d.params]
+        lines.append("    </vehicle>")
+    lines.append("</routes>")
+    return "\n".join(lines) + "\n"
+
+
 def route_xml(scenario: Scenario, ssm_file: str) -> str:
     """Vehicle types, the route and every vehicle of ``scenario`` as a SUMO route file."""
-    ego, road = scenario.ego, scenario.road
-    lines = [
-        "<routes>",
-        _vtype("ego", ego.controller, ego.length_m, ego.width_m, ego.set_speed_mps),
-    ]
+    ego = scenario.ego
+    vtypes = [vtype("ego", ego.controller, ego.length_m, ego.width_m, ego.set_speed_mps)]
     type_ids: dict[tuple, str] = {}
     for v in scenario.vehicles:
         # one type per distinct driver and body (a SUMO model's v_des is its maxSpeed)
@@ -55,40 +90,21 @@ def route_xml(scenario: Scenario, ssm_file: str) -> str:
         key = (v.controller, v.length_m, v.width_m, v_des)
         if key not in type_ids:
             type_ids[key] = f"other{len(type_ids)}"
-            lines.append(_vtype(type_ids[key], v.controller, v.length_m, v.width_m, v_des))
+            vtypes.append(vtype(type_ids[key], v.controller, v.length_m, v.width_m, v_des))
         type_ids[v.id] = type_ids[key]
-    lines.append(f'    <route id="main" edges={quoteattr(" ".join(road.route_edges))}/>')
-    placed = [
-        (0.0, ego.start_m, "ego", "ego", ego.lane, ego.speed_kmh / 3.6, True),
+    ssm = (*SSM_PARAMS.items(), ("device.ssm.file", ssm_file))
+    departures = [
+        Departure("ego", "ego", ego.lane, ego.start_m, ego.speed_kmh / 3.6, params=ssm),
         *(
-            (
-                v.depart_s,
-                front_position_m(ego, v),
+            Departure(
                 v.id,
                 type_ids[v.id],
                 v.lane,
+                front_position_m(ego, v),
                 v.speed_mps_at(v.depart_s),
-                False,
+                v.depart_s,
             )
             for v in scenario.vehicles
         ),
     ]
-    # SUMO reads a route file in order of departure; the stable sort keeps the ego first
-    for depart, front_m, vid, vtype, lane, speed, is_ego in sorted(placed, key=lambda p: p[0]):
-        # at t = 0 exactly where the scenario puts them; later arrivals enter at the road's
-        # start once SUMO's insertion checks find room (a queue forms, as on a real on-ramp)
-        where = (
-            f'depart="0" departLane="{lane}" departPos="{front_m:.6f}" insertionChecks="none"'
-            if depart == 0.0
-            else f'depart="{depart:.3f}" departLane="{lane}" departPos="base"'
-        )
-        lines.append(
-            f'    <vehicle id={quoteattr(vid)} type="{vtype}" route="main" {where} '
-            f'departSpeed="{speed:.6f}">'
-        )
-        if is_ego:
-            params = {**SSM_PARAMS, "device.ssm.file": ssm_file}
-            lines += [f'        <param key="{k}" value={quoteattr(v)}/>' for k, v in params.items()]
-        lines.append("    </vehicle>")
-    lines.append("</routes>")
-    return "\n".join(lines) + "\n"
+    return route_file(vtypes, scenario.road.route_edges, departures)

@@ -1,0 +1,134 @@
+"""The benchmark's derived figures and its Markdown tables: ratios, the targets' verdicts."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from sumo_cavoid.control.cavoid import STAGES
+
+SOLVER_TARGET_US = 5.0  # plan() per vehicle at 1000 vehicles
+SLSQP_TARGET_RATIO = 100.0  # SLSQP per solve / plan() per vehicle
+
+
+def ratios(out: dict[str, Any]) -> dict[str, Any]:
+    """The comparisons docs/performance.md section 1 names, at the sizes both sides were measured
+    at."""
+    r: dict[str, Any] = {"controller_per_acc": {}, "loop_per_acc": {}}
+    for key, sumo in out["sumo"].items():
+        acc = sumo["acc_us_per_vehicle_step"]
+        ctrl = out["controller"].get(key)
+        if ctrl is not None and acc > 0:
+            r["controller_per_acc"][key] = ctrl["us_per_vehicle_step"] / acc
+            # What one controlled vehicle costs in the co-simulation (controller + SUMO step +
+            # subscriptions + setSpeed) against one vehicle SUMO drives itself with its ACC.
+            r["loop_per_acc"][key] = (
+                ctrl["us_per_vehicle_step"] + sumo["setspeed_us_per_vehicle_step"]
+            ) / acc
+    solver = out["solver"]
+    if "speedup" in solver:
+        r["slsqp_per_plan"] = solver["speedup"]
+    return r
+
+
+def _verdict(x: float | None, ok: Callable[[float], bool]) -> str:
+    if x is None or not math.isfinite(x):
+        return "not measured"
+    return f"{_fmt(x)}, {'met' if ok(x) else 'not met'}"
+
+
+def _fmt(x: float | None, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}g}" if abs(x) < 1e4 else f"{x:.0f}"
+
+
+def format_table(out: dict[str, Any]) -> str:
+    """The bench as Markdown tables (readable as plain text)."""
+    m = out["machine"]
+    lines = [
+        "# sumo-cavoid bench" + (" (quick: sizes too small for figures)" if out["quick"] else ""),
+        "",
+        f"machine: {m['cpu_count']} CPUs ({m['processor']}), {m['platform']}; Python "
+        f"{m['python']}, NumPy {m['numpy']}, Numba {m.get('numba')}, SciPy {m['scipy']}, "
+        f"{m.get('sumo_runtime') or 'SUMO ' + str(m['eclipse_sumo'])}",
+        "",
+        "## Controller cost per controlled vehicle per step [µs] (synthetic worlds)",
+        "",
+        "| n | objects | total | radar | tracking | planner | actuation | other | ms/step |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in out["controller"].values():
+        s = c["stage_us_per_vehicle_step"]
+        lines.append(
+            f"| {c['n']} | {c['objects']} | {_fmt(c['us_per_vehicle_step'])} | "
+            + " | ".join(_fmt(s[k]) for k in (*STAGES, "other"))
+            + f" | {_fmt(c['ms_per_step'])} |"
+        )
+    lines += [
+        "",
+        "## SUMO per vehicle per step [µs]",
+        "",
+        "| N | ACC (SUMO's model) | setSpeed: SUMO step | setSpeed: subscriptions + setSpeed "
+        "| setSpeed total | controller / ACC | co-sim vehicle / ACC |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    r = out["ratios"]
+    for key, s in out["sumo"].items():
+        lines.append(
+            f"| {s['n']} | {_fmt(s['acc_us_per_vehicle_step'])} | "
+            f"{_fmt(s['setspeed_step_us_per_vehicle_step'])} | "
+            f"{_fmt(s['setspeed_io_us_per_vehicle_step'])} | "
+            f"{_fmt(s['setspeed_us_per_vehicle_step'])} | "
+            f"{_fmt(r['controller_per_acc'].get(key))} | {_fmt(r['loop_per_acc'].get(key))} |"
+        )
+    sol = out["solver"]
+    summary = sol.get("summary", {})
+    plan_us = sol.get("plan_us_per_vehicle", {})
+    at_1000 = plan_us.get(1000)
+    ratio_1000 = sol.get("speedup") if at_1000 is not None else None  # speedup is at the largest
+    lines += [
+        "",
+        "## Solver",
+        "",
+        "plan() per vehicle [µs]: "
+        + ", ".join(f"n={k}: {_fmt(v)}" for k, v in plan_us.items())
+        + f"; SciPy SLSQP per solve: {_fmt(sol.get('slsqp_us_per_solve'))} µs; "
+        f"SLSQP / plan: {_fmt(sol.get('speedup'))}",
+        "",
+        f"One evaluation of J over the horizon: {_fmt(sol.get('eval_us_per_vehicle'))} µs per "
+        f"vehicle at n={max(plan_us, default='?')}, so plan() costs "
+        f"{_fmt(sol.get('plan_in_evaluations'))} evaluations' worth",
+        "",
+        f"Targets (issue 3) at 1000 vehicles: plan() at most {SOLVER_TARGET_US:g} µs per vehicle: "
+        f"{_verdict(at_1000, lambda x: x <= SOLVER_TARGET_US)}; SLSQP / plan at least "
+        f"{SLSQP_TARGET_RATIO:g}: {_verdict(ratio_1000, lambda x: x >= SLSQP_TARGET_RATIO)}",
+        "",
+        f"J on {summary.get('states', 0)} FOLLOW states: SLSQP worse on "
+        f"{_fmt(100 * sol.get('slsqp_worse_share', math.nan))} % "
+        f"(infeasible {_fmt(100 * summary.get('slsqp_infeasible_share', math.nan))} %, "
+        f"median excess {_fmt(summary.get('slsqp_median_excess_rel'))}, max "
+        f"{_fmt(summary.get('slsqp_max_excess_rel'))} relative); plan worse than the "
+        f"{_fmt(sol.get('grid_step_mps2'))} m/s^2 grid on "
+        f"{_fmt(100 * sol.get('plan_worse_than_grid_share', math.nan))} % "
+        f"(max {_fmt(summary.get('plan_vs_grid_max_rel'))} relative)",
+        "",
+        "## Closed loop: simulated seconds per wall second",
+        "",
+        "| run | controlled | sim s | wall s | sim s / wall s | controller share | collisions |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, p in out["closed_loop"]["paper"].items():
+        lines.append(
+            f"| {name} | 1 | {_fmt(p['sim_s'])} | {_fmt(p['wall_s'])} | "
+            f"{_fmt(p['sim_s_per_wall_s'])} | - | {p['collisions']} |"
+        )
+    for c in out["closed_loop"]["many"].values():
+        lines.append(
+            f"| multi-vehicle co-sim ({c['vehicles']} vehicles) | {c['n']} | {_fmt(c['sim_s'])} | "
+            f"{_fmt(c['wall_s'])} | {_fmt(c['sim_s_per_wall_s'])} | "
+            f"{_fmt(100 * c['controller_share'])} % | {c['collisions']} |"
+        )
+    lines += ["", f"bench wall time: {_fmt(out['wall_s'])} s"]
+    return "\n".join(lines)
