@@ -281,3 +281,23 @@ def test_run_all_reports_a_failed_run_and_exits_1(tmp_path: Path, monkeypatch):
     assert table.loc[0, "scenario"] == "broken" and table.loc[0, "status"] == "failed"
     assert "broken" in (tmp_path / "out" / "report.md").read_text()
     assert not any(c.passed for c in result.claims)
+
+
+@pytest.mark.sumo
+def test_run_all_a_run_that_kills_its_process_fails_alone(tmp_path: Path, monkeypatch):
+    from contextlib import contextmanager
+
+    from tests.conftest import straight_scenario
+
+    dying = straight_scenario(tmp_path, "dying", duration_s=5.0, controller="tests.plugins:Dying")
+    fine = straight_scenario(tmp_path, "fine", duration_s=5.0, controller="sumo:ACC")
+
+    @contextmanager
+    def two():
+        yield [dying, fine]
+
+    monkeypatch.setattr(reproduce, "scenario_files", two)
+    result = reproduce.run_all(tmp_path / "out", workers=1)
+    assert result.failed == {"dying": "worker died: exit code 3"}  # tests.plugins.Dying's code
+    assert result.outcomes["fine"].ok and (tmp_path / "out" / "fine" / "summary.json").exists()
+    assert result.exit_status == 1
