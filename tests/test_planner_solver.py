@@ -32,11 +32,19 @@ def _rows(st, params, a2=None):
     return x, c, prob, a_feas
 
 
-@pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
-def test_compiled_objective_is_the_numpy_objective(leader_model):
+@pytest.mark.parametrize(
+    "params",
+    [
+        pl.PlannerParams(),
+        pl.PlannerParams(leader_model="constant_accel"),
+        # every constant of solver.Constants away from the defaults and from each other
+        pl.PlannerParams(horizon_s=6.0, dt_s=0.2, k_v=3.0, k_s=0.4, s_min_m=10.0, v_eps_mps=0.7),
+    ],
+    ids=["constant_speed", "constant_accel", "other_constants"],
+)
+def test_compiled_objective_is_the_numpy_objective(params):
     """solver.evaluate gives FollowProblem's J1, J2, J, J' and J'' (eqs. 15-19) on broad states,
     at accelerations that stop the ego, cap it, or neither inside the horizon."""
-    params = pl.PlannerParams(leader_model=leader_model)
     st = broad_states(3000, 11)
     rng = np.random.default_rng(12)
     a2 = rng.uniform(-4, 2, 3000)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -292,9 +293,9 @@ def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> F
     return np.broadcast_to(np.asarray(value, dtype=float), shape)  # read only, never written
 
 
-@dataclass(frozen=True)
-class Readings:
-    """The sensor readings of n vehicles after :func:`sanitise_readings`, flat arrays."""
+class Readings(NamedTuple):
+    """The sensor readings of n vehicles after :func:`sanitise_readings`, flat arrays (a
+    NamedTuple, not a dataclass: plan() builds two per call, and this one is cheaper)."""
 
     v1_mps: FloatArray  # ego speed, >= 0 (0 where not ego_ok)
     v_des_mps: FloatArray  # set speed, >= 0
@@ -309,7 +310,7 @@ class Readings:
 
     def take(self, idx: NDArray[np.intp]) -> Readings:
         """The readings of the vehicles ``idx``."""
-        return Readings(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+        return Readings(*(field[idx] for field in self))
 
 
 def sanitise_readings(
@@ -477,7 +478,7 @@ def follow_plan(
     return PlanResult(
         accel_mps2=sol,
         cost=jsol,
-        mode=np.where(ok, Mode.FOLLOW, Mode.RISK).astype(np.int8),
+        mode=np.where(ok, Mode.FOLLOW.value, Mode.RISK.value).astype(np.int8),
         constraint_active=~ok | at_end | held,
         d_des_m=d_des,
     )
@@ -555,7 +556,8 @@ def plan(
         n = mu_g.size
         accel = np.zeros(n)
         cost = np.full(n, np.nan)
-        mode = np.full(n, Mode.CRUISE, dtype=np.int8)
+        # the modes' plain int values: NumPy converts an IntEnum member several times slower
+        mode = np.full(n, Mode.CRUISE.value, dtype=np.int8)
         active = np.zeros(n, dtype=bool)
         d_des = np.full(n, np.nan)
         cruise = ~r.has_target
@@ -570,7 +572,7 @@ def plan(
             active[idx] = f.constraint_active
             d_des[idx] = f.d_des_m
         accel[risk] = -mu_g[risk]
-        mode[risk] = Mode.RISK
+        mode[risk] = Mode.RISK.value
         active[risk] = True
         # last line of defence: whatever happened above, the command is finite and in range
         accel = np.clip(np.where(np.isnan(accel), 0.0, accel), -mu_g, a_hi)
