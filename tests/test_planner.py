@@ -1,21 +1,38 @@
 """Planner: J at hand-computed points, modes, fallbacks, global optimality, closed loop."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from sumo_cavoid.bench.solver import broad_states, grid_minimum, search_interval
 from sumo_cavoid.common.config import ConfigError, build
 from sumo_cavoid.control.modes import Mode
-from sumo_cavoid.control.planner import G_MPS2, PlannerParams, follow_problem, plan
+from sumo_cavoid.control.planner import (
+    G_MPS2,
+    PlannerParams,
+    equilibrium_offset,
+    follow_problem,
+    plan,
+)
 
 P = PlannerParams()
-# The objective alone, for comparisons with a dense grid: without the standstill hold, which
-# overrides the optimum on purpose (test_standstill_hold).
-P_OBJECTIVE = PlannerParams(standstill_hold=False)
+# The paper's setting, as its scenario files name it (docs/reproduction.md section 1).
+PAPER = PlannerParams(comfort="none", v_max_factor=1.1, gap_recovery_s=0.0)
+# S_j centred at a fixed s_min = 15 m, t_h 1.6 s: the reading the hand values below use.
+S_MIN = PlannerParams(
+    sigmoid_centre="s_min", t_h_s=1.6, v_max_factor=1.1, comfort="none", gap_recovery_s=0.0
+)
+# The objective alone, for comparisons with a dense grid over search_interval's comfort-free
+# interval: without the standstill hold, which overrides the optimum on purpose.
+P_OBJECTIVE = PlannerParams(comfort="none", standstill_hold=False)
+# Horizon sums of the default prediction (t_i = 0.1 i, i = 1..100), by hand:
+SUM_T = 0.1 * 5050  # sum t_i = 505 s
+SUM_HALF_T2 = 0.5 * 0.01 * 338350  # sum t_i^2 / 2 = 1691.75 s^2 (sum i^2 = 100 101 201 / 6)
 
 
 def test_cost_at_hand_computed_points():
-    prob, d_des, _ = follow_problem([10.0], [10.0], [15.0], [10.0], P)
+    prob, d_des, _ = follow_problem([10.0], [10.0], [15.0], [10.0], S_MIN)
     # d_des = 1.6*10 + 5 = 21; a = 0: gap stays 15 = s_min so S_j = 1/(1+e^0) = 0.5
     # J1 = 100 * 1/10^2 = 1, J2 = 21 * 100 * 0.5 = 1050
     j1, j2 = prob.terms(np.array([0.0]))
@@ -24,6 +41,48 @@ def test_cost_at_hand_computed_points():
     # a slow ego: all 100 speeds below v_eps = 0.5 -> J1 = 100 / 0.25 = 400
     prob, _, _ = follow_problem([0.3], [10.0], [1000.0], [10.0], P)
     assert prob.terms(np.array([0.0]))[0][0] == pytest.approx(400.0)
+
+
+def _x0_by_hand(v, d_des):
+    """The root x > 0 of e^x / (1 + e^x)^2 = R (docs/method.md section 4), by bisection."""
+    r = 2.0 * SUM_T / (d_des * v**3 * SUM_HALF_T2)  # k_v = k_s = n = 1
+    lo, hi = 0.0, 800.0
+    for _ in range(200):  # q(x) falls on x > 0
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if np.exp(-mid) / (1 + np.exp(-mid)) ** 2 > r else (lo, mid)
+    return 0.5 * (lo + hi), r
+
+
+@pytest.mark.parametrize(("v", "d_des"), [(10.0, 25.0), (27.5, 60.0), (1.5, 8.0)])
+def test_equilibrium_offset_is_the_root_by_hand(v, d_des):
+    x0, r = _x0_by_hand(v, d_des)
+    assert r < 0.25
+    assert equilibrium_offset([v], [d_des], P)[0] == pytest.approx(x0, rel=1e-9)
+    # 10 m/s behind 25 m: R = 1010 / (25 000 x 1691.75) = 2.388e-5, x0 = ln(1/R - 2) + ~R
+    if v == 10.0:
+        assert x0 == pytest.approx(np.log(1 / r - 2), abs=1e-4)
+        assert x0 == pytest.approx(10.642, abs=1e-3)
+
+
+def test_equilibrium_offset_without_a_root():
+    """Crawling: R = 1010 / (5 x 0.5^3 x 1691.75) = 0.955 >= 1/4, no root: x0 = 0."""
+    assert equilibrium_offset([0.0, 0.3], [5.0, 5.0], P) == pytest.approx([0.0, 0.0])
+
+
+@pytest.mark.parametrize("v", [8.0, 20.0, 30.0])
+@pytest.mark.parametrize("t_h", [1.2, 2.0, 3.0])
+def test_steady_following_is_stationary_at_d_des(v, t_h):
+    """Leader at the ego's speed, gap d_des = t_h v + d0: a = 0 keeps every s_i = d_des and
+    v_i = v, and there dJ/da = 0 (S_j centred per vehicle), J'' > 0; plan() commands 0."""
+    params = PlannerParams(t_h_s=t_h, comfort="none")
+    d_des = t_h * v + 5.0
+    prob, dd, _ = follow_problem([v], [1.2 * v], [d_des], [v], params)
+    assert dd[0] == pytest.approx(d_des)
+    _, dj, d2j = prob.derivatives(np.array([0.0]))
+    # relative to J1's own slope 2 sum t_i / v^3 (the two terms that cancel)
+    assert abs(dj[0]) <= 1e-9 * 2 * SUM_T / v**3 and d2j[0] > 0
+    r = plan(v, 1.2 * v, d_des, v, 0.9, params)
+    assert r.accel_mps2[0] == pytest.approx(0.0, abs=1e-6)
 
 
 def test_derivatives_match_finite_differences():
@@ -42,7 +101,7 @@ def test_modes():
     assert list(r.mode) == [Mode.CRUISE, Mode.FOLLOW, Mode.RISK]
     assert r.accel_mps2[2] == pytest.approx(-0.9 * G_MPS2)
     assert r.constraint_active[2]
-    assert np.isnan(r.d_des_m[0]) and r.d_des_m[1] == pytest.approx(37.0)
+    assert np.isnan(r.d_des_m[0]) and r.d_des_m[1] == pytest.approx(2.0 * 20 + 5)
     assert r.accel_mps2[0] == 0.0  # at the set speed
 
 
@@ -95,15 +154,18 @@ def test_collision_risk_boundary_by_hand():
 
 def test_speed_cap_by_hand():
     """eq. 21: above v_max = 1.1 v_des the ego backs off at cruise_gain (v_max - v)."""
-    above = plan(30.0, 25.0, 200.0, 30.0, 0.9, P)  # v_max = 27.5: 0.5 * (27.5 - 30) = -1.25
-    at = plan(27.5, 25.0, 200.0, 27.5, 0.9, P)  # at v_max: no acceleration at all
+    above = plan(30.0, 25.0, 200.0, 30.0, 0.9, PAPER)  # v_max = 27.5: 0.5 (27.5 - 30) = -1.25
+    at = plan(27.5, 25.0, 200.0, 27.5, 0.9, PAPER)  # at v_max: no acceleration at all
     assert above.accel_mps2[0] == pytest.approx(-1.25) and above.constraint_active[0]
     assert at.accel_mps2[0] == pytest.approx(0.0, abs=1e-12) and at.constraint_active[0]
+    # by default the set speed is the ceiling: v_max = v_des = 25, 0.5 (25 - 30) = -2.5
+    assert plan(30.0, 25.0, 200.0, 30.0, 0.9, P).accel_mps2[0] == pytest.approx(-2.5)
+    assert plan(25.0, 25.0, 200.0, 30.0, 0.9, P).accel_mps2[0] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_comfort_profile_by_hand():
     """ISO 15622 at 25 m/s: 2.0 m/s^2, 3.5 m/s^2, 2.5 m/s^3; safety beats comfort."""
-    iso = PlannerParams(comfort="iso15622")
+    iso = PlannerParams(comfort="iso15622", v_max_factor=1.1)  # room above 25 m/s to speed up
     free = plan(25.0, 25.0, 80.0, 25.0, 0.9, iso, prev_accel_mps2=0.0, dt_s=0.1)
     assert free.accel_mps2[0] == pytest.approx(2.5 * 0.1)  # the jerk limit from a = 0
     # a standing car 80 m ahead: s1 <= 75 m needs a <= -625 / 150 = -4.167, beyond both the
@@ -139,9 +201,17 @@ def test_params_build_and_problems():
 
 
 @pytest.mark.parametrize(
-    ("count", "step", "seed"), [(10_000, None, 1), (400, 1e-3, 2), (25, 1e-4, 3)]
+    ("count", "step", "seed", "objective"),
+    [
+        (10_000, None, 1, P_OBJECTIVE),
+        (400, 1e-3, 2, P_OBJECTIVE),
+        (25, 1e-4, 3, P_OBJECTIVE),
+        (10_000, None, 5, replace(PAPER, standstill_hold=False)),  # cap kinks: v_max 1.1 v_des
+        (10_000, None, 6, replace(S_MIN, standstill_hold=False)),
+    ],
+    ids=["default-200pts", "default-1e-3", "default-1e-4", "paper-200pts", "s_min-200pts"],
 )
-def test_global_minimum_against_dense_grid(count, step, seed):
+def test_global_minimum_against_dense_grid(count, step, seed, objective):
     """J_solver <= J_grid (1 + 1e-9) against a brute-force dense grid over the feasible interval.
 
     A brute-force 1e-4 grid is ~1e5 points x 100 horizon steps per state (~0.1 s), so it runs on
@@ -149,14 +219,14 @@ def test_global_minimum_against_dense_grid(count, step, seed):
     in the interval and no worse than J at 200 evenly spaced points and at both ends.
     """
     st = broad_states(count, seed)
-    r = plan(params=P_OBJECTIVE, **st)
-    prob, lo, hi = search_interval(st, P)
+    r = plan(params=objective, **st)
+    prob, lo, hi = search_interval(st, objective)
     f = np.flatnonzero(r.mode == Mode.FOLLOW)
     assert f.size > 0.8 * count
     a = r.accel_mps2[f]
     assert np.all((a >= lo[f] - 1e-12) & (a <= hi[f] + 1e-12))
     sub = prob.take(f)
-    assert np.all(sub.min_gap(a, P.s_min_m) >= P.d_s_m - 1e-7)
+    assert np.all(sub.min_gap(a) >= P.d_s_m - 1e-7)
     np.testing.assert_allclose(r.cost[f], sub.cost(a), rtol=1e-12)
     if step is None:
         frac = np.linspace(0, 1, 200)
@@ -176,7 +246,7 @@ def test_never_worse_than_slsqp():
     scipy = pytest.importorskip("scipy.optimize")
     st = broad_states(300, 4)
     r = plan(params=P_OBJECTIVE, **st)
-    prob, lo, hi = search_interval(st, P)
+    prob, lo, hi = search_interval(st, P_OBJECTIVE)
     worse = 0
     for i in np.flatnonzero(r.mode == Mode.FOLLOW):
         sub = prob.take(np.array([i]))
@@ -185,12 +255,10 @@ def test_never_worse_than_slsqp():
             np.array([np.clip(0.0, lo[i], hi[i])]),
             method="SLSQP",
             bounds=[(lo[i], hi[i])],
-            constraints=[
-                {"type": "ineq", "fun": lambda x, s=sub: float(s.min_gap(x, 15.0)[0] - 5.0)}
-            ],
+            constraints=[{"type": "ineq", "fun": lambda x, s=sub: float(s.min_gap(x)[0] - 5.0)}],
         )
         x = np.clip(out.x, lo[i], hi[i])
-        if sub.min_gap(x, 15.0)[0] >= 5.0 - 1e-9:
+        if sub.min_gap(x)[0] >= 5.0 - 1e-9:
             assert r.cost[i] <= float(sub.cost(x)[0]) * (1 + 1e-9)
             worse += float(sub.cost(x)[0]) > r.cost[i] * (1 + 1e-9)
     assert worse > 0  # SLSQP from a = 0 does get stuck on this objective
@@ -201,7 +269,7 @@ def closed_loop(v0_kmh, leader_kmh=36.0, gap_m=65.0, mu=0.9, duration_s=40.0, dt
     v, vl, gap = v0_kmh / 3.6, leader_kmh / 3.6, gap_m
     out = []
     for k in range(round(duration_s / dt)):
-        r = plan(v, v0_kmh / 3.6, gap, vl, mu, P)
+        r = plan(v, v0_kmh / 3.6, gap, vl, mu, PAPER)
         a = float(r.accel_mps2[0])
         v_new = max(v + a * dt, 0.0)
         gap -= 0.5 * (v + v_new) * dt - vl * dt
@@ -217,7 +285,8 @@ def test_closed_loop_paper_5_1(v0_kmh):
     assert np.all(gap > 0)  # no collision
     assert np.all(np.abs(a) <= 0.9 * G_MPS2 + 1e-12)
     assert abs(v[-1] - 10.0) < 0.05  # settles at the leader's speed
-    assert 23.0 < gap[-1] < 28.0  # the paper reports ~25 m
+    # the paper reports ~25 m; d_des = t_h v + d0 = 2 x 10 + 5 = 25 m
+    assert gap[-1] == pytest.approx(25.0, abs=0.5)
 
 
 def test_closed_loop_faster_ego_reaches_leader_speed_sooner():
@@ -234,8 +303,9 @@ def test_standstill_hold():
     assert free.accel_mps2[0] > 0.1  # the objective's optimum creeps toward the car
     assert held.accel_mps2[0] == 0.0 and held.mode[0] == Mode.FOLLOW
     # the cost is J at the held command: J1 = 100 / 0.25 = 400 (stopped, v_eps = 0.5), d_des = 5
-    # and a constant 18 m gap: J2 = 5 * 100 / (1 + e^(18 - 15)) = 23.713
-    assert held.cost[0] == pytest.approx(400.0 + 500.0 / (1.0 + np.exp(3.0)))
+    # and a constant 18 m gap; stopped, R >= 1/4 (test_equilibrium_offset_without_a_root) puts
+    # S_j's centre at d_des = 5 m: J2 = 5 * 100 / (1 + e^(18 - 5))
+    assert held.cost[0] == pytest.approx(400.0 + 500.0 / (1.0 + np.exp(13.0)))
     assert held.constraint_active[0]
     moving_off = plan(0.0, 20.0, 18.0, 1.0, 0.9, P)  # the target drives off: follow it
     assert moving_off.accel_mps2[0] > 0.0

@@ -1,8 +1,11 @@
 """Hypothesis properties of plan(): range, feasibility, the risk branch, the speed cap, cruise.
 
-The two monotonicity properties the issue asked for are false for the paper's objective; they
-stay as strict expected failures beside the counter-examples that show why.
+The two monotonicity properties the issue asked for are false for the objective with S_j
+centred at s_min (``sigmoid_centre = "s_min"``, docs/method.md section 4); they stay as strict
+expected failures beside the counter-examples that show why.
 """
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +17,10 @@ from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.planner import G_MPS2, PlannerParams, follow_problem, plan
 
 P = PlannerParams()
+# the objective the monotonicity counter-examples were found on (S_j centred at s_min = 15 m)
+S_MIN = PlannerParams(
+    sigmoid_centre="s_min", t_h_s=1.6, v_max_factor=1.1, comfort="none", gap_recovery_s=0.0
+)
 speed = st.floats(0.0, 45.0)
 gap = st.floats(0.5, 200.0)
 mu = st.floats(0.1, 1.2)
@@ -23,7 +30,7 @@ anything = st.floats(allow_nan=True, allow_infinity=True, width=64)
 @settings(max_examples=300, deadline=None)
 @given(anything, anything, anything, anything, st.floats(0.05, 1.5), anything, anything)
 def test_command_finite_and_in_range(v1, vd, s0, v2, m, a2, prev):
-    for params in (P, PlannerParams(comfort="iso15622", leader_model="constant_accel")):
+    for params in (P, S_MIN, PlannerParams(comfort="none", leader_model="constant_accel")):
         r = plan(v1, vd, s0, v2, m, params, leader_accel_mps2=a2, prev_accel_mps2=prev)
         a = r.accel_mps2[0]
         assert np.isfinite(a)
@@ -39,20 +46,22 @@ def test_follow_keeps_the_gap_and_risk_means_no_way(v1, vd, s0, v2, m):
     assert r.mode[0] in (Mode.FOLLOW, Mode.RISK)
     assert (r.mode[0] == Mode.RISK) == (a_feas[0] < -m * G_MPS2)
     if r.mode[0] == Mode.FOLLOW:
-        assert prob.min_gap(r.accel_mps2, P.s_min_m)[0] >= P.d_s_m - 1e-7
+        assert prob.min_gap(r.accel_mps2)[0] >= P.d_s_m - 1e-7
     else:
         assert r.accel_mps2[0] == -m * G_MPS2
         # and braking at -mu g itself breaks eq. 20 somewhere in the horizon
-        assert prob.min_gap(r.accel_mps2, P.s_min_m)[0] < P.d_s_m + 1e-9
+        assert prob.min_gap(r.accel_mps2)[0] < P.d_s_m + 1e-9
 
 
 @settings(max_examples=300, deadline=None)
 @given(speed, speed, st.one_of(gap, st.just(np.nan)), speed, mu)
 def test_never_past_v_max_within_a_step(v1, vd, s0, v2, m):
-    """eq. 21: from at most v_max = 1.1 v_des, one step of the command stays at most v_max."""
-    r = plan(v1, vd, s0, v2, m, P)
-    if v1 <= 1.1 * vd:
-        assert v1 + r.accel_mps2[0] * P.dt_s <= 1.1 * vd + 1e-9
+    """eq. 21: from at most v_max, one step of the command stays at most v_max (v_des by
+    default, 1.1 v_des as in the paper)."""
+    for params, v_max in ((P, vd), (S_MIN, 1.1 * vd)):
+        r = plan(v1, vd, s0, v2, m, params)
+        if v1 <= v_max:
+            assert v1 + r.accel_mps2[0] * params.dt_s <= v_max + 1e-9
 
 
 def interval(v1, vd, s0, v2, m, params):
@@ -75,7 +84,7 @@ def test_command_is_in_the_search_interval(v1, vd, s0, v2, m):
 
 def grid_argmin(v1, vd, s0, v2, m, step=1e-3):
     """The global minimiser of J over plan()'s search interval, by brute force (one state)."""
-    prob, lo, hi = interval(v1, vd, s0, v2, m, PlannerParams(standstill_hold=False))
+    prob, lo, hi = interval(v1, vd, s0, v2, m, replace(S_MIN, standstill_hold=False))
     grid = np.append(np.arange(lo[0], hi[0], step), hi[0])
     return float(grid[np.argmin(prob.cost(grid[None, :])[0])])
 
@@ -87,7 +96,7 @@ def grid_argmin(v1, vd, s0, v2, m, step=1e-3):
 @given(speed, speed, gap, gap, speed, mu)
 def test_smaller_gap_never_larger_accel(v1, vd, g1, g2, v2, m):
     lo, hi = sorted((g1, g2))
-    r = plan([v1, v1], [vd, vd], [lo, hi], [v2, v2], m, P)
+    r = plan([v1, v1], [vd, vd], [lo, hi], [v2, v2], m, S_MIN)
     assert r.accel_mps2[0] <= r.accel_mps2[1] + 1e-9
 
 
@@ -106,7 +115,7 @@ def test_smaller_gap_never_larger_accel(v1, vd, g1, g2, v2, m):
 @given(speed, speed, gap, speed, speed, mu)
 def test_faster_leader_never_smaller_accel(v1, vd, g, va, vb, m):
     lo, hi = sorted((va, vb))
-    r = plan([v1, v1], [vd, vd], [g, g], [lo, hi], m, P)
+    r = plan([v1, v1], [vd, vd], [g, g], [lo, hi], m, S_MIN)
     assert r.accel_mps2[1] >= r.accel_mps2[0] - 1e-9
 
 
@@ -132,7 +141,7 @@ def test_faster_leader_counterexample():
         11.27883568856091,
         [0.0929484495, 0.7398580848],
         0.7191693675996028,
-        P,
+        S_MIN,
     )
     assert r.accel_mps2[0] > -2.33 and r.accel_mps2[1] < -7.0
     assert list(r.mode) == [Mode.FOLLOW, Mode.FOLLOW]
@@ -154,7 +163,7 @@ def test_smaller_gap_counterexample():
     much of the horizon whatever the ego does, so J1's reward for leaving standstill wins and
     the optimum pulls away harder (0.61 m/s^2). A dense grid over the objective agrees.
     """
-    r = plan([0.0, 0.0], 1.0, [5.0, 12.0], 1.0, 1.0, P)
+    r = plan([0.0, 0.0], 1.0, [5.0, 12.0], 1.0, 1.0, S_MIN)
     assert r.accel_mps2[0] > r.accel_mps2[1] + 0.4
     assert list(r.mode) == [Mode.FOLLOW, Mode.FOLLOW]
     near, far = (grid_argmin(0.0, 1.0, g, 1.0, 1.0) for g in (5.0, 12.0))

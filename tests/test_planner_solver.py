@@ -1,5 +1,7 @@
 """The compiled solver: its J is the NumPy objective's, global minima among cap kinks, threads."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,7 +15,13 @@ from sumo_cavoid.control import planner as pl
 from sumo_cavoid.control import solver
 from sumo_cavoid.control.modes import Mode
 
-P = pl.PlannerParams()
+# search_interval's interval is comfort-free, so these compare plan() without the comfort profile
+P = pl.PlannerParams(comfort="none")
+# the objective the named adversarial states below were found on: S_j centred at s_min = 15 m,
+# v_max = 1.1 v_des (cap kinks need v_max above the set speed)
+S_MIN = pl.PlannerParams(
+    sigmoid_centre="s_min", t_h_s=1.6, v_max_factor=1.1, comfort="none", gap_recovery_s=0.0
+)
 
 
 def _problem(n, seed):
@@ -38,9 +46,12 @@ def _rows(st, params, a2=None):
         pl.PlannerParams(),
         pl.PlannerParams(leader_model="constant_accel"),
         # every constant of solver.Constants away from the defaults and from each other
-        pl.PlannerParams(horizon_s=6.0, dt_s=0.2, k_v=3.0, k_s=0.4, s_min_m=10.0, v_eps_mps=0.7),
+        pl.PlannerParams(
+            horizon_s=6.0, dt_s=0.2, k_v=3.0, k_s=0.4, v_eps_mps=0.7, gap_recovery_s=2.5
+        ),
+        pl.PlannerParams(sigmoid_centre="s_min", s_min_m=10.0, gap_recovery_s=0.0),
     ],
-    ids=["constant_speed", "constant_accel", "other_constants"],
+    ids=["constant_speed", "constant_accel", "other_constants", "s_min"],
 )
 def test_compiled_objective_is_the_numpy_objective(params):
     """solver.evaluate gives FollowProblem's J1, J2, J, J' and J'' (eqs. 15-19) on broad states,
@@ -103,8 +114,8 @@ def test_global_minimum_among_cap_kinks():
         "leader_speed_mps": np.array([16.10716760302319]),
         "mu": np.array([0.8783327752236956]),
     }
-    r = pl.plan(params=P, **st)
-    prob, lo, hi = search_interval(st, P)
+    r = pl.plan(params=S_MIN, **st)
+    prob, lo, hi = search_interval(st, S_MIN)
     assert r.mode[0] == Mode.FOLLOW
     kink = (prob.v_cap_mps[0] - prob.v1_mps[0]) / prob.t_s[6]
     assert r.accel_mps2[0] == pytest.approx(kink, abs=1e-7)
@@ -126,8 +137,8 @@ def test_near_cap_states_against_dense_grid():
         "leader_speed_mps": v1 + rng.uniform(1, 5, n),
         "mu": rng.uniform(0.5, 1.0, n),
     }
-    r = pl.plan(params=P, **st)
-    prob, lo, hi = search_interval(st, P)
+    r = pl.plan(params=S_MIN, **st)
+    prob, lo, hi = search_interval(st, S_MIN)
     dvc = prob.v_cap_mps - prob.v1_mps
     a = r.accel_mps2
     among_kinks = (a > dvc / prob.t_s[-1]) & (a < dvc / prob.t_s[0]) & (a < hi - 1e-9)
@@ -169,11 +180,13 @@ def _closing_states(n, rng):
 @pytest.mark.parametrize(
     "params",
     [
-        pl.PlannerParams(k_s=0.3, standstill_hold=False),
-        pl.PlannerParams(k_v=3.0, standstill_hold=False),
-        pl.PlannerParams(v_eps_mps=1e-3, standstill_hold=False),
+        replace(S_MIN, k_s=0.3, standstill_hold=False),
+        replace(S_MIN, k_v=3.0, standstill_hold=False),
+        replace(S_MIN, v_eps_mps=1e-3, standstill_hold=False),
+        replace(P, k_s=0.3, standstill_hold=False),
+        replace(P, k_v=3.0, v_max_factor=1.1, standstill_hold=False),
     ],
-    ids=["k_s=0.3", "k_v=3", "v_eps=1e-3"],
+    ids=["s_min,k_s=0.3", "s_min,k_v=3", "s_min,v_eps=1e-3", "d_des,k_s=0.3", "d_des,k_v=3"],
 )
 def test_global_minimum_with_other_weights(params):
     """Right of the last v_eps kink J can fall into a minimum near the kink, rise, and fall
@@ -199,7 +212,7 @@ def test_ego_at_its_cap_has_no_kinks_to_search():
     kink of a 1000 s horizon). The answer is still the dense-grid minimum."""
     assert solver._kink_range(0.0, -1.25, 0.0, 0.1, 10_000) == (0, 1)
     assert solver._kink_range(2.0, -1.25, 0.0, 0.1, 10_000)[0] == 0  # cap above: none below 0
-    params = pl.PlannerParams(horizon_s=100.0)
+    params = replace(S_MIN, horizon_s=100.0)
     st = {k: np.array([v]) for k, v in zip(NAMES, (11.0, 10.0, 40.0, 11.0, 0.8), strict=True)}
     r = pl.plan(params=params, **st)
     prob, lo, hi = search_interval(st, params)
@@ -219,7 +232,7 @@ def test_global_minimum_where_j_dips_inside_a_smooth_cell(state):
     both of the cell's end slopes point right (an adversarial review found these; plan() gave
     a 47 % and 34 % higher J at the interval's end or at 0)."""
     st = {k: np.array([v]) for k, v in zip(NAMES, state, strict=True)}
-    params = pl.PlannerParams(standstill_hold=False)
+    params = replace(S_MIN, standstill_hold=False)
     r = pl.plan(params=params, **st)
     prob, lo, hi = search_interval(st, params)
     assert r.mode[0] == Mode.FOLLOW and 0.0 < r.accel_mps2[0] < hi[0] - 0.1

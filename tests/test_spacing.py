@@ -6,7 +6,7 @@ import pytest
 from sumo_cavoid.control.planner import PlannerParams
 from sumo_cavoid.control.spacing import desired_distance
 
-P = PlannerParams()
+P = PlannerParams(t_h_s=1.6)  # the hand values below use t_h = 1.6 s
 
 
 @pytest.mark.parametrize(

@@ -139,7 +139,7 @@ def solver_benchmark(
             return solver.evaluate(row, float(a[0]), c, False)[2]  # plan()'s own compiled J
 
         def gap(a: np.ndarray, sub: FollowProblem = sub) -> float:
-            return float(sub.min_gap(a, params.s_min_m)[0] - params.d_s_m)
+            return float(sub.min_gap(a)[0] - params.d_s_m)
 
         t0 = time.perf_counter()
         out = minimize(

@@ -1,4 +1,4 @@
-"""ISO 15622 comfort limits for ACC (docs/method.md section 9) and the share of time spent beyond them."""
+"""ISO 15622 comfort limits for ACC (docs/method.md section 9); the share of time beyond them."""
 
 from __future__ import annotations
 

@@ -13,12 +13,14 @@ from sumo_cavoid.common.config import non_negative, positive, within
 class PlannerParams:
     """Planner parameters; field names are the scenario's ``[controller]`` TOML keys.
 
-    Defaults are the paper's (eqs. 1-4: ``t_h``, ``d0``, ``k``, ``d_max``, ``d_min``; eq. 9:
-    horizon and step) and the weights of docs/method.md section 4 (``k_v``, ``k_s``, ``s_min``, ``d_s``,
-    ``v_eps``), which the kinematic closed-loop test checks against the paper's claims.
+    Defaults are the paper's where it gives a value (eqs. 1-4: ``d0``, ``k``, ``d_max``,
+    ``d_min``; eq. 9: horizon and step), the weights of docs/method.md section 4 (``k_v``,
+    ``k_s``, ``d_s``, ``v_eps``) and a product's choices where the paper's setting is not what
+    a driver expects of an ACC (``v_max_factor``, ``comfort``, ``gap_recovery_s``); the paper's
+    scenario files name the paper's values for these (docs/reproduction.md section 1).
     """
 
-    t_h_s: float = 1.6  # time headway (eq. 1), allowed 1.2-3 s
+    t_h_s: float = 2.0  # time headway (eq. 1), allowed 1.2-3 s
     d0_m: float = 5.0  # standstill distance (eq. 1), allowed 2-5 m
     k_buffer_s: float = 0.375  # the paper's k: weight of the range rate in d_des (eq. 3)
     d_max_m: float = 100.0  # saturation of d_des (eq. 4)
@@ -27,12 +29,16 @@ class PlannerParams:
     dt_s: float = 0.1  # prediction step dt (eq. 9)
     k_v: float = 1.0  # speed-cost weight (eq. 15)
     k_s: float = 1.0  # distance-cost weight (eq. 18)
-    s_min_m: float = 15.0  # centre of the distance activation S_j (eq. 17)
+    # where S_j (eq. 17) is centred (docs/method.md section 4): "d_des" per vehicle, so that
+    # steady following sits at d_des; "s_min" at s_min_m, fixed
+    sigmoid_centre: Literal["d_des", "s_min"] = "d_des"
+    s_min_m: float = 15.0  # centre of S_j with sigmoid_centre = "s_min"
+    gap_recovery_s: float = 6.0  # a gap short of d_des is planned back over this (0: at once)
     d_s_m: float = 5.0  # smallest predicted gap allowed (eq. 20)
     v_eps_mps: float = 0.5  # J1 uses 1 / max(v, v_eps)^2: no singularity at standstill
-    v_max_factor: float = 1.1  # v_max = factor * v_des (eq. 21)
+    v_max_factor: float = 1.0  # v_max = factor * v_des (eq. 21; the paper's is 1.1)
     leader_model: Literal["constant_speed", "constant_accel"] = "constant_speed"
-    comfort: Literal["none", "iso15622"] = "none"
+    comfort: Literal["none", "iso15622"] = "iso15622"
     cruise_gain_per_s: float = 0.5  # cruise (no target): a = gain * (v_des - v), ISO-limited
     standstill_hold: bool = True  # a stopped ego stays stopped behind a standing target
 
@@ -40,7 +46,7 @@ class PlannerParams:
         """Range checks, as ``(field, message)`` pairs (empty when all is well)."""
         out = positive(
             self, "d_min_m", "horizon_s", "dt_s", "v_eps_mps", "cruise_gain_per_s"
-        ) + non_negative(self, "k_buffer_s", "k_v", "k_s", "s_min_m", "d_s_m")
+        ) + non_negative(self, "k_buffer_s", "k_v", "k_s", "s_min_m", "d_s_m", "gap_recovery_s")
         out += within(self, "t_h_s", 1.2, 3.0) + within(self, "d0_m", 2.0, 5.0)
         out += within(self, "v_max_factor", 1.0, 2.0)
         if not self.d_max_m >= self.d_min_m:

@@ -23,6 +23,7 @@ from sumo_cavoid.control.spacing import desired_distance
 FloatArray = NDArray[np.float64]
 
 SIGMOID_SLOPE_PER_M = 1.0  # the paper's n in eq. 17
+R_FLOOR = 1e-300  # equilibrium_offset: k_v = 0 gives x0 ~ 690, S_j ~ e^-690, still ordering J2
 # exp() overflows above ~709; S_j is 1 / (1 + e^x), so capping x at 700 changes it only from
 # 0 to e^-700 (~1e-304), far below anything that counts in J.
 _EXP_CAP = solver.EXP_CAP
@@ -65,7 +66,8 @@ class FollowProblem:
     half_t2: FloatArray  # (N,) t^2 / 2
     v1_mps: FloatArray  # (n,) ego speed
     v_cap_mps: FloatArray  # (n,) speed cap of the prediction: max(v_max, v1)
-    gm_m: FloatArray  # (n, N) s0 + s2(t_i) - s_min: the gap minus s_min before the ego moves
+    gm_m: FloatArray  # (n, N) s0 + s2(t_i) - c_i: the gap minus S_j's centre before the ego moves
+    centre_m: FloatArray  # (n, N) the centre c_i of S_j at every step (distance_centre)
     w_s: FloatArray  # (n,) k_s * d_des: the weight of every S_j term (eq. 18)
     k_v: float
     v_eps_mps: float
@@ -79,6 +81,7 @@ class FollowProblem:
             self.v1_mps[idx],
             self.v_cap_mps[idx],
             self.gm_m[idx],
+            self.centre_m[idx],
             self.w_s[idx],
             self.k_v,
             self.v_eps_mps,
@@ -114,7 +117,8 @@ class FollowProblem:
         """``(J1, J2)`` of eqs. 15 and 18 for accelerations of shape ``(n,)`` or ``(n, K)``.
 
         ``J1 = k_v sum_i 1 / max(v_i, v_eps)^2`` and ``J2 = k_s d_des sum_i S_j(s_i)`` with
-        ``S_j(s) = 1 - 1 / (1 + exp(-n (s - s_min))) = 1 / (1 + exp(n (s - s_min)))``.
+        ``S_j(s) = 1 - 1 / (1 + exp(-n (s - c_i))) = 1 / (1 + exp(n (s - c_i)))``, ``c_i`` the
+        centre of :func:`distance_centre`.
         """
         a = np.asarray(accel_mps2, dtype=float)
         buf = [np.empty(a.shape + self.t_s.shape) for _ in range(4)]
@@ -125,7 +129,7 @@ class FollowProblem:
         ones = np.ones(v.shape[-1])  # sums over the horizon as matrix-vector products
         j1 = self.k_v * (v @ ones)
         gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
-        x = np.subtract(gm, s1, out=s1)  # s_i - s_min
+        x = np.subtract(gm, s1, out=s1)  # s_i - c_i
         if self.slope_per_m != 1.0:
             x *= self.slope_per_m
         np.minimum(x, _EXP_CAP, out=x)
@@ -196,12 +200,83 @@ class FollowProblem:
         w_s = self.w_s
         return j1 + w_s * j2, dj1 + w_s * dj2, d2j1 + w_s * d2j2
 
-    def min_gap(self, accel_mps2: ArrayLike, s_min_m: float) -> FloatArray:
+    def min_gap(self, accel_mps2: ArrayLike) -> FloatArray:
         """Smallest predicted gap over the horizon, ``min_i s_i`` (eq. 20's left side)."""
         a = np.asarray(accel_mps2, dtype=float)
         _, s1, _ = self._motion(a)
-        gm = self.gm_m.reshape(self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:])
-        return (gm - s1).min(axis=-1) + s_min_m
+        shape = self.gm_m.shape[:1] + (1,) * (a.ndim - 1) + self.gm_m.shape[1:]
+        gap = (self.gm_m + self.centre_m).reshape(shape)  # s0 + s2(t_i)
+        return (gap - s1).min(axis=-1)
+
+
+def equilibrium_offset(v1_mps: ArrayLike, d_des_m: ArrayLike, params: PlannerParams) -> FloatArray:
+    """``x0 = n (d_des - c)``: how far below d_des the centre c of S_j sits (docs/method.md
+    section 4).
+
+    Behind a leader at the ego's own speed v at the gap s0, ``a = 0`` keeps every ``s_i = s0``
+    and ``v_i = v``, and there ``dJ/da = -2 k_v sum t_i / v^3 + k_s d_des n q(x0) sum t_i^2 / 2``
+    with ``q(x) = e^x / (1 + e^x)^2`` and ``x0 = n (s0 - c)``. It vanishes at ``s0 = d_des``
+    when ``q(x0) = R = 2 k_v sum t_i / (n k_s d_des v^3 sum t_i^2 / 2)``. Of the two roots the
+    positive one, ``x0 = ln u`` with ``u = ((1 - 2R) + sqrt(1 - 4R)) / (2R)``, is a minimum of J
+    (S_j is convex there); ``R >= 1/4`` (crawling, below about 1 m/s) has no root and gives
+    ``x0 = 0``, the steepest S_j. ``v = max(v1, v_eps)``, as in J1; R is floored at R_FLOOR.
+    """
+    t = horizon_times(params.horizon_s, params.dt_s)
+    v = np.maximum(np.asarray(v1_mps, dtype=float), params.v_eps_mps)
+    denom = SIGMOID_SLOPE_PER_M * params.k_s * np.asarray(d_des_m, dtype=float) * v**3
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = 2.0 * params.k_v * t.sum() / (denom * (0.5 * t * t).sum())
+    r = np.clip(np.where(np.isnan(r), 0.25, r), R_FLOOR, 0.25)
+    return np.log(((1.0 - 2.0 * r) + np.sqrt(1.0 - 4.0 * r)) / (2.0 * r))
+
+
+def distance_reference(
+    v1_mps: FloatArray,
+    v2_mps: FloatArray,
+    s0_m: FloatArray,
+    d_des_m: FloatArray,
+    params: PlannerParams,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The centre ``c`` of S_j (eq. 17), the gap deficit ``D`` and the accepted closing speed
+    ``rho`` of every vehicle (:func:`distance_centre` uses them).
+
+    ``c = d_des - x0 / n`` (:func:`equilibrium_offset`) with ``sigmoid_centre = "d_des"``, else
+    ``s_min``; ``D = max(0, d_des - s0)``; ``rho = min(v1 - v2, D / tau)``: the closing speed
+    the plan may carry on at, at most the rate at which D itself would recover (a fast
+    approach toward a gap still near d_des is braked for, not accepted).
+    """
+    if params.sigmoid_centre == "s_min":
+        c = np.full(d_des_m.shape, float(params.s_min_m))
+    else:
+        c = d_des_m - equilibrium_offset(v1_mps, d_des_m, params) / SIGMOID_SLOPE_PER_M
+    deficit = np.maximum(d_des_m - s0_m, 0.0)
+    tau = params.gap_recovery_s
+    rho = np.minimum(v1_mps - v2_mps, deficit / tau) if tau > 0 else 0.0 * deficit
+    return c, deficit, rho
+
+
+def distance_centre(
+    centre_m: FloatArray,
+    deficit_m: FloatArray,
+    closing_mps: FloatArray,
+    t_s: FloatArray,
+    gap_recovery_s: float,
+) -> FloatArray:
+    """S_j's centre at every step, ``c_i = c - max(0, e(t_i))``, shape ``(n, N)`` (eq. 17).
+
+    ``e(t) = (D + (rho + D / tau) t) exp(-t / tau)`` is the gap's shortfall from d_des along a
+    critically damped return from the present, ``e(0) = D``, ``e'(0) = rho``, with the time
+    constant ``tau = gap_recovery_s`` (docs/method.md section 4; D and rho from
+    :func:`distance_reference`). A gap short of d_des is thus planned back over a few tau,
+    not at once, and never asked to exceed d_des (the clip at 0). At ``s0 >= d_des`` (so at
+    the steady state) ``e = 0`` and ``c_i = c``; ``tau = 0`` gives ``c_i = c``.
+    """
+    c = centre_m[:, None] + 0.0 * t_s
+    if gap_recovery_s > 0:
+        d, r = deficit_m[:, None], closing_mps[:, None]
+        e = (d + (r + d / gap_recovery_s) * t_s) * np.exp(-t_s / gap_recovery_s)
+        c -= np.maximum(e, 0.0)
+    return c
 
 
 def follow_problem(
@@ -237,12 +312,15 @@ def follow_problem(
     g = s0[:, None] + s2  # gap before the ego's own travel
     v_cap = np.maximum(params.v_max_factor * v_des, v1)
     d_des = desired_distance(v1, v2, params)
+    c, deficit, rate = distance_reference(v1, v2, s0, d_des, params)
+    centre = distance_centre(c, deficit, rate, t, float(params.gap_recovery_s))
     problem = FollowProblem(
         t_s=t,
         half_t2=0.5 * t * t,
         v1_mps=v1.astype(float),
         v_cap_mps=v_cap,
-        gm_m=g - params.s_min_m,
+        gm_m=g - centre,
+        centre_m=centre,
         w_s=params.k_s * d_des,
         k_v=params.k_v,
         v_eps_mps=params.v_eps_mps,
@@ -276,13 +354,16 @@ def solver_inputs(
         x[:, solver.A2] = a2
     d_des = desired_distance(v1, v2, params)
     x[:, solver.W_S] = params.k_s * d_des
+    x[:, solver.CTR], x[:, solver.DEF], x[:, solver.RATE] = distance_reference(
+        v1, v2, s0, d_des, params
+    )
     c = solver.Constants(
         dt_s=float(params.dt_s),
         n_steps=round(params.horizon_s / params.dt_s),  # as prediction.horizon_times
         slope_per_m=SIGMOID_SLOPE_PER_M,
         k_v=float(params.k_v),
         v_eps_mps=float(params.v_eps_mps),
-        s_min_m=float(params.s_min_m),
+        gap_recovery_s=float(params.gap_recovery_s),
     )
     return x, c, d_des
 
@@ -302,7 +383,7 @@ class Readings(NamedTuple):
     gap_m: FloatArray  # as measured: see has_target and contact
     v2_mps: FloatArray  # leader speed, >= 0
     a2_mps2: FloatArray  # leader acceleration, finite and within LEADER_ACCEL_LIMIT_MPS2
-    prev_mps2: FloatArray  # last command within +-mu g; NaN: no jerk limit
+    prev_mps2: FloatArray  # last command within +-mu g; NaN (was non-finite): no jerk limit
     mu_g_mps2: FloatArray  # mu g, mu within MU_RANGE
     ego_ok: NDArray[np.bool_]  # the ego speed was finite
     has_target: NDArray[np.bool_]  # the gap is neither NaN nor +inf
@@ -361,7 +442,8 @@ def sanitise_readings(
         gap_m=s0,
         v2_mps=v2,
         a2_mps2=a2,
-        prev_mps2=np.clip(prev, -mu_g, mu_g),  # NaN stays NaN: no jerk limit
+        # non-finite (as documented in plan()): no jerk limit
+        prev_mps2=np.where(np.isfinite(prev), np.clip(prev, -mu_g, mu_g), np.nan),
         mu_g_mps2=mu_g,
         ego_ok=ego_ok,
         has_target=has_target,

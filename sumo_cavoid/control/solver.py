@@ -8,7 +8,7 @@ are the plain per-vehicle scalars of the prediction (eqs. 9-14, one row of ``x``
 and the :class:`Constants` they share, so nothing of size ``(vehicles, horizon)`` is built.
 
 One evaluation of J is two loops over the horizon that LLVM runs in SIMD lanes: the first
-predicts the ego's motion and ``exp(x_i)`` (eq. 17, ``x_i = n (s_i - s_min)``) without a
+predicts the ego's motion and ``exp(x_i)`` (eq. 17, ``x_i = n (s_i - c_i)``) without a
 library call, the second sums the terms of eqs. 15 and 18 (and the derivatives for Newton).
 The planner's NumPy code, the tests and the benchmark call :func:`solve`,
 :func:`feasible_accel`, :func:`cost` and :func:`evaluate`.
@@ -45,9 +45,11 @@ CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* need
 TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
 ENUM_KINKS = 8  # a cell with more kinks than this is halved first (branch and bound)
 
-# Columns of the per-vehicle state array ``x`` (one row per vehicle).
-V1, VC, S0, V2, A2, W_S = range(6)
-N_FIELDS = 6
+# Columns of the per-vehicle state array ``x`` (one row per vehicle): ego speed, its cap, gap,
+# leader speed and acceleration, the weight k_s d_des of J2, and S_j's centre c, gap deficit D
+# and accepted closing speed rho (planner.distance_reference).
+V1, VC, S0, V2, A2, W_S, CTR, DEF, RATE = range(9)
+N_FIELDS = 9
 
 
 class Constants(NamedTuple):
@@ -60,7 +62,7 @@ class Constants(NamedTuple):
     slope_per_m: float  # the sigmoid's n (eq. 17)
     k_v: float  # speed-cost weight (eq. 15)
     v_eps_mps: float  # J1 uses 1 / max(v, v_eps)^2
-    s_min_m: float  # centre of S_j (eq. 17)
+    gap_recovery_s: float  # tau of S_j's centre c_i = c - D exp(-t_i / tau); 0: c_i = c
 
 
 @_jit
@@ -91,17 +93,23 @@ def work(n_steps):
 def set_vehicle(x, c, w):
     """Fill ``w`` with the vehicle's prediction instants and its a-free part of ``x_i``.
 
-    ``g_i = s0 + s2(t_i) - s_min`` (the gap minus s_min before the ego moves, eqs. 12-14):
-    the paper's constant-speed leader, or a measured acceleration until it stops.
+    ``g_i = s0 + s2(t_i) - c_i`` (the gap minus S_j's centre before the ego moves, eqs. 12-14):
+    the paper's constant-speed leader, or a measured acceleration until it stops; the centre
+    ``c_i = c - max(0, e(t_i))``, ``e(t) = (D + (rho + D / tau) t) exp(-t / tau)``, is
+    planner.distance_centre's.
     """
     t, g = w[0], w[1]
     v2, a2 = x[V2], x[A2]
-    dt, s_min = c.dt_s, c.s_min_m
+    dt, tau_r = c.dt_s, c.gap_recovery_s
+    d, rate = x[DEF], x[RATE]
     t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
     for i in range(t.size):
         t[i] = (i + 1) * dt  # as prediction.horizon_times
         tau2 = min(t[i], t_lim2)
-        g[i] = (x[S0] + ((v2 + a2 * tau2) * t[i] - 0.5 * a2 * tau2 * tau2)) - s_min
+        ci = x[CTR]
+        if tau_r > 0.0:
+            ci -= max((d + (rate + d / tau_r) * t[i]) * math.exp(-t[i] / tau_r), 0.0)
+        g[i] = (x[S0] + ((v2 + a2 * tau2) * t[i] - 0.5 * a2 * tau2 * tau2)) - ci
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -126,7 +134,7 @@ def _exp_parts(x):
 def evaluate_into(x, a, c, deriv, w):
     """``(J1, J2, J, dJ/da, d2J/da2)`` of one vehicle at one acceleration ``a``.
 
-    ``x`` is the vehicle's row (``V1 .. W_S``), ``c`` the :class:`Constants`, ``w`` its
+    ``x`` is the vehicle's row (``V1 .. DEF``), ``c`` the :class:`Constants`, ``w`` its
     :func:`work` after :func:`set_vehicle`. J1 and J2 are eqs. 15 and 18
     with their weights; the derivatives (only when ``deriv``; else 0) are
     FollowProblem.derivatives': one-sided at a kink, on the side the point lies on.
