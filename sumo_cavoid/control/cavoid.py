@@ -1,7 +1,8 @@
 """The cavoid controller: the paper's method, step by step, for every controlled vehicle at once.
 
 radar and yaw-rate sensor (``sensors``) -> target selection with the curved-road distance
-compensation (``targeting``, ``geometry``) -> safety distance, 10 s prediction and the global
+compensation (``targeting``; the lane map's path, ``lanemap``, or the yaw-rate circle,
+``geometry``) -> safety distance, 10 s prediction and the global
 optimum of the objective (``planner``) -> PID, calibration tables and switching onto the
 longitudinal vehicle model (``actuation``, ``vehicle``) -> the acceleration SUMO is told.
 
@@ -17,12 +18,13 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from sumo_cavoid.control.actuation import ActuationParams, make_actuator
-from sumo_cavoid.control.interface import Command, Observation, reindex_state
+from sumo_cavoid.control.interface import Command, Observation, World, reindex_state
+from sumo_cavoid.control.lanemap import LaneMap
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.planner import plan
-from sumo_cavoid.control.sensors import CurvatureEstimator, SensorParams, radar
-from sumo_cavoid.control.targeting import TargetTracker
+from sumo_cavoid.control.sensors import CurvatureEstimator, Detections, SensorParams, radar
+from sumo_cavoid.control.targeting import Placement, TargetTracker
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
 LEADER_ACCEL_TIME_CONSTANT_S = 0.5  # smoothing of the range-rate derivative (constant_accel leader)
@@ -50,7 +52,7 @@ class CavoidConfig:
     planner: PlannerParams = field(default_factory=PlannerParams)
     actuation_params: ActuationParams = field(default_factory=ActuationParams)
     sensors: SensorParams = field(default_factory=SensorParams)
-    compensation: Literal["exact", "paper", "none"] = "exact"
+    compensation: Literal["map", "exact", "paper", "none"] = "map"
     actuation: Literal["plant", "lag", "ideal"] = "plant"
     lane_width_m: float = 4.0  # the target corridor is half a lane width either side of the path
     seed: int = 0  # sensor noise and dropout
@@ -136,8 +138,12 @@ class CavoidController:
         )  # fmt: skip
         if timer is not None:
             timer.lap("radar")
+        placement = None
+        if cfg.compensation == "map" and obs.lane_map is not None and world.lane_id:
+            placement = self._placement(obs.lane_map, world, i, heading, detections)
+        yaw_mode = "exact" if cfg.compensation == "map" else cfg.compensation  # off the map
         sel = self.tracker.update(
-            detections, c, cfg.compensation, cfg.lane_width_m, speed, world.ids
+            detections, c, yaw_mode, cfg.lane_width_m, speed, world.ids, placement
         )
         if timer is not None:
             timer.lap("tracking")
@@ -177,6 +183,27 @@ class CavoidController:
         if timer is not None:
             timer.lap("other")
         return command
+
+    def _placement(
+        self,
+        lane_map: LaneMap,
+        world: World,
+        i: np.ndarray,
+        heading_rad: np.ndarray,
+        det: Detections,
+    ) -> Placement:
+        """The detections placed on each ego's lane path ahead (compensation ``"map"``).
+
+        A detection goes back to the network frame through the radar's own pose; the ego's
+        place on its path is SUMO's lane and lane position (its front bumper's).
+        """
+        lane = lane_map.lookup([world.lane_id[r] for r in i])
+        e = det.ego
+        bearing = heading_rad[e] + det.theta_rad
+        px = world.x_m[i][e] + det.rho_m * np.cos(bearing)
+        py = world.y_m[i][e] + det.rho_m * np.sin(bearing)
+        along, lateral, width = lane_map.place(lane, world.lane_pos_m[i], e, px, py, det.rho_m)
+        return Placement(along, lateral, width, lane[e] >= 0)
 
     def _make_actuator(self, speed_mps: np.ndarray):
         cfg = self.config

@@ -20,6 +20,8 @@ from typing import Protocol
 
 import numpy as np
 
+from sumo_cavoid.control.lanemap import LaneMap
+
 
 @dataclass(frozen=True)
 class World:
@@ -38,6 +40,7 @@ class World:
     lane_pos_m: np.ndarray
     length_m: np.ndarray
     width_m: np.ndarray
+    lane_id: tuple[str, ...] = ()  # SUMO lane ids (internal lanes too); () if not read
 
     @functools.cached_property
     def id_set(self) -> frozenset[str]:
@@ -70,6 +73,7 @@ class Observation:
     set_speed_mps: np.ndarray  # v_des of each controlled vehicle
     leader_gap_m: np.ndarray  # SUMO's lane leader (ground truth; NaN: none within range)
     leader_speed_mps: np.ndarray
+    lane_map: LaneMap | None = None  # the route's lanes (``World.lane_id`` finds a vehicle's)
 
     @property
     def speed_mps(self) -> np.ndarray:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -77,6 +78,19 @@ def select_targets(
     i, j = np.nonzero(candidate_mask(along, lateral_m, valid, lane_width_m))
     best = nearest_per_row(i, along[i, j], along.shape[0])
     return np.append(j, -1)[best].astype(np.int64)  # -1 picks the appended "none"
+
+
+class Placement(NamedTuple):
+    """Detections placed by the lane map (``lanemap.LaneMap.place``), one entry per detection.
+
+    Where ``mapped`` the along distance, lateral offset and corridor width replace the
+    yaw-rate compensation's (an ego not on the map keeps the yaw-rate placement).
+    """
+
+    along_m: NDArray[np.float64]
+    lateral_m: NDArray[np.float64]
+    width_m: NDArray[np.float64]
+    mapped: NDArray[np.bool_]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,6 +197,7 @@ class TargetTracker:
         lane_width_m: ArrayLike,
         ego_speed_mps: ArrayLike | None = None,
         object_ids: Sequence[str] | None = None,
+        placement: Placement | None = None,
     ) -> Selection:
         """Select this step's targets.
 
@@ -199,6 +214,9 @@ class TargetTracker:
             For the held-target prediction (see the class docstring).
         object_ids : sequence of str, optional
             Ids of the ``m`` object columns, for identity across steps.
+        placement : Placement, optional
+            The lane map's placement of the detections (compensation ``"map"``), which replaces
+            the yaw-rate one (``mode``) where it is ``mapped``.
 
         Returns
         -------
@@ -217,9 +235,14 @@ class TargetTracker:
         c = np.broadcast_to(np.asarray(curvature_1pm, dtype=float), (n,))
         c = np.where(np.isfinite(c), c, 0.0)  # a bad curvature reads as a straight road
         along_f, lat_f = path_coordinates(x, y, c[i], mode)
+        w = np.broadcast_to(np.asarray(lane_width_m, dtype=float), (n,))[i]
+        if placement is not None:
+            mapped = placement.mapped
+            along_f = np.where(mapped, placement.along_m, along_f)
+            lat_f = np.where(mapped, placement.lateral_m, lat_f)
+            w = np.where(mapped, placement.width_m, w)
         ok = np.isfinite(along_f) & np.isfinite(lat_f)
-        w = np.broadcast_to(np.asarray(lane_width_m, dtype=float), (n,))
-        cand = np.flatnonzero(candidate_mask(along_f, lat_f, ok, w[i]))
+        cand = np.flatnonzero(candidate_mask(along_f, lat_f, ok, w))
 
         # The held target's predicted gap: a candidate only if it is not seen this step.
         prev = self._previous_column(m, ids)

@@ -22,6 +22,7 @@ from sumo_cavoid import sim
 from sumo_cavoid.control import registry
 from sumo_cavoid.control.interface import Controller, Observation, World, can_reindex
 from sumo_cavoid.scenario import SUMO_MODELS, Scenario
+from sumo_cavoid.sim.lanemap import lane_map
 
 EGO_ID = "ego"
 
@@ -180,6 +181,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress) -> _Trace:
     t0 = simulation.time_s
     profiled = {v.id: v for v in scenario.vehicles if not v.controller}
     groups = _groups(simulation, scenario)
+    lanes = lane_map(simulation.net_path, scenario.road.route_edges)  # read once per network
     pending = sorted(
         _LaneChange(t, v.id, int(lane)) for v in scenario.vehicles for t, lane in v.lane_changes
     )
@@ -206,7 +208,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress) -> _Trace:
             obs = Observation(
                 time_s=t, step_s=dt, mu=scenario.mu, ids=g.ids, index=world.index(g.ids),
                 world=world, set_speed_mps=g.set_speed_mps, leader_gap_m=leader_gaps,
-                leader_speed_mps=_speeds(world, leaders),
+                leader_speed_mps=_speeds(world, leaders), lane_map=lanes,
             )  # fmt: skip
             if g.controller is not None:
                 command = g.controller.step(obs)

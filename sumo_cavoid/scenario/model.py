@@ -41,7 +41,7 @@ class Ego:
     lane: int = 0
     start_m: float = 20.0  # position of the front bumper along the route at t = 0
     controller: str = "cavoid"  # "cavoid", a registered plug-in, or one of SUMO_MODELS
-    compensation: Literal["exact", "paper", "none"] = "exact"
+    compensation: Literal["map", "exact", "paper", "none"] = "map"
     actuation: Literal["plant", "lag", "ideal"] = "plant"
     length_m: float = VEHICLE_LENGTH_M
     width_m: float = VEHICLE_WIDTH_M

@@ -36,6 +36,7 @@ _VARS = (
     tc.VAR_ANGLE,
     tc.VAR_SPEED,
     tc.VAR_ACCELERATION,
+    tc.VAR_LANE_ID,
     tc.VAR_LANE_INDEX,
     tc.VAR_LANEPOSITION,
 )
@@ -56,9 +57,15 @@ class Simulation:
     """A running SUMO simulation of one scenario."""
 
     def __init__(
-        self, api: ModuleType, step_s: float, ssm_file: Path, tmp: tempfile.TemporaryDirectory
+        self,
+        api: ModuleType,
+        step_s: float,
+        ssm_file: Path,
+        tmp: tempfile.TemporaryDirectory,
+        net_path: Path | None = None,
     ):
         self.api = api
+        self.net_path = net_path  # the network SUMO runs on
         self.step_s = step_s
         self.ssm_file = ssm_file
         self._tmp = tmp
@@ -102,6 +109,7 @@ class Simulation:
             lane_pos_m=col(tc.VAR_LANEPOSITION),
             length_m=size[:, 0],
             width_m=size[:, 1],
+            lane_id=tuple(r[tc.VAR_LANE_ID] for r in rows),
         )
 
     def watch_leaders(self, ids: tuple[str, ...], dist_m: float) -> None:
@@ -209,4 +217,4 @@ def launch(
         import libsumo as api
 
         api.start(cmd)
-    return Simulation(api, step_s, ssm_file, tmp)
+    return Simulation(api, step_s, ssm_file, tmp, Path(net))

@@ -1,0 +1,278 @@
+"""The lane map: the lanes along a route as plain arrays, and radar objects placed on them.
+
+The ``"map"`` compensation (docs/method.md section 2) predicts an ego's path as the centre line
+of the lanes it will drive, from its lane along the route's successors (junction internal lanes
+included), rather than as the yaw-rate circle of eqs. 5-8. Pure NumPy: the sim layer reads the
+network with sumolib and hands over :class:`Lane` records; nothing here knows of SUMO or files.
+
+Each chain of successors (a lane, its successor, that one's, ... to the route's end) is one
+polyline resampled every ``SPACING_M`` along its arc, so that an ego's path ahead is a contiguous
+slice of one array and the search is a gather, vectorised over every detection of every ego.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+SPACING_M = 1.0  # resampling step: on a 250 m radius a 1 m chord is 0.5 mm off the arc
+COARSE_EVERY = 8  # the coarse search looks at every 8th sample, the fine one at the 16 segments
+# The longest arc to a chord: the half circle's (a path of radius >= chord / 2 is searched far
+# enough; road radii are hundreds of metres, junction lanes' ten or more).
+ARC_PER_CHORD = math.pi / 2.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _search(xs, ys, ss, ws, lo, hi, qx, qy, front, step):  # pragma: no cover (compiled)
+    """Each point's foot on the samples ``lo[p]..hi[p]``: the nearest of every ``step``-th
+    sample, then the nearest point of the ``2 step`` segments around it (a path's radius is
+    far more than ``step`` samples, so the foot is among them)."""
+    k = qx.size
+    along, lateral, width = np.empty(k), np.empty(k), np.empty(k)
+    outside = np.zeros(k, dtype=np.bool_)
+    for p in range(k):
+        a, b, px, py = lo[p], hi[p], qx[p], qy[p]
+        near, best = a, np.inf
+        for j in range(a, b + 1, step):
+            d = (xs[j] - px) ** 2 + (ys[j] - py) ** 2
+            if d < best:
+                near, best = j, d
+        best = np.inf
+        jb, tb, rt, cross = a, 0.0, 0.0, 0.0
+        for j in range(max(a, near - step), min(b, near + step)):
+            dx, dy = xs[j + 1] - xs[j], ys[j + 1] - ys[j]
+            rx, ry = px - xs[j], py - ys[j]
+            len2 = dx * dx + dy * dy
+            raw = (rx * dx + ry * dy) / len2 if len2 > 0.0 else 0.0
+            t = min(max(raw, 0.0), 1.0)
+            ox, oy = rx - t * dx, ry - t * dy
+            d = ox * ox + oy * oy
+            if d < best:
+                best, jb, tb, rt, cross = d, j, t, raw, dx * ry - dy * rx
+        if b == a:  # a stretch of one sample: its distance, no direction
+            best = (xs[a] - px) ** 2 + (ys[a] - py) ** 2
+            jb, tb, rt, cross = a, 0.0, 0.0, 1.0
+            outside[p] = True
+        j1 = min(jb + 1, b)
+        along[p] = ss[jb] + tb * (ss[j1] - ss[jb]) - front[p]
+        lateral[p] = np.sqrt(best) if cross >= 0.0 else -np.sqrt(best)
+        width[p] = ws[jb] if tb < 0.5 else ws[j1]
+        outside[p] |= (j1 == b and rt > 1.0) or (jb == a and rt < 0.0)
+    return along, lateral, width, outside
+
+
+@dataclass(frozen=True)
+class Lane:
+    """One lane of the map, as the sim layer reads it from the network.
+
+    ``shape_m`` is the centre line (k, 2) in the network frame; ``length_m`` is SUMO's lane
+    length, in which lane positions are measured (it may differ from the shape's length);
+    ``next_id`` is the lane a vehicle on this one drives onto along the route ("" at its end).
+    """
+
+    id: str
+    shape_m: NDArray[np.float64]
+    width_m: float
+    length_m: float
+    next_id: str = ""
+
+
+def _polyline_arc(xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    return np.concatenate(([0.0], np.cumsum(seg)))
+
+
+def _concatenate(
+    shapes: Sequence[ArrayLike],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """One polyline of consecutive lane shapes: its points, their arc, and each shape's start arc.
+
+    Consecutive lanes share their end point (an internal lane starts where its lane ends); a
+    repeated point is dropped, and a gap, if any, is bridged by a straight segment.
+    """
+    parts, at = [], []
+    for shape in shapes:
+        pts = np.asarray(shape, dtype=float).reshape(-1, 2)
+        if parts and np.array_equal(pts[0], parts[-1][-1]):
+            pts = pts[1:]
+            at.append(sum(len(p) for p in parts) - 1)
+        else:
+            at.append(sum(len(p) for p in parts))
+        parts.append(pts)
+    xy = np.vstack(parts)
+    keep = np.concatenate(([True], np.hypot(*np.diff(xy, axis=0).T) > 0.0))
+    arc = _polyline_arc(xy)
+    return xy[keep], arc[keep], arc[np.array(at)]
+
+
+def _chains(lanes: Sequence[Lane]) -> list[list[int]]:
+    """Lane chains along the successors: one from every lane nothing leads to (and, for a
+    route that loops, from a lane left over), each to the route's end or the loop's closing."""
+    index = {lane.id: k for k, lane in enumerate(lanes)}
+    succ = [index.get(lane.next_id, -1) for lane in lanes]
+    has_pred = np.zeros(len(lanes), dtype=bool)
+    for s in succ:
+        if s >= 0:
+            has_pred[s] = True
+    covered = np.zeros(len(lanes), dtype=bool)
+    chains = []
+    for root in [*np.flatnonzero(~has_pred), *range(len(lanes))]:
+        if covered[root]:
+            continue
+        chain, seen, k = [], set(), int(root)
+        while k >= 0 and k not in seen:
+            chain.append(k)
+            seen.add(k)
+            k = succ[k]
+        covered[chain] = True
+        chains.append(chain)
+    return chains
+
+
+@dataclass(frozen=True, eq=False)
+class LaneMap:
+    """Lanes along a route, with each lane's path ahead as a slice of resampled chains.
+
+    Attributes
+    ----------
+    lane_ids : tuple of str
+        The lanes (SUMO ids); positions in it are the map's lane indices.
+    chain, start_s, scale : (L,) arrays
+        The chain each lane's path lies on, the arc there at which the lane starts [m], and
+        shape length / SUMO length (a lane position times it is the arc along the shape).
+    x, y, s, width : (P,) arrays
+        Every chain's samples, one chain after another: position, arc from the chain's start,
+        and the width of the lane the sample lies on.
+    first : (C + 1,) int array
+        Where each chain's samples start in ``xy`` (and the total at the end).
+    """
+
+    lane_ids: tuple[str, ...]
+    chain: NDArray[np.int64]
+    start_s: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    s: NDArray[np.float64]
+    width: NDArray[np.float64]
+    first: NDArray[np.int64]
+    spacing_m: float = SPACING_M
+    _index: dict[str, int] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_lanes(cls, lanes: Sequence[Lane], spacing_m: float = SPACING_M) -> LaneMap:
+        """The map of ``lanes`` (their successors by ``next_id``; ids not among them end a
+        chain)."""
+        n = len(lanes)
+        chain_of = np.full(n, -1, dtype=np.int64)
+        start_s = np.zeros(n)
+        xys, ss, widths, first = [], [], [], [0]
+        for c, members in enumerate(_chains(lanes)):
+            xy, arc, starts = _concatenate([lanes[k].shape_m for k in members])
+            for k, a in zip(members, starts, strict=True):
+                if chain_of[k] < 0:  # a lane on two chains (where lanes merge) keeps its first
+                    chain_of[k], start_s[k] = c, a
+            total = arc[-1]
+            grid = np.append(np.arange(0.0, total, spacing_m), total)
+            xys.append(np.column_stack([np.interp(grid, arc, xy[:, d]) for d in (0, 1)]))
+            ss.append(grid)
+            lane_w = np.array([lanes[k].width_m for k in members])
+            widths.append(lane_w[np.searchsorted(starts, grid, side="right") - 1])
+            first.append(first[-1] + grid.size)
+        scale = np.ones(n)
+        for k, lane in enumerate(lanes):
+            shape_len = _polyline_arc(np.asarray(lane.shape_m, dtype=float).reshape(-1, 2))[-1]
+            if lane.length_m > 0:
+                scale[k] = shape_len / lane.length_m
+        xy = np.vstack(xys) if xys else np.zeros((0, 2))
+        return cls(
+            lane_ids=tuple(lane.id for lane in lanes),
+            chain=chain_of,
+            start_s=start_s,
+            scale=scale,
+            x=np.ascontiguousarray(xy[:, 0]),
+            y=np.ascontiguousarray(xy[:, 1]),
+            s=np.concatenate(ss) if ss else np.zeros(0),
+            width=np.concatenate(widths) if widths else np.zeros(0),
+            first=np.array(first, dtype=np.int64),
+            spacing_m=spacing_m,
+            _index={lane.id: k for k, lane in enumerate(lanes)},
+        )
+
+    @property
+    def max_width_m(self) -> float:
+        return float(self.width.max()) if self.width.size else 0.0
+
+    def lookup(self, lane_ids: Sequence[str]) -> NDArray[np.int64]:
+        """Map indices of SUMO lane ids (-1 for a lane not on the map)."""
+        index = self._index
+        return np.array([index.get(lane, -1) for lane in lane_ids], dtype=np.int64)
+
+    def place(
+        self,
+        lane: ArrayLike,
+        lane_pos_m: ArrayLike,
+        ego: ArrayLike,
+        x_m: ArrayLike,
+        y_m: ArrayLike,
+        range_m: ArrayLike,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Points placed on their ego's lane path: along-path distance, lateral offset, width.
+
+        The foot of a point at straight-line range ``rho`` from the front bumper and within
+        ``w / 2`` of the path lies at an arc between ``rho - w / 2`` (no arc is shorter than its
+        chord) and ``ARC_PER_CHORD (rho + w / 2)`` ahead; only that stretch of the path is
+        searched (``w`` the widest lane of the map). So every point that can be a candidate is
+        placed exactly, and a point found nowhere in it is not placed.
+
+        Parameters
+        ----------
+        lane, lane_pos_m : (n,) arrays
+            Each ego's map lane (``lookup``; -1: not on the map) and SUMO lane position (its
+            front bumper's, as SUMO reports it).
+        ego : (k,) int array
+            The ego of each point.
+        x_m, y_m, range_m : (k,) arrays
+            The points, network frame, and their range from their ego's front bumper.
+
+        Returns
+        -------
+        along_m, lateral_m, width_m : (k,) arrays
+            Arc from the ego's front bumper to the point's foot on the path, signed distance from
+            the path (left positive), and the width of the lane at the foot. NaN for an ego not
+            on the map and for a point with no foot in the stretch searched (beyond the route's
+            end, too far off the path).
+        """
+        lane = np.asarray(lane, dtype=np.int64)
+        ego = np.asarray(ego, dtype=np.intp)
+        qx, qy = np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float)
+        rho = np.asarray(range_m, dtype=float)
+        k = qx.size
+        nan = np.full(k, np.nan)
+        if k == 0 or self.s.size == 0:
+            return nan, nan.copy(), nan.copy()
+        on = (lane >= 0)[ego]
+        lk = np.maximum(lane, 0)[ego]
+        chain = self.chain[lk]
+        front = self.start_s[lk] + np.asarray(lane_pos_m, dtype=float)[ego] * self.scale[lk]
+        base, last = self.first[chain], self.first[chain + 1] - 1
+        ds, half_w = self.spacing_m, self.max_width_m / 2.0
+        rho = np.where(np.isfinite(rho), rho, 0.0)  # NaN points are not placed anyway
+        near_s = front + rho - half_w
+        far_s = front + ARC_PER_CHORD * (rho + half_w)
+        lo = np.clip(base + np.floor(near_s / ds).astype(np.int64), base, last)
+        hi = np.clip(base + np.ceil(far_s / ds).astype(np.int64), base, last)
+        along, lateral, width, outside = _search(
+            self.x, self.y, self.s, self.width, lo, hi, qx, qy, front, COARSE_EVERY
+        )
+        lost = ~on | outside | ~np.isfinite(qx + qy)
+        return (
+            np.where(lost, np.nan, along),
+            np.where(lost, np.nan, lateral),
+            np.where(lost, np.nan, width),
+        )

@@ -1,0 +1,77 @@
+"""The lane map of a route (``control.lanemap``), read from the network with sumolib once.
+
+Every lane of the route's edges, and the junction internal lanes between consecutive edges,
+with each lane's successor along the route: a lane of edge ``k`` continues onto the lane of edge
+``k + 1`` whose index is nearest its own among those it connects to, through the connection's
+internal lanes (docs/design.md section 5). A lane with no connection to the next edge ends its
+chain (a vehicle in it would have to change lanes to stay on the route).
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from sumo_cavoid.control.lanemap import Lane, LaneMap
+
+
+@functools.lru_cache(maxsize=4)
+def _read(path: str, mtime_ns: int):
+    import sumolib
+
+    return sumolib.net.readNet(path, withInternal=True)
+
+
+def _lane(lane, next_id: str = "") -> Lane:
+    return Lane(
+        id=lane.getID(),
+        shape_m=np.asarray(lane.getShape(), dtype=float),
+        width_m=float(lane.getWidth()),
+        length_m=float(lane.getLength()),
+        next_id=next_id,
+    )
+
+
+def _via(net, connection) -> list:
+    """The internal lanes a connection passes, in order (a junction may split them)."""
+    lanes, via = [], connection.getViaLaneID()
+    while via:
+        lane = net.getLane(via)
+        lanes.append(lane)
+        out = lane.getOutgoing()
+        via = out[0].getViaLaneID() if out else ""
+    return lanes
+
+
+def lanes_of_route(net, route: tuple[str, ...]) -> list[Lane]:
+    """The :class:`Lane` records of ``route`` on a sumolib network read with internal lanes."""
+    out: list[Lane] = []
+    for k, edge_id in enumerate(route):
+        edge = net.getEdge(edge_id)
+        to = route[k + 1] if k + 1 < len(route) else None
+        for lane in edge.getLanes():
+            conns = [c for c in lane.getOutgoing() if to and c.getTo().getID() == to]
+            if not conns:
+                out.append(_lane(lane))
+                continue
+            c = min(conns, key=lambda c: abs(c.getToLane().getIndex() - lane.getIndex()))
+            chain = [lane, *_via(net, c), c.getToLane()]  # the last is listed with its edge
+            out += [_lane(a, b.getID()) for a, b in itertools.pairwise(chain)]
+    seen: dict[str, Lane] = {}
+    for lane in out:  # an internal lane two lanes share is listed once
+        seen.setdefault(lane.id, lane)
+    return list(seen.values())
+
+
+@functools.lru_cache(maxsize=16)
+def _cached(path: str, mtime_ns: int, route: tuple[str, ...]) -> LaneMap:
+    return LaneMap.from_lanes(lanes_of_route(_read(path, mtime_ns), route))
+
+
+def lane_map(net_path: Path, route: tuple[str, ...]) -> LaneMap:
+    """The lane map of ``route`` on the network ``net_path`` (cached by path and mtime)."""
+    net_path = Path(net_path).resolve()
+    return _cached(str(net_path), net_path.stat().st_mtime_ns, tuple(route))
