@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+import tomllib
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sumo_cavoid import cli, scenario
+from sumo_cavoid.control.params import PlannerParams
 from tests.conftest import BASE, DEFAULTS, straight_scenario
 
 VALID = BASE.format(**DEFAULTS)
@@ -22,7 +25,8 @@ def test_valid_file_loads_with_defaults(tmp_path):
     assert sc.steps == 400
     assert sc.ego.set_speed_mps == pytest.approx(20.0)  # defaults to the initial speed
     assert sc.vehicles[0].speed_mps_at(3.0) == pytest.approx(10.0)
-    assert sc.planner.t_h_s == 1.6
+    assert sc.planner == PlannerParams()  # no [controller] table: the planner's defaults
+    assert sc.ego.compensation == "map"  # the lane map's path unless a file names another
     with pytest.raises(dataclasses.FrozenInstanceError):
         sc.ego.lane = 1  # type: ignore[misc]
 
@@ -96,6 +100,11 @@ BAD = [
         "actuation",
         _replace('actuation = "ideal"', 'actuation = "magic"'),
         "ego.actuation: must be one of 'plant', 'lag', 'ideal'",
+    ),
+    (
+        "compensation",
+        _replace('actuation = "ideal"', 'actuation = "ideal"\ncompensation = "yaw"'),
+        "ego.compensation: must be one of 'map', 'exact', 'paper', 'none', got 'yaw'",
     ),
     (
         "gap_beyond_road",
@@ -306,3 +315,22 @@ def test_traffic_fills_every_lane_at_the_flow_spacing(tmp_path):
         )
         if v.lane == 0:
             assert abs(front - lead_front) >= v.length_m + 10
+
+
+@pytest.mark.parametrize("mode", ["map", "exact", "paper", "none"])
+def test_every_compensation_mode_loads(tmp_path, mode):
+    path = tmp_path / f"{mode}.toml"
+    path.write_text(
+        _replace('actuation = "ideal"', f'actuation = "ideal"\ncompensation = "{mode}"')
+    )
+    assert scenario.load(path).ego.compensation == mode
+
+
+def test_the_paper_scenarios_name_their_compensation():
+    """The paper's runs use its yaw-rate modes: a shipped file must not fall to the default."""
+    folder = resources.files("sumo_cavoid") / "data" / "scenarios"
+    files = [f for f in folder.iterdir() if f.name.endswith(".toml")]
+    assert len(files) >= 12  # the paper's twelve runs (docs/reproduction.md section 1)
+    for f in files:
+        ego = tomllib.loads(f.read_text())["ego"]
+        assert ego.get("compensation") in ("exact", "paper", "none"), f.name
