@@ -16,8 +16,9 @@ class PlannerParams:
     Defaults are the paper's where it gives a value (eqs. 1-4: ``d0``, ``k``, ``d_max``,
     ``d_min``; eq. 9: horizon and step), the weights of docs/method.md section 4 (``k_v``,
     ``k_s``, ``d_s``, ``v_eps``) and a product's choices where the paper's setting is not what
-    a driver expects of an ACC (``v_max_factor``, ``comfort``, ``gap_recovery_s``); the paper's
-    scenario files name the paper's values for these (docs/reproduction.md section 1).
+    a driver expects of an ACC (``v_max_factor``, ``comfort``, ``gap_recovery_s``,
+    ``leader_model``); the paper's scenario files name the paper's values for these
+    (docs/reproduction.md section 1).
     """
 
     t_h_s: float = 2.0  # time headway (eq. 1), allowed 1.2-3 s
@@ -37,7 +38,7 @@ class PlannerParams:
     d_s_m: float = 5.0  # smallest predicted gap allowed (eq. 20)
     v_eps_mps: float = 0.5  # J1 uses 1 / max(v, v_eps)^2: no singularity at standstill
     v_max_factor: float = 1.0  # v_max = factor * v_des (eq. 21; the paper's is 1.1)
-    leader_model: Literal["constant_speed", "constant_accel"] = "constant_speed"
+    leader_model: Literal["constant_speed", "constant_accel"] = "constant_accel"
     comfort: Literal["none", "iso15622"] = "iso15622"
     cruise_gain_per_s: float = 0.5  # cruise (no target): a = gain * (v_des - v), ISO-limited
     standstill_hold: bool = True  # a stopped ego stays stopped behind a standing target

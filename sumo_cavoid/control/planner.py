@@ -458,7 +458,7 @@ def _accel_limits(
 
     ``a_hi`` is ``mu g`` (eq. 22) and, with ``comfort = "iso15622"``, the comfort acceleration
     and jerk limits; ``c_lo`` is ``-mu g`` or the comfort deceleration and jerk limits (which
-    :func:`follow_interval` drops where they would leave no feasible point).
+    :func:`follow_interval` relaxes to its top where they would leave no feasible point).
     """
     lim = comfort_limits(v1)
     a_hi = mu_g.copy()
@@ -489,8 +489,9 @@ def follow_interval(
 
     ``top`` is the smallest of ``a_hi``, the speed cap (eq. 21: ``v1 + a dt <= v_max``; above
     ``v_max`` a comfortable deceleration ``decel_mps2`` back toward it) and ``a_feas`` (eq. 20);
-    ``lo`` is ``c_lo`` where that still leaves a feasible point, else ``-mu g`` (safety beats
-    comfort).
+    ``lo`` is ``c_lo`` where that still leaves a feasible point, else ``top``: comfort yields
+    to eq. 20 only as far as eq. 20 needs (the least braking that keeps every ``s_i >= d_s``),
+    never past ``-mu g`` (RISK is below that).
     """
     v_max = params.v_max_factor * v_des
     hi_v = np.where(
@@ -500,7 +501,7 @@ def follow_interval(
     )
     hi = np.maximum(np.minimum(a_hi, hi_v), -mu_g)
     top = np.minimum(hi, a_feas)
-    lo = np.where(c_lo <= top, c_lo, -mu_g)
+    lo = np.maximum(np.minimum(c_lo, top), -mu_g)
     return lo, top
 
 
@@ -584,7 +585,8 @@ def plan(
     (eq. 22), the comfort acceleration limit, the speed cap (eq. 21: ``v1 + a dt <= v_max``;
     above ``v_max`` a comfortable deceleration back toward it) and the largest acceleration
     keeping ``s_i >= d_s`` for all i (eq. 20, closed form); ``lo`` is ``-mu g``, or the comfort
-    deceleration/jerk limit when that still leaves a feasible point (safety beats comfort).
+    deceleration/jerk limit, relaxed to ``hi`` where it leaves no feasible point (safety beats
+    comfort, by as little as it must).
     When even ``-mu g`` cannot keep ``s_i >= d_s``, the collision-risk branch brakes with
     ``-mu g`` (Mode.RISK, paper Fig. 11). Without a target the ego cruises toward ``v_des``
     with ``a = cruise_gain (v_des - v)`` held to the ISO 15622 acceleration/deceleration limits
