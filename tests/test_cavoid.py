@@ -1,4 +1,5 @@
-"""The cavoid controller without SUMO: sensor faults in the world it reads (docs/method.md section 10)."""
+"""The cavoid controller without SUMO: sensor faults in the world it reads, its state across
+reindexing, and the lane map's path (docs/method.md sections 10 and 2)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 from sumo_cavoid import scenario
 from sumo_cavoid.control.cavoid import from_scenario
 from sumo_cavoid.control.interface import Observation, World
+from sumo_cavoid.control.lanemap import Lane, LaneMap
 from sumo_cavoid.control.planner import PlannerParams
 from tests.conftest import straight_scenario
 
@@ -126,3 +128,57 @@ def test_reindexed_vehicles_continue_exactly_as_before(tmp_path, actuation):
             assert by_id["d"] == out_new.accel_mps2[0], k
             assert out_changing.log["target"][ids.index("d")] == "lead_d"
     assert changing.n == 3 and changing.ids == ("c", "d", "a")
+
+
+R_M = 250.0  # the bend's radius
+
+
+def bend_map() -> LaneMap:
+    """A straight lane ``a_0`` along +x to the origin, then ``b_0``, a left arc of R = 250 m."""
+    angle = np.linspace(0.0, 1.0, 300)
+    arc = np.column_stack((R_M * np.sin(angle), R_M * (1.0 - np.cos(angle))))
+    straight = Lane("a_0", np.array([[-100.0, 0.0], [0.0, 0.0]]), 4.0, 100.0, "b_0")
+    return LaneMap.from_lanes([straight, Lane("b_0", arc, 4.0, R_M)])
+
+
+def bend_observation(lane_map: LaneMap | None) -> Observation:
+    """The ego 10 m before the bend, on the straight; the leader 70 m into it, in the same lane
+    (its front bumper there, its body 4.5 m back along the arc)."""
+    a = 70.0 / R_M
+    w = World(
+        time_s=0.0, ids=("ego", "lead"),
+        x_m=np.array([-10.0, R_M * np.sin(a)]), y_m=np.array([0.0, R_M * (1.0 - np.cos(a))]),
+        heading_rad=np.array([0.0, a]), speed_mps=np.array([20.0, 10.0]),
+        accel_mps2=np.zeros(2), lane=np.zeros(2, dtype=int), lane_pos_m=np.array([90.0, 70.0]),
+        length_m=np.full(2, 4.5), width_m=np.full(2, 1.8), lane_id=("a_0", "b_0"),
+    )  # fmt: skip
+    return dataclasses.replace(observe(0.0, w, ("ego",)), lane_map=lane_map)
+
+
+def test_the_map_path_sees_the_leader_round_the_bend_ahead(tmp_path):
+    """The yaw-rate circle of the straight (C = 0) puts the leader 70 m into the bend 9.8 m to
+    the left, out of the corridor; along the lanes it is in the ego's lane, the rear of its body
+    10 + 70 - 4.5 m ahead (to the 0.1 m the nearest body point and the chords leave)."""
+    sc = scenario.load(straight_scenario(tmp_path, "s", actuation="ideal", mu=MU))
+    by_map = from_scenario(sc, ("ego",))
+    assert by_map.config.compensation == "map"
+    cmd = by_map.step(bend_observation(bend_map()))
+    assert cmd.log["target"][0] == "lead"
+    assert cmd.log["gap_m"][0] == pytest.approx(10.0 + 70.0 - 4.5, abs=0.1)
+    assert abs(cmd.log["target_lateral_m"][0]) < 0.9 + 0.05  # at most half its width off
+    exact = from_scenario(
+        dataclasses.replace(sc, ego=dataclasses.replace(sc.ego, compensation="exact")), ("ego",)
+    )
+    assert exact.step(bend_observation(bend_map())).log["target"][0] is None
+
+
+def test_without_a_lane_map_the_map_mode_is_the_exact_mode(tmp_path):
+    sc = scenario.load(straight_scenario(tmp_path, "s", actuation="plant", mu=MU))
+    by_map = from_scenario(sc, ("ego",))
+    exact = from_scenario(
+        dataclasses.replace(sc, ego=dataclasses.replace(sc.ego, compensation="exact")), ("ego",)
+    )
+    for k in range(20):
+        t = 0.1 * k
+        obs = observe(t, world(t, 20.0 + 20.0 * t, 89.5 + 10.0 * t), ("ego",))
+        assert by_map.step(obs).accel_mps2[0] == exact.step(obs).accel_mps2[0]

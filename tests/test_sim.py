@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -425,3 +426,29 @@ def test_protocol_ids_are_tracis():
     for name in dir(protocol):
         if name.startswith("VAR_"):
             assert getattr(protocol, name) == getattr(traci.constants, name), name
+
+
+def test_the_world_names_each_vehicles_lane_and_the_map_has_the_roads_lanes(tmp_path):
+    """SUMO names lanes ``<edge>_<index>``; the built-in road is the one edge ``road``."""
+    from sumo_cavoid import sim
+    from sumo_cavoid.sim.lanemap import lane_map
+
+    sc = scenario.load(straight_scenario(tmp_path, "s"))
+    sc = dataclasses.replace(
+        sc, vehicles=(dataclasses.replace(sc.vehicles[0], lane=1),)
+    )  # the leader in lane 1
+    simulation = sim.start(sc)
+    try:
+        simulation.step()
+        w = simulation.world()
+    finally:
+        simulation.close()
+        simulation.cleanup()
+    assert dict(zip(w.ids, w.lane_id, strict=True)) == {"ego": "road_0", "lead": "road_1"}
+    m = lane_map(simulation.net_path, sc.road.route_edges)
+    assert m.lane_ids == ("road_0", "road_1")
+    # lane 0 (the right one) runs 2 m right of the centre line y = 0, lane 1 2 m left
+    for k, y in ((0, -2.0), (1, 2.0)):
+        span = slice(m.first[m.chain[k]], m.first[m.chain[k] + 1])
+        assert m.y[span] == pytest.approx(np.full(m.y[span].size, y), abs=1e-4)
+        assert m.s[span][-1] == pytest.approx(3000.0, abs=1e-3)

@@ -6,7 +6,8 @@ points ahead along the ego's heading and ``y`` to the left, in metres. The ego's
 is the circle of signed curvature ``C = 1/R`` (left positive) tangent to the heading at the
 origin; its centre is at ``(0, R)``. ``C = 0`` is the straight line ``y = 0``.
 
-Three ways of placing an object relative to that path (docs/method.md section 2), chosen per scenario:
+Three ways of placing an object relative to that path, the paper's yaw-rate modes (a scenario
+chooses one of them or ``"map"``, the lane map's path of ``lanemap``; docs/method.md section 2):
 
 ``"none"``
     The straight-line corridor of a naive radar: along = ``x``, lateral = ``y``.
@@ -28,7 +29,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-Compensation = Literal["none", "paper", "exact"]
+Compensation = Literal["none", "paper", "exact"]  # the yaw-rate modes
 COMPENSATION_MODES: tuple[str, ...] = ("none", "paper", "exact")
 
 # Below this |t| the series of atan(t)/t and asin(t)/t replaces the quotient (0/0 at t = 0). Two

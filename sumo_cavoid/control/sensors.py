@@ -69,7 +69,7 @@ class SensorParams:
     min_speed_for_curvature_mps: float = 2.0
 
     def problems(self) -> list[tuple[str, str]]:
-        """Range checks, as ``(field, message)`` pairs (see :func:`sumo_cavoid.common.config.build`)."""
+        """Range checks, as ``(field, message)`` pairs (``sumo_cavoid.common.config.build``)."""
         return [
             *config.positive(self, "radar_range_m"),
             *config.within(self, "radar_fov_deg", 1e-9, 360.0),

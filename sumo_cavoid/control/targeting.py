@@ -1,7 +1,8 @@
 """Following-target selection and tracking from radar detections (paper section 2.2, eqs. 5-8).
 
 Each step, every ego's detections are placed relative to its predicted path by the chosen
-distance compensation (``geometry.path_coordinates``); an object is a candidate when its
+distance compensation (``geometry.path_coordinates``, or the lane map's path given as a
+:class:`Placement`); an object is a candidate when its
 lateral offset is within half a lane width and it is ahead; the target is the nearest candidate
 by along-path distance, chosen as an argmin over the stacked candidates (data, not branches, as
 openpilot's lead selection). A :class:`TargetTracker` holds a target through a short dropout by
@@ -26,11 +27,12 @@ from sumo_cavoid.control.sensors import Detections, SensorParams
 def candidate_mask(
     along_m: ArrayLike, lateral_m: ArrayLike, valid: ArrayLike, lane_width_m: ArrayLike
 ) -> NDArray[np.bool_]:
-    """Following-target candidates: detected, ``|lateral| <= w/2`` and ``along > 0`` (docs/method.md section 2).
+    """Following-target candidates: detected, ``|lateral| <= w/2``, ``along > 0``.
 
-    For ``(n, m)`` coordinates ``lane_width_m`` is a scalar or one width per ego row ``(n,)``;
-    for coordinates of single detections, one width per detection (or a scalar). NaN
-    coordinates (``"paper"`` mode without a chord, a faulty reading) are never candidates.
+    The rule of docs/method.md section 2. For ``(n, m)`` coordinates ``lane_width_m`` is a
+    scalar or one width per ego row ``(n,)``; for coordinates of single detections, one width
+    per detection (or a scalar). NaN coordinates (``"paper"`` mode without a chord, a point
+    the lane map did not place, a faulty reading) are never candidates.
     """
     along = np.asarray(along_m, dtype=float)
     lateral = np.asarray(lateral_m, dtype=float)
@@ -314,7 +316,8 @@ def _normalise(ids: Sequence[object]) -> list[object]:
 
 
 def count_target_switches(target_ids: Sequence[str | None]) -> int:
-    """``target_switches`` of docs/outputs.md section 2: how often the target changes to another vehicle.
+    """How often the target changes to another vehicle (docs/outputs.md section 2's
+    ``target_switches``).
 
     A step counts when its target is a vehicle different from the last vehicle that was the
     target. Acquiring a first target is not a switch, nor is losing one (a step without a

@@ -1,5 +1,5 @@
-"""The built-in roads (``scenario.road``) as SUMO plain XML, built with the pip package's netconvert,
-and where SUMO's binaries are.
+"""The built-in roads (``scenario.road``) as SUMO plain XML, built with the pip package's
+netconvert, and where SUMO's binaries are.
 
 Built networks are cached by their parameters (a hash of the plain XML), so a batch builds each road
 once; the build writes to a temporary name and renames, so parallel processes never read a half
