@@ -268,11 +268,16 @@ def s_curve(tmp_path_factory) -> Path:
         '  <edge id="e3" from="J" to="C" numLanes="1" width="3.5" speed="40"/>\n'
         "</edges>\n"
     )
-    net = folder / "s.net.xml"
+    return netconvert(folder, "s")
+
+
+def netconvert(folder: Path, stem: str) -> Path:
+    """Build ``stem.net.xml`` from ``stem.nod.xml`` and ``stem.edg.xml`` in ``folder``."""
+    net = folder / f"{stem}.net.xml"
     subprocess.run(
         [
-            sumo_binary("netconvert"), "--node-files", str(folder / "s.nod.xml"),
-            "--edge-files", str(folder / "s.edg.xml"), "--output-file", str(net),
+            sumo_binary("netconvert"), "--node-files", str(folder / f"{stem}.nod.xml"),
+            "--edge-files", str(folder / f"{stem}.edg.xml"), "--output-file", str(net),
             "--offset.disable-normalization", "true", "--no-turnarounds", "true",
             "--precision", "4", "--no-warnings", "true",
         ],
@@ -291,6 +296,25 @@ def test_the_route_runs_through_the_junctions_internal_lanes_keeping_the_lane(s_
         assert len(chain) == 1  # e1_i, J's internal lane and e2_i are one path
     assert not any(lane.startswith("e3") for lane in m.lane_ids)  # off the route
     assert lane_map(s_curve, ("e1", "e2")) is m  # read once
+
+
+def test_where_a_lane_connects_to_two_the_path_keeps_its_index(tmp_path):
+    """One lane widening to two at J: lane 0 goes on to lane 0; the internal lane to lane 1
+    (SUMO may drive it) is on the map too, leading to lane 1."""
+    (tmp_path / "w.nod.xml").write_text(
+        '<nodes><node id="A" x="0" y="0"/><node id="J" x="200" y="0"/>'
+        '<node id="B" x="400" y="0"/></nodes>'
+    )
+    (tmp_path / "w.edg.xml").write_text(
+        '<edges><edge id="e1" from="A" to="J" numLanes="1" width="3.5"/>'
+        '<edge id="e2" from="J" to="B" numLanes="2" width="3.5"/></edges>'
+    )
+    m = lane_map(netconvert(tmp_path, "w"), ("e1", "e2"))
+    chain = dict(zip(m.lane_ids, m.chain.tolist(), strict=True))
+    inner = sorted(lane for lane in m.lane_ids if lane.startswith(":"))
+    assert len(inner) == 2 and set(m.lane_ids) == {"e1_0", "e2_0", "e2_1", *inner}
+    assert chain["e1_0"] == chain[inner[0]] == chain["e2_0"] != chain["e2_1"]
+    assert chain[inner[1]] == chain["e2_1"]
 
 
 S_CURVE = """\

@@ -3,8 +3,9 @@
 Every lane of the route's edges, and the junction internal lanes between consecutive edges,
 with each lane's successor along the route: a lane of edge ``k`` continues onto the lane of edge
 ``k + 1`` whose index is nearest its own among those it connects to, through the connection's
-internal lanes (docs/design.md section 5). A lane with no connection to the next edge ends its
-chain (a vehicle in it would have to change lanes to stay on the route).
+internal lanes (docs/design.md section 5); the internal lanes of its other connections to that
+edge are on the map too, each leading on to its own lane. A lane with no connection to the next
+edge ends its chain (a vehicle in it would have to change lanes to stay on the route).
 """
 
 from __future__ import annotations
@@ -57,9 +58,12 @@ def lanes_of_route(net, route: tuple[str, ...]) -> list[Lane]:
             if not conns:
                 out.append(_lane(lane))
                 continue
-            c = min(conns, key=lambda c: abs(c.getToLane().getIndex() - lane.getIndex()))
-            chain = [lane, *_via(net, c), c.getToLane()]  # the last is listed with its edge
-            out += [_lane(a, b.getID()) for a, b in itertools.pairwise(chain)]
+            conns.sort(key=lambda c: abs(c.getToLane().getIndex() - lane.getIndex()))
+            for rank, c in enumerate(conns):  # the nearest index first: this lane's successor
+                chain = [*([lane] if rank == 0 else []), *_via(net, c), c.getToLane()]
+                # the last is listed with its edge; the other connections' internal lanes
+                # (SUMO may take one) lead on to their own lanes
+                out += [_lane(a, b.getID()) for a, b in itertools.pairwise(chain)]
     seen: dict[str, Lane] = {}
     for lane in out:  # an internal lane two lanes share is listed once
         seen.setdefault(lane.id, lane)
