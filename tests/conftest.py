@@ -1,9 +1,36 @@
-"""Shared helpers: scenario files written on the fly."""
+"""Shared helpers: scenario files written on the fly; the hypothesis profiles."""
 
 from __future__ import annotations
 
+import os
 import textwrap
 from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, settings
+
+# "ci" (the default): the same examples on every run and machine, so a failure reproduces and a
+# pass means the same thing everywhere; no deadline and no speed health check, since Numba
+# compiles on first call and the 2 cores are shared. "dev" explores new examples each run.
+# Select one with HYPOTHESIS_PROFILE=dev or --hypothesis-profile=dev.
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    deadline=None,
+    database=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.register_profile("dev", deadline=None)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config):
+    # In a hook, not at import: test modules import this file again as ``tests.conftest``,
+    # which must not undo --hypothesis-profile (the hypothesis plugin loads it after this).
+    profile = config.getoption("--hypothesis-profile", None)
+    settings.load_profile(profile or os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
 
 BASE = """\
 duration_s = {duration_s}
