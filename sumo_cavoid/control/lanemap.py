@@ -12,6 +12,7 @@ slice of one array and the search is a gather, vectorised over every detection o
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,22 +29,32 @@ ARC_PER_CHORD = math.pi / 2.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _search(xs, ys, ss, ws, lo, hi, qx, qy, front, step):  # pragma: no cover (compiled)
-    """Each point's foot on the samples ``lo[p]..hi[p]``: the nearest of every ``step``-th
-    sample, then the nearest point of the ``2 step`` segments around it (a path's radius is
-    far more than ``step`` samples, so the foot is among them)."""
+def _place(m, lane, lane_pos, ego, qx, qy, rho, step):  # pragma: no cover (compiled)
+    """:meth:`LaneMap.place` for the map's arrays ``m``: per point, the stretch of its ego's
+    chain to search, then the nearest of every ``step``-th sample there and the nearest point
+    of the ``2 step`` segments around it (a path's radius is far more than ``step`` samples, so
+    the foot is among them). NaN where a point is not placed."""
+    xs, ys, ss, ws, first, chain, start_s, scale, ds, half_w = m
     k = qx.size
-    along, lateral, width = np.empty(k), np.empty(k), np.empty(k)
-    outside = np.zeros(k, dtype=np.bool_)
+    along, lateral, width = np.full(k, np.nan), np.full(k, np.nan), np.full(k, np.nan)
     for p in range(k):
-        a, b, px, py = lo[p], hi[p], qx[p], qy[p]
+        e = ego[p]
+        px, py, r = qx[p], qy[p], rho[p]
+        if lane[e] < 0 or not (np.isfinite(px) and np.isfinite(py) and np.isfinite(r)):
+            continue
+        c = chain[lane[e]]
+        front = start_s[lane[e]] + lane_pos[e] * scale[lane[e]]
+        base, last = first[c], first[c + 1] - 1
+        a = min(max(base + int(np.floor((front + r - half_w) / ds)), base), last)
+        b = min(max(base + int(np.ceil((front + ARC_PER_CHORD * (r + half_w)) / ds)), base), last)
+        if b == a:  # a stretch of one sample, at the chain's end: nothing lies ahead
+            continue
         near, best = a, np.inf
         for j in range(a, b + 1, step):
             d = (xs[j] - px) ** 2 + (ys[j] - py) ** 2
             if d < best:
                 near, best = j, d
-        best = np.inf
-        jb, tb, rt, cross = a, 0.0, 0.0, 0.0
+        best, jb, tb, rt, cross = np.inf, a, 0.0, 0.0, 0.0
         for j in range(max(a, near - step), min(b, near + step)):
             dx, dy = xs[j + 1] - xs[j], ys[j + 1] - ys[j]
             rx, ry = px - xs[j], py - ys[j]
@@ -54,16 +65,13 @@ def _search(xs, ys, ss, ws, lo, hi, qx, qy, front, step):  # pragma: no cover (c
             d = ox * ox + oy * oy
             if d < best:
                 best, jb, tb, rt, cross = d, j, t, raw, dx * ry - dy * rx
-        if b == a:  # a stretch of one sample: its distance, no direction
-            best = (xs[a] - px) ** 2 + (ys[a] - py) ** 2
-            jb, tb, rt, cross = a, 0.0, 0.0, 1.0
-            outside[p] = True
-        j1 = min(jb + 1, b)
-        along[p] = ss[jb] + tb * (ss[j1] - ss[jb]) - front[p]
+        j1 = jb + 1
+        if (j1 == b and rt > 1.0) or (jb == a and rt < 0.0):
+            continue  # the foot lies outside the stretch
+        along[p] = ss[jb] + tb * (ss[j1] - ss[jb]) - front
         lateral[p] = np.sqrt(best) if cross >= 0.0 else -np.sqrt(best)
         width[p] = ws[jb] if tb < 0.5 else ws[j1]
-        outside[p] |= (j1 == b and rt > 1.0) or (jb == a and rt < 0.0)
-    return along, lateral, width, outside
+    return along, lateral, width
 
 
 @dataclass(frozen=True)
@@ -204,9 +212,14 @@ class LaneMap:
             _index={lane.id: k for k, lane in enumerate(lanes)},
         )
 
-    @property
-    def max_width_m(self) -> float:
-        return float(self.width.max()) if self.width.size else 0.0
+    @functools.cached_property
+    def _arrays(self) -> tuple:
+        """What the compiled search reads, as one tuple (``half_w``: the widest lane's half)."""
+        half_w = float(self.width.max()) / 2.0 if self.width.size else 0.0
+        return (
+            self.x, self.y, self.s, self.width, self.first, self.chain, self.start_s,
+            self.scale, float(self.spacing_m), half_w,
+        )  # fmt: skip
 
     def lookup(self, lane_ids: Sequence[str]) -> NDArray[np.int64]:
         """Map indices of SUMO lane ids (-1 for a lane not on the map)."""
@@ -248,31 +261,13 @@ class LaneMap:
             on the map and for a point with no foot in the stretch searched (beyond the route's
             end, too far off the path).
         """
-        lane = np.asarray(lane, dtype=np.int64)
-        ego = np.asarray(ego, dtype=np.intp)
-        qx, qy = np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float)
-        rho = np.asarray(range_m, dtype=float)
-        k = qx.size
-        nan = np.full(k, np.nan)
-        if k == 0 or self.s.size == 0:
-            return nan, nan.copy(), nan.copy()
-        on = (lane >= 0)[ego]
-        lk = np.maximum(lane, 0)[ego]
-        chain = self.chain[lk]
-        front = self.start_s[lk] + np.asarray(lane_pos_m, dtype=float)[ego] * self.scale[lk]
-        base, last = self.first[chain], self.first[chain + 1] - 1
-        ds, half_w = self.spacing_m, self.max_width_m / 2.0
-        rho = np.where(np.isfinite(rho), rho, 0.0)  # NaN points are not placed anyway
-        near_s = front + rho - half_w
-        far_s = front + ARC_PER_CHORD * (rho + half_w)
-        lo = np.clip(base + np.floor(near_s / ds).astype(np.int64), base, last)
-        hi = np.clip(base + np.ceil(far_s / ds).astype(np.int64), base, last)
-        along, lateral, width, outside = _search(
-            self.x, self.y, self.s, self.width, lo, hi, qx, qy, front, COARSE_EVERY
-        )
-        lost = ~on | outside | ~np.isfinite(qx + qy)
-        return (
-            np.where(lost, np.nan, along),
-            np.where(lost, np.nan, lateral),
-            np.where(lost, np.nan, width),
+        return _place(
+            self._arrays,
+            np.asarray(lane, dtype=np.int64),
+            np.asarray(lane_pos_m, dtype=float),
+            np.asarray(ego, dtype=np.int64),
+            np.asarray(x_m, dtype=float),
+            np.asarray(y_m, dtype=float),
+            np.asarray(range_m, dtype=float),
+            COARSE_EVERY,
         )
