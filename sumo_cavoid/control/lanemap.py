@@ -2,12 +2,13 @@
 
 The ``"map"`` compensation (docs/method.md section 2) predicts an ego's path as the centre line
 of the lanes it will drive, from its lane along the route's successors (junction internal lanes
-included), rather than as the yaw-rate circle of eqs. 5-8. Pure NumPy: the sim layer reads the
-network with sumolib and hands over :class:`Lane` records; nothing here knows of SUMO or files.
+included), rather than as the yaw-rate circle of eqs. 5-8. NumPy and Numba only: the sim layer
+reads the network with sumolib and hands over :class:`Lane` records; nothing here knows of SUMO
+or files.
 
 Each chain of successors (a lane, its successor, that one's, ... to the route's end) is one
 polyline resampled every ``SPACING_M`` along its arc, so that an ego's path ahead is a contiguous
-slice of one array and the search is a gather, vectorised over every detection of every ego.
+slice of flat arrays, and placing every detection of every ego is one compiled loop.
 """
 
 from __future__ import annotations
@@ -157,7 +158,8 @@ class LaneMap:
         Every chain's samples, one chain after another: position, arc from the chain's start,
         and the width of the lane the sample lies on.
     first : (C + 1,) int array
-        Where each chain's samples start in ``xy`` (and the total at the end).
+        Where each chain's samples start in ``x``, ``y``, ``s``, ``width`` (and the total at
+        the end).
     """
 
     lane_ids: tuple[str, ...]
