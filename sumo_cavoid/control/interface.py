@@ -16,11 +16,12 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from sumo_cavoid.control.lanemap import LaneMap
+if TYPE_CHECKING:  # the interface imports without Numba
+    from sumo_cavoid.control.lanemap import LaneMap
 
 
 @dataclass(frozen=True)
