@@ -4,7 +4,7 @@
 
 For every FOLLOW state, J at plan()'s command must be <= (1 + 1e-9) times the minimum of J on the
 grid ``lo, lo + step, ..., hi`` over the solver's feasible interval. The states are those of
-``bench_solver.broad_states`` (as tests/test_planner.py), and the
+``sumo_cavoid.bench.solver.broad_states`` (as tests/test_planner.py), and the
 planner runs without the standstill hold, which overrides the objective on purpose.
 """
 

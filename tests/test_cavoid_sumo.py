@@ -22,7 +22,7 @@ pytestmark = pytest.mark.sumo
 
 MU = 0.9
 LEADER_MPS = 36.0 / 3.6
-D_S_M = 5.0  # the planner's smallest predicted gap (docs/method.md section 4, eq. 20; PlannerParams.d_s_m)
+D_S_M = 5.0  # smallest predicted gap, PlannerParams.d_s_m (docs/method.md section 4, eq. 20)
 NOISY_SENSORS = "\n[sensors]\ndropout = 0.2\nrange_noise_m = 0.5\n"
 
 

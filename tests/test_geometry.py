@@ -113,7 +113,7 @@ def test_exact_equals_none_on_a_straight_road():
 
 
 def test_paper_tends_to_the_range_along_and_to_none_across_on_a_straight_road():
-    """docs/method.md section 2 takes the paper's along distance as the arc 2 phi |R| of the chord rho.
+    """docs/method.md section 2 takes the along distance as the arc 2 phi |R| of the chord rho.
 
     As C -> 0 that arc becomes the chord itself, rho, not eq. 7's x = rho cos(theta): for an
     object in the corridor (|y| <= 2 m) they differ by rho - x <= y^2 / (2 x), 0.2 m at 10 m
@@ -158,7 +158,7 @@ def _decimal_atan(t: Decimal) -> Decimal:
 
 
 def _reference_exact(x: float, y: float, c: float) -> tuple[Decimal, Decimal]:
-    """The R-form of docs/method.md section 2 in 60-digit decimal arithmetic, from the exact float inputs."""
+    """The R-form of docs/method.md section 2 in 60-digit decimal arithmetic, from exact inputs."""
     getcontext().prec = 60
     dx, dy, r = Decimal(x), Decimal(y), 1 / Decimal(c)
     s = 1 if c > 0 else -1

@@ -110,7 +110,7 @@ def summary(result: RunResult) -> dict[str, Any]:
         "target_switches": count_target_switches(targets),
         "target_agreement": target_agreement(targets, truth),
         "final_gap_m": _finite_or_none(truth_gap[-1]) if len(ego) else None,
-        # docs/outputs.md section 2's dv convention: leader minus ego (negative while the ego is faster)
+        # leader minus ego, negative while the ego is faster (docs/outputs.md section 2)
         "final_speed_diff_mps": _finite_or_none(leader_speed[-1] - speed[-1]) if len(ego) else None,
         "final_speed_mps": float(speed[-1]) if len(ego) else None,
         "comfort_exceed_share": comfort_exceed_share(speed, accel, dt),
