@@ -18,10 +18,17 @@ from sumo_cavoid.control.planner import (
 
 P = PlannerParams()
 # The paper's setting, as its scenario files name it (docs/reproduction.md section 1).
-PAPER = PlannerParams(comfort="none", v_max_factor=1.1, gap_recovery_s=0.0)
+PAPER = PlannerParams(
+    comfort="none", v_max_factor=1.1, gap_recovery_s=0.0, leader_model="constant_speed"
+)
 # S_j centred at a fixed s_min = 15 m, t_h 1.6 s: the reading the hand values below use.
 S_MIN = PlannerParams(
-    sigmoid_centre="s_min", t_h_s=1.6, v_max_factor=1.1, comfort="none", gap_recovery_s=0.0
+    sigmoid_centre="s_min",
+    t_h_s=1.6,
+    v_max_factor=1.1,
+    comfort="none",
+    gap_recovery_s=0.0,
+    leader_model="constant_speed",
 )
 # The objective alone, for comparisons with a dense grid over search_interval's comfort-free
 # interval: without the standstill hold, which overrides the optimum on purpose.
@@ -183,8 +190,9 @@ def test_constant_accel_leader_prediction_by_hand():
     constant-speed prediction sees a leader that keeps going and brakes far less.
     """
     args = (20.0, 20.0, 40.0, 15.0, 0.9)
-    paper = plan(*args, P, leader_accel_mps2=-3.0)  # the measurement is ignored
-    measured = plan(*args, PlannerParams(leader_model="constant_accel"), leader_accel_mps2=-3.0)
+    # with S_j centred at s_min, so that the gap (inside d_des) alone does not brake hard
+    paper = plan(*args, S_MIN, leader_accel_mps2=-3.0)  # the measurement is ignored
+    measured = plan(*args, replace(S_MIN, leader_model="constant_accel"), leader_accel_mps2=-3.0)
     assert measured.mode[0] == paper.mode[0] == Mode.FOLLOW
     assert measured.accel_mps2[0] <= -400.0 / 145.0 + 1e-9
     assert paper.accel_mps2[0] > -400.0 / 145.0 + 1.0

@@ -19,7 +19,12 @@ from sumo_cavoid.control.planner import G_MPS2, PlannerParams, follow_problem, p
 P = PlannerParams()
 # the objective the monotonicity counter-examples were found on (S_j centred at s_min = 15 m)
 S_MIN = PlannerParams(
-    sigmoid_centre="s_min", t_h_s=1.6, v_max_factor=1.1, comfort="none", gap_recovery_s=0.0
+    sigmoid_centre="s_min",
+    t_h_s=1.6,
+    v_max_factor=1.1,
+    comfort="none",
+    gap_recovery_s=0.0,
+    leader_model="constant_speed",
 )
 speed = st.floats(0.0, 45.0)
 gap = st.floats(0.5, 200.0)

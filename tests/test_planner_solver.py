@@ -20,7 +20,12 @@ P = pl.PlannerParams(comfort="none")
 # the objective the named adversarial states below were found on: S_j centred at s_min = 15 m,
 # v_max = 1.1 v_des (cap kinks need v_max above the set speed)
 S_MIN = pl.PlannerParams(
-    sigmoid_centre="s_min", t_h_s=1.6, v_max_factor=1.1, comfort="none", gap_recovery_s=0.0
+    sigmoid_centre="s_min",
+    t_h_s=1.6,
+    v_max_factor=1.1,
+    comfort="none",
+    gap_recovery_s=0.0,
+    leader_model="constant_speed",
 )
 
 
