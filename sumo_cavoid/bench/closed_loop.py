@@ -99,12 +99,14 @@ def many_closed_loop(base: scenario.Scenario, n: int, duration_s: float) -> dict
                 "actuation": base.ego.actuation, "compensation": base.ego.compensation},
         "vehicle": vehicles,
     }  # fmt: skip
-    sc = scenario.from_mapping(data, Path(f"bench_many_{n}.toml"))
-    roads.build_network(sc.road)  # built and cached outside the timed run
-
     from sumo_cavoid.run import loop  # pandas: only when the closed loop is measured
 
-    result = loop.run(sc)
+    try:
+        sc = scenario.from_mapping(data, Path(f"bench_many_{n}.toml"))
+        roads.build_network(sc.road)  # built and cached outside the timed run
+        result = loop.run(sc)
+    finally:  # the timed name must not outlive the measurement (nor show in error messages)
+        registry.unregister(TIMED_CONTROLLER)
     wall = result.wall_s
     control_s = sum(clock.take().values())
     sim_s = float(result.timeseries["time_s"].max())

@@ -31,6 +31,11 @@ def register(name: str, factory: Factory) -> None:
     _REGISTRY[name] = factory
 
 
+def unregister(name: str) -> None:
+    """Forget a name given to :func:`register` (a no-op for names it does not hold)."""
+    _REGISTRY.pop(name, None)
+
+
 def registered() -> dict[str, Factory]:
     """The names given to :func:`register` (not the built-ins)."""
     return dict(_REGISTRY)
