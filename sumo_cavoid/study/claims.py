@@ -2,7 +2,9 @@
 
 One function, :func:`claims`, computes them for the report and for the tests. Each claim states
 its measure and tolerance in its text; where the paper's wording admits several measures, the one
-chosen is the simplest that tests what the paper says, and it is not tuned to pass.
+chosen is the simplest that tests what the paper says, and it is not tuned to pass. Each claim
+also has a margin, how far it is from failing (docs/reproduction.md section 2): positive when it
+holds, 1 at best for most claims; the smallest over the claim's runs.
 """
 
 from __future__ import annotations
@@ -62,12 +64,16 @@ class Claim:
 
     ``values`` holds the raw numbers behind ``measured`` (None where a run is missing or the
     quantity is undefined), so tests and readers can check them without parsing text.
+    ``margin`` is the distance to the threshold as a fraction (docs/reproduction.md section 2):
+    ``(T - x) / T`` for an upper bound ``x < T``; None when a run is missing or a quantity is
+    undefined (the claim then fails).
     """
 
     id: str
     text: str
     measured: str
     passed: bool
+    margin: float | None
     values: dict[str, float | int | None] = field(default_factory=dict)
 
 
@@ -131,6 +137,37 @@ def _fmt(x: float | None, spec: str = "{:.2f}") -> str:
     return "n/a" if x is None else spec.format(x)
 
 
+# Margins (docs/reproduction.md section 2); each is the smallest over its runs.
+
+
+def _below(xs: Iterable[float | None], limit: float) -> float | None:
+    """``x < limit`` for every x: ``(limit - x) / limit`` (1 at x = 0, 0 at the threshold)."""
+    ms = [None if x is None or not math.isfinite(x) else (limit - x) / limit for x in xs]
+    return None if any(m is None for m in ms) else min(ms)
+
+
+def _within(xs: Iterable[float | None], centre: float, half_width: float) -> float | None:
+    """``|x - centre| <= half_width`` for every x: distance to the nearer edge over the
+    half-width (1 at the centre, 0 at an edge)."""
+    return _below((None if x is None else abs(x - centre) for x in xs), half_width)
+
+
+def _more(pairs: Iterable[tuple[float | None, float | None]]) -> float | None:
+    """``a > b`` (both >= 0) for every pair: ``(a - b) / a``, the relative difference to the
+    quantity that must be the larger (1 when b = 0, 0 when they are equal)."""
+    ms = []
+    for a, b in pairs:
+        if a is None or b is None:
+            return None
+        ms.append((a - b) / a if a > 0 else -1.0)  # a = 0 is never the larger of the two
+    return min(ms)
+
+
+def _count(ok: bool) -> float:
+    """A count claim (no collision, no switch, a switch) has no distance: 1 held, -1 not."""
+    return 1.0 if ok else -1.0
+
+
 def claims(
     summaries: Mapping[str, Mapping[str, Any]], timeseries: Mapping[str, pd.DataFrame]
 ) -> list[Claim]:
@@ -156,7 +193,7 @@ def claims(
     def add(cid: str, text: str, names: Iterable[str], measure: Callable[[], Claim]) -> None:
         absent = missing(names)
         if absent:
-            out.append(Claim(cid, text, f"missing run(s): {', '.join(absent)}", False, {}))
+            out.append(Claim(cid, text, f"missing run(s): {', '.join(absent)}", False, None, {}))
         else:
             out.append(measure())
 
@@ -171,9 +208,9 @@ def claims(
             measured = f"{total} collisions in {len(names)} runs" + (
                 f" ({', '.join(bad)})" if bad else ""
             )
-            return Claim(
-                cid, text, measured, total == 0, {f"collisions.{n}": c for n, c in counts.items()}
-            )
+            ok = total == 0
+            values = {f"collisions.{n}": c for n, c in counts.items()}
+            return Claim(cid, text, measured, ok, _count(ok), values)
 
         add(cid, text, names, no_collision)
 
@@ -188,7 +225,8 @@ def claims(
             measured = f"max |a| {peak[worst]:.2f} m/s² ({worst}) vs mu g = {limit[worst]:.2f} m/s²"
             values = {f"max_abs_accel_mps2.{n}": _num(peak[n]) for n in names}
             values |= {f"mu_g_mps2.{n}": limit[n] for n in names}
-            return Claim(cid, text, measured, ok, values)
+            margin = min((limit[n] - peak[n]) / limit[n] for n in names)
+            return Claim(cid, text, measured, ok, _num(margin), values)
 
         add(cid, text, names, accel_bound)
         if section == "5.1":
@@ -218,6 +256,7 @@ def _claims_51(summaries, timeseries, add) -> None:
             text,
             measured,
             ok,
+            _below((None if d is None else abs(d) for d in dv.values()), SETTLED_DIFF_MPS),
             {f"final_speed_diff_mps.{n}": d for n, d in dv.items()},
         )
 
@@ -241,6 +280,7 @@ def _claims_51(summaries, timeseries, add) -> None:
             text,
             measured,
             ok,
+            _more([(t72, t108)]),
             {f"time_to_speed_s.{n}": v for n, v in t.items()},
         )
 
@@ -256,9 +296,9 @@ def _claims_52(summaries, add) -> None:
         gap = {n: _num(summaries[n]["final_gap_m"]) for n in names}
         ok = all(g is not None and lo <= g <= hi for g in gap.values())
         measured = ", ".join(f"{_fmt(gap[n], '{:.1f}')}" for n in names) + " m"
-        return Claim(
-            "5.2-final-gap", text, measured, ok, {f"final_gap_m.{n}": g for n, g in gap.items()}
-        )
+        margin = _within(gap.values(), PAPER_FINAL_GAP_M, FINAL_GAP_TOL_M)
+        values = {f"final_gap_m.{n}": g for n, g in gap.items()}
+        return Claim("5.2-final-gap", text, measured, ok, margin, values)
 
     add("5.2-final-gap", text, names, final_gap)
     text = f"tracking in step: |final leader - ego speed| < {SETTLED_DIFF_MPS} m/s (all four runs)"
@@ -273,6 +313,7 @@ def _claims_52(summaries, add) -> None:
             text,
             measured,
             ok,
+            _below((None if d is None else abs(d) for d in dv.values()), SETTLED_DIFF_MPS),
             {f"final_speed_diff_mps.{n}": d for n, d in dv.items()},
         )
 
@@ -288,11 +329,13 @@ def _claims_53(summaries, timeseries, add) -> None:
     def no_switch() -> Claim:
         sw = {n: int(summaries[n]["target_switches"]) for n in with_c}
         measured = ", ".join(f"{k}: {sw[p[0]]}" for k, p in S53.items())
+        ok = all(s == 0 for s in sw.values())
         return Claim(
             "5.3-no-switch-with-compensation",
             text,
             measured,
-            all(s == 0 for s in sw.values()),
+            ok,
+            _count(ok),
             {f"target_switches.{n}": s for n, s in sw.items()},
         )
 
@@ -307,11 +350,13 @@ def _claims_53(summaries, timeseries, add) -> None:
         )
         values: dict[str, float | int | None] = {f"target_switches.{n}": s for n, s in sw.items()}
         values |= {f"seconds_on_{lead2}.{n}": v for n, v in on2.items()}
+        ok = all(s >= 1 for s in sw.values())
         return Claim(
             "5.3-switch-without-compensation",
             text,
             measured,
-            all(s >= 1 for s in sw.values()),
+            ok,
+            _count(ok),
             values,
         )
 
@@ -329,6 +374,7 @@ def _claims_53(summaries, timeseries, add) -> None:
             text,
             measured,
             all(s < SMOOTH_STD_MPS for s in std.values()),
+            _below(map(_num, std.values()), SMOOTH_STD_MPS),
             {f"speed_std_last_mps.{n}": _num(s) for n, s in std.items()},
         )
 
@@ -353,6 +399,7 @@ def _claims_53(summaries, timeseries, add) -> None:
             text,
             measured,
             ok,
+            _more((_num(std[p[1]]), _num(std[p[0]])) for p in S53.values()),
             {f"speed_std_last_mps.{n}": _num(s) for n, s in std.items()},
         )
 
@@ -380,7 +427,12 @@ def _claims_54(summaries, timeseries, add) -> None:
             f"final_speed_diff_mps.{n}": d for n, d in dv.items()
         }
         values |= {f"speed_std_last_mps.{n}": _num(s) for n, s in std.items()}
-        return Claim("5.4-stable-tracking", text, measured, ok, values)
+        margins = (
+            _below((None if d is None else abs(d) for d in dv.values()), SETTLED_DIFF_MPS),
+            _below(map(_num, std.values()), SMOOTH_STD_MPS),
+        )
+        margin = None if None in margins else min(margins)
+        return Claim("5.4-stable-tracking", text, measured, ok, margin, values)
 
     add("5.4-stable-tracking", text, names, stable)
 
@@ -390,6 +442,7 @@ def claim_records(claim_list: list[Claim]) -> list[dict[str, Any]]:
     recs = []
     for c in claim_list:
         d = dataclasses.asdict(c)
+        d["margin"] = _num(c.margin)
         d["values"] = {k: (v if isinstance(v, int) else _num(v)) for k, v in c.values.items()}
         recs.append(d)
     return recs

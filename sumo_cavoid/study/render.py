@@ -82,6 +82,11 @@ def _md_escape(s: str) -> str:
     return s.replace("|", "\\|")
 
 
+def margin_text(c: Claim) -> str:
+    """A claim's margin (docs/reproduction.md section 2) in per cent; "n/a" without one."""
+    return "n/a" if c.margin is None else f"{100 * c.margin:.1f} %"
+
+
 def render_markdown(
     claim_list: list[Claim], runs: RunSet, figs: list[tuple[str, Path]], out_dir: Path
 ) -> str:
@@ -97,11 +102,12 @@ def render_markdown(
         lines += [f"- `{n}`: {_md_escape(e)}" for n, e in runs.failed.items()]
         lines.append("")
     if paper:
-        lines += ["## Claims", "", "| id | claim | measured | result |", "|---|---|---|---|"]
+        lines += ["## Claims", "", "| id | claim | measured | margin | result |"]
+        lines.append("|---|---|---|---|---|")
         for c in claim_list:
             lines.append(
                 f"| {c.id} | {_md_escape(c.text)} | {_md_escape(c.measured)} | "
-                f"{'pass' if c.passed else '**FAIL**'} |"
+                f"{margin_text(c)} | {'pass' if c.passed else '**FAIL**'} |"
             )
         lines.append("")
     lines += ["## Runs", ""]
@@ -175,13 +181,13 @@ def render_html(claim_list: list[Claim], runs: RunSet, figs: list[tuple[str, Pat
         parts += [
             "<h2>Claims</h2>",
             '<table class="claims">',
-            "<tr><th>id</th><th>claim</th><th>measured</th><th>result</th></tr>",
+            "<tr><th>id</th><th>claim</th><th>measured</th><th>margin</th><th>result</th></tr>",
         ]
         for c in claim_list:
             cls, word = ("pass", "pass") if c.passed else ("fail", "FAIL")
             parts.append(
                 f"<tr><td>{e(c.id)}</td><td>{e(c.text)}</td><td>{e(c.measured)}</td>"
-                f'<td class="{cls}">{word}</td></tr>'
+                f'<td class="num">{e(margin_text(c))}</td><td class="{cls}">{word}</td></tr>'
             )
         parts.append("</table>")
     parts += [
@@ -208,9 +214,10 @@ def render_html(claim_list: list[Claim], runs: RunSet, figs: list[tuple[str, Pat
 
 def claims_markdown(claim_list: list[Claim]) -> str:
     """The claims as a markdown table (for a terminal or a commit message)."""
-    rows = ["| id | measured | result |", "|---|---|---|"]
+    rows = ["| id | measured | margin | result |", "|---|---|---|---|"]
     rows += [
-        f"| {c.id} | {_md_escape(c.measured)} | {'pass' if c.passed else 'FAIL'} |"
+        f"| {c.id} | {_md_escape(c.measured)} | {margin_text(c)} | "
+        f"{'pass' if c.passed else 'FAIL'} |"
         for c in claim_list
     ]
     return "\n".join(rows)
