@@ -33,6 +33,10 @@ MU_FALLBACK = 0.5
 MU_RANGE = (0.05, 1.5)
 STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill (see follow_plan)
 LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
+# The comfort profile's stopping taper (docs/method.md section 4): near standstill at most
+# STOP_DECEL + v1 / STOP_TAPER of deceleration, so that a stop ends as a car's stop does.
+STOP_DECEL_MPS2 = 0.5
+STOP_TAPER_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -457,8 +461,9 @@ def _accel_limits(
     """Comfort limits at ``v1``, and the acceleration bounds ``(a_hi, c_lo)`` of every mode.
 
     ``a_hi`` is ``mu g`` (eq. 22) and, with ``comfort = "iso15622"``, the comfort acceleration
-    and jerk limits; ``c_lo`` is ``-mu g`` or the comfort deceleration and jerk limits (which
-    :func:`follow_interval` relaxes to its top where they would leave no feasible point).
+    and jerk limits; ``c_lo`` is ``-mu g`` or the comfort deceleration and jerk limits and the
+    stopping taper ``STOP_DECEL + v1 / STOP_TAPER`` (which :func:`follow_interval` relaxes to
+    its top where they would leave no feasible point).
     """
     lim = comfort_limits(v1)
     a_hi = mu_g.copy()
@@ -467,7 +472,7 @@ def _accel_limits(
         step = params.dt_s if dt_s is None else float(dt_s)
         jerk = lim.jerk_mps3 * step
         a_hi = np.minimum(a_hi, lim.accel_mps2)
-        c_lo = np.maximum(c_lo, -lim.decel_mps2)
+        c_lo = np.maximum(c_lo, -np.minimum(lim.decel_mps2, STOP_DECEL_MPS2 + v1 / STOP_TAPER_S))
         jerk_ok = np.isfinite(prev)
         a_hi = np.where(jerk_ok, np.minimum(a_hi, prev + jerk), a_hi)
         c_lo = np.where(jerk_ok, np.maximum(c_lo, prev - jerk), c_lo)
