@@ -27,7 +27,9 @@ from sumo_cavoid.control.sensors import CurvatureEstimator, Detections, SensorPa
 from sumo_cavoid.control.targeting import Placement, TargetTracker
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
-LEADER_ACCEL_TIME_CONSTANT_S = 0.5  # smoothing of the range-rate derivative (constant_accel leader)
+# The leader estimator's alpha-beta filter has a double pole at exp(-dt / this): an 8 m/s^2
+# braking onset is read as 5 m/s^2 after two steps of 0.1 s (docs/method.md section 3).
+LEADER_FILTER_TIME_CONSTANT_S = 0.1
 STAGES = ("radar", "tracking", "planner", "actuation")  # what a StageTimer is told, besides "other"
 
 
@@ -81,7 +83,7 @@ def from_scenario(scenario: Any, ids: tuple[str, ...]) -> CavoidController:
 class CavoidController:
     """The paper's controller for the vehicles ``ids`` (``controller = "cavoid"``)."""
 
-    VEHICLE_STATE = ("prev_a_des", "prev_rate", "leader_accel")
+    VEHICLE_STATE = ("prev_a_des", "risk_latched", "leader_id", "leader_speed", "leader_accel")
     VEHICLE_PARTS = ("curvature", "tracker", "actuator")
 
     def __init__(
@@ -98,7 +100,9 @@ class CavoidController:
         self.tracker = TargetTracker(n, config.sensors, dt)
         self.actuator = None  # built at the first step, from the speed SUMO reports
         self.prev_a_des = np.zeros(n)
-        self.prev_rate = np.full(n, np.nan)
+        self.risk_latched = np.zeros(n, dtype=bool)  # the last step was Mode.RISK
+        self.leader_id = np.full(n, None, dtype=object)  # whom the leader estimate is of
+        self.leader_speed = np.full(n, np.nan)
         self.leader_accel = np.zeros(n)
 
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
@@ -148,24 +152,27 @@ class CavoidController:
         if timer is not None:
             timer.lap("tracking")
         leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
+        # index -1 (no target) picks the trailing None
+        target = np.array((*world.ids, None), dtype=object)[sel.index]
         leader_accel = None  # the paper's constant-speed leader needs no acceleration estimate
         if cfg.planner.leader_model == "constant_accel":
-            leader_accel = self._leader_accel(sel.range_rate_mps, world.accel_mps2[i], obs.step_s)
+            leader_accel = self._leader_accel(
+                target, speed + sel.range_rate_mps, sel.held, obs.step_s
+            )
         if timer is not None:
             timer.lap("other")
         result = plan(
             speed, obs.set_speed_mps, sel.gap_m, leader_speed, np.full(self.n, obs.mu),
             cfg.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
-            dt_s=obs.step_s,
+            dt_s=obs.step_s, risk_latched=self.risk_latched,
         )  # fmt: skip
         if timer is not None:
             timer.lap("planner")
         self.prev_a_des = result.accel_mps2
+        self.risk_latched = result.mode == Mode.RISK.value
         act = self.actuator.step(result.accel_mps2, result.mode, np.full(self.n, obs.mu))
         if timer is not None:
             timer.lap("actuation")
-        # index -1 (no target) picks the trailing None
-        target = np.array((*world.ids, None), dtype=object)[sel.index]
         command = Command(
             accel_mps2=act.accel_mps2,
             log={
@@ -209,13 +216,24 @@ class CavoidController:
         cfg = self.config
         return make_actuator(cfg.actuation, cfg.actuation_params, self.n, cfg.step_s, speed_mps)
 
-    def _leader_accel(self, rate: np.ndarray, ego_accel: np.ndarray, dt: float) -> np.ndarray:
-        """Leader acceleration = ego acceleration + d(range rate)/dt, low-pass filtered."""
-        raw = ego_accel + (rate - self.prev_rate) / dt
-        alpha = dt / (LEADER_ACCEL_TIME_CONSTANT_S + dt)
-        fresh = np.isfinite(raw)
-        self.leader_accel = np.where(
-            fresh, self.leader_accel + alpha * (raw - self.leader_accel), 0.0
-        )
-        self.prev_rate = rate
+    def _leader_accel(
+        self, target: np.ndarray, speed_mps: np.ndarray, held: np.ndarray, dt: float
+    ) -> np.ndarray:
+        """The target's acceleration: an alpha-beta filter on its measured speed (ego speed +
+        range rate), docs/method.md section 3.
+
+        Critically damped (double pole ``p = exp(-dt / LEADER_FILTER_TIME_CONSTANT_S)``:
+        ``alpha = 1 - p^2``, ``beta = (1 - p)^2``). A held target (a dropout) is predicted, not
+        measured; a new target starts at its measured speed with acceleration 0, so a target
+        switch (a cut-in, a cut-out) never reads as a jump of the range rate.
+        """
+        p = np.exp(-dt / LEADER_FILTER_TIME_CONSTANT_S)
+        alpha, beta = 1.0 - p * p, (1.0 - p) ** 2
+        seen = np.isfinite(speed_mps) & (target != None)  # noqa: E711 (elementwise)
+        same = seen & (target == self.leader_id) & np.isfinite(self.leader_speed)
+        predicted = self.leader_speed + self.leader_accel * dt
+        residual = np.where(same & ~held, speed_mps - predicted, 0.0)
+        self.leader_speed = np.where(same, predicted + alpha * residual, speed_mps)
+        self.leader_accel = np.where(same, self.leader_accel + beta * residual / dt, 0.0)
+        self.leader_id = np.where(seen, target, None)
         return self.leader_accel

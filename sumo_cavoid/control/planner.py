@@ -392,6 +392,7 @@ class Readings(NamedTuple):
     ego_ok: NDArray[np.bool_]  # the ego speed was finite
     has_target: NDArray[np.bool_]  # the gap is neither NaN nor +inf
     contact: NDArray[np.bool_]  # a target at a gap <= 0 (or -inf)
+    risk_latched: NDArray[np.bool_]  # the last step was Mode.RISK (the latch of follow_plan)
 
     def take(self, idx: NDArray[np.intp]) -> Readings:
         """The readings of the vehicles ``idx``."""
@@ -406,6 +407,7 @@ def sanitise_readings(
     mu: ArrayLike,
     leader_accel_mps2: ArrayLike | None = None,
     prev_accel_mps2: ArrayLike | None = None,
+    risk_latched: ArrayLike | None = None,
 ) -> Readings:
     """Broadcast and flatten :func:`plan`'s inputs, with its sensor-fault fallbacks (its Notes).
 
@@ -429,6 +431,7 @@ def sanitise_readings(
     mu_a = _as_array(mu, shape, MU_FALLBACK).ravel()
     a2 = _as_array(leader_accel_mps2, shape, 0.0).ravel()
     prev = _as_array(prev_accel_mps2, shape, np.nan).ravel()
+    latched = _as_array(risk_latched, shape, 0.0).ravel() == 1.0
 
     ego_ok = np.isfinite(v1)
     v1 = np.where(ego_ok, np.maximum(v1, 0.0), 0.0)
@@ -452,6 +455,7 @@ def sanitise_readings(
         ego_ok=ego_ok,
         has_target=has_target,
         contact=has_target & ~(s0 > 0),  # includes -inf
+        risk_latched=latched,
     )
 
 
@@ -536,14 +540,17 @@ def follow_plan(
     from the prediction of eqs. 9-14); the command is the global minimum of ``J = J1 + J2``
     (eqs. 15-19) over it, by :func:`sumo_cavoid.control.solver.solve`. When even ``-mu g``
     cannot keep ``s_i >= d_s`` (eq. 20) the collision-risk branch brakes with ``-mu g``
-    (Mode.RISK, paper Fig. 11). ``cost`` is J at the command, also where the command is not
-    the solver's (RISK, the standstill hold).
+    (Mode.RISK, paper Fig. 11). RISK is latched: once it has fired (``r.risk_latched``) it
+    holds until an acceleration no harsher than the comfort deceleration ``decel_mps2`` keeps
+    every ``s_i >= d_s`` again, so full braking is not given up while it is still needed (and
+    the plant's brake does not chatter between full pressure and its table). ``cost`` is J at
+    the command, also where the command is not the solver's (RISK, the standstill hold).
     """
     v1, v2, mg = r.v1_mps, r.v2_mps, r.mu_g_mps2
     x, c, d_des = solver_inputs(v1, r.v_des_mps, r.gap_m, v2, r.a2_mps2, params)
     a_feas = solver.feasible_accel(x, c, params.d_s_m)
     lo, top = follow_interval(v1, r.v_des_mps, mg, a_hi, c_lo, decel_mps2, a_feas, params)
-    ok = ~(a_feas < -mg)
+    ok = ~(a_feas < -mg) & ~(r.risk_latched & (a_feas < -decel_mps2))
     sol = np.full(v1.size, np.nan)
     jsol = np.full(v1.size, np.nan)
     if np.any(ok):
@@ -582,6 +589,7 @@ def plan(
     leader_accel_mps2: ArrayLike | None = None,
     prev_accel_mps2: ArrayLike | None = None,
     dt_s: float | None = None,
+    risk_latched: ArrayLike | None = None,
 ) -> PlanResult:
     """Desired acceleration of every controlled vehicle (paper section 3, eqs. 9-22).
 
@@ -593,7 +601,9 @@ def plan(
     deceleration/jerk limit, relaxed to ``hi`` where it leaves no feasible point (safety beats
     comfort, by as little as it must).
     When even ``-mu g`` cannot keep ``s_i >= d_s``, the collision-risk branch brakes with
-    ``-mu g`` (Mode.RISK, paper Fig. 11). Without a target the ego cruises toward ``v_des``
+    ``-mu g`` (Mode.RISK, paper Fig. 11), and keeps braking so (``risk_latched``, the caller's
+    memory of the last step's mode) until the comfort deceleration would keep every
+    ``s_i >= d_s`` again, or the target is gone. Without a target the ego cruises toward ``v_des``
     with ``a = cruise_gain (v_des - v)`` held to the ISO 15622 acceleration/deceleration limits
     (and the jerk limit when ``comfort = "iso15622"``), Mode.CRUISE. The parts are
     :func:`sanitise_readings`, :func:`cruise_accel` and :func:`follow_plan`.
@@ -610,6 +620,9 @@ def plan(
         Last command, for the jerk limit of the comfort profile.
     dt_s : float, optional
         Control step for the jerk limit; default ``params.dt_s``.
+    risk_latched : array_like of bool, optional
+        True where the last step's mode was RISK (default: nowhere); the planner itself keeps
+        no state.
 
     Returns
     -------
@@ -639,6 +652,7 @@ def plan(
             mu,
             leader_accel_mps2,
             prev_accel_mps2,
+            risk_latched,
         )
         mu_g = r.mu_g_mps2
         lim, a_hi, c_lo = _accel_limits(r.v1_mps, mu_g, params, r.prev_mps2, dt_s)
