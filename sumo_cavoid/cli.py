@@ -60,9 +60,14 @@ def _fail(message: str) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from sumo_cavoid import scenario as scenario_mod
+    from sumo_cavoid.scenario import study as study_mod
 
-    try:
-        scenarios = [scenario_mod.load(p) for p in args.scenarios]
+    try:  # a file with a [sumo] table is a study (docs/studies.md section 5)
+        scenarios = [
+            study_mod.load(p) if study_mod.is_study(study_mod.read_toml(Path(p)))
+            else scenario_mod.load(p)
+            for p in args.scenarios
+        ]  # fmt: skip
     except ScenarioError as e:
         return _fail(str(e))
     names = [s.name for s in scenarios]
@@ -81,6 +86,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     for sc in scenarios:
         progress = Progress(sc.name)
         try:
+            if isinstance(sc, study_mod.Study):
+                _run_study(sc, Path(args.out), backend, progress)
+                continue
             result = loop.run(sc, backend=backend, gui=args.gui, progress=progress)
             summary = results.write_run(result, Path(args.out), figures=not args.no_figures)
         except KeyboardInterrupt:  # outputs are published whole or not at all
@@ -101,6 +109,18 @@ def cmd_run(args: argparse.Namespace) -> int:
             + (f"; ended early at {_end_s(result)} s" if result.ended_early else "")
         )
     return status
+
+
+def _run_study(study, out: Path, backend: str, progress: Progress) -> None:
+    from sumo_cavoid.study import traffic
+
+    s, outcome = traffic.run_study(study, out, backend=backend, progress=progress)
+    progress.done()
+    print(
+        f"{study.name}: vehicles {s['vehicles']} ({s['controlled']} controlled), arrived "
+        f"{s['arrived']}, collisions {s['collisions']}, teleports {s['teleports']}, to "
+        f"{outcome.end_s:g} s ({outcome.wall_s:.1f} s)"
+    )
 
 
 def cmd_batch(args: argparse.Namespace) -> int:

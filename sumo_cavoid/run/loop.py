@@ -115,6 +115,7 @@ class _Group:
     members: dict[str, float]
     controller: Controller | None  # None: SUMO's own model drives them
     ids: tuple[str, ...]
+    take_on: Callable[[str], None] | None = None  # how a vehicle joins (None: as a scenario's)
 
     @property
     def set_speed_mps(self) -> np.ndarray:
@@ -135,7 +136,9 @@ class _Group:
         if EGO_ID in self.ids and EGO_ID not in present:
             return False
         for vid in joined:
-            if self.controller is None:
+            if self.take_on is not None:
+                self.take_on(vid)
+            elif self.controller is None:
                 simulation.hold_lane(vid)
             else:
                 simulation.take_control(vid)

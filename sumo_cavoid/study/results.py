@@ -45,6 +45,10 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
 
 
 RUN_FILES = frozenset(("timeseries.csv", "summary.json", "run.png"))  # what write_run writes
+# what a study run writes (study.traffic.run_study): a run directory may hold these too
+STUDY_FILES = frozenset(
+    ("summary.json", "study.json", "tripinfo.xml", "sumo.log", "model_types.add.xml")
+)
 
 
 def out_dir_problem(out: Path, names: Iterable[str] = ()) -> str | None:
@@ -75,7 +79,7 @@ def run_dir_problem(path: Path) -> str | None:
         return None
     if path.is_symlink() or not path.is_dir():
         return f"{path}: name: exists and is not a run directory (it is left as it is)"
-    foreign = sorted(p.name for p in path.iterdir() if p.name not in RUN_FILES)
+    foreign = sorted(p.name for p in path.iterdir() if p.name not in RUN_FILES | STUDY_FILES)
     if foreign:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         return (

@@ -1,0 +1,152 @@
+"""The study loop: a SUMO scenario of the user's run to its end, a share of its vehicles driven by
+one vectorised controller (docs/studies.md section 5).
+
+Each vehicle SUMO inserts is chosen or not (``Study.chosen``: its type and a seeded hash of its
+id); a chosen one joins the controller's group (``loop._Group``) when it appears and leaves when
+it arrives. Every step the group's vehicles get one controller call, their commanded speeds are
+capped where SUMO's junction model holds them (``Simulation.junction_caps``), and the observer
+is handed the step's state of every vehicle, so measures are reduced as the run goes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sumo_cavoid import sim
+from sumo_cavoid.control import registry
+from sumo_cavoid.control.interface import Observation, World
+from sumo_cavoid.run.loop import _Group, _speeds
+from sumo_cavoid.scenario.model import SUMO_MODELS
+from sumo_cavoid.scenario.study import Study
+from sumo_cavoid.sim import study as sim_study
+
+
+@dataclass(frozen=True)
+class StudyStep:
+    """One step's state, for the measures (arrays in the order of ``world.ids``)."""
+
+    time_s: float
+    world: World
+    controlled: np.ndarray  # bool: the vehicle is driven by the study's controller
+    leaders: list[str | None]  # SUMO's lane leader within the measures' range (None: none)
+    leader_gap_m: np.ndarray  # bumper to bumper (NaN: no leader)
+    leader_speed_mps: np.ndarray
+    departed: tuple[str, ...]  # inserted in the step that led here
+    arrived: tuple[str, ...]
+    teleports: int  # teleports SUMO began in that step
+    collisions: tuple[sim.Collision, ...]  # contacts first reported in that step
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """How a study run went (the measures are the observer's)."""
+
+    study: Study
+    controlled: tuple[str, ...]  # every vehicle the controller drove, in the order they entered
+    end_s: float  # SUMO's time at the end
+    wall_s: float
+
+
+def run(
+    study: Study,
+    work_dir: Path,
+    observe: Callable[[StudyStep], None],
+    backend: sim.Backend = "libsumo",
+    progress: Callable[[float], None] | None = None,
+    on_step: Callable[[], None] | None = None,
+) -> StudyRun:
+    """Run ``study`` to its end; SUMO writes its tripinfo and log into ``work_dir``.
+
+    ``on_step`` is called after every SUMO step (a test's own checks on the live simulation).
+    """
+    wall = time.perf_counter()
+    simulation = sim_study.start(study, work_dir, backend)
+    try:
+        controlled, end_s = _loop(simulation, study, observe, progress, on_step)
+    finally:
+        simulation.close()
+        simulation.cleanup()
+    return StudyRun(study, controlled, end_s, time.perf_counter() - wall)
+
+
+def _loop(simulation: sim.Simulation, study: Study, observe, progress, on_step):
+    name, dt = study.control.controller, study.step_s
+    simulation.watch_all_m = study.measures.leader_range_m
+    if name in SUMO_MODELS:
+        api = simulation.api
+
+        def take_on(vid: str) -> None:  # SUMO's model drives it, with the type's other values
+            api.vehicle.setType(vid, sim_study.model_type_id(api.vehicle.getTypeID(vid), name))
+
+        group = _Group({}, None, (), take_on)
+    else:
+        group = _Group({}, registry.resolve(name)(study, ()), (), simulation.take_on)
+    body: dict[str, tuple[float, float, float]] = {}  # max speed, decel, emergency decel
+    order: list[str] = []
+    collided: set[frozenset[str]] = set()
+    end_s = study.end_s
+    simulation.step()
+    new_collisions: tuple[sim.Collision, ...] = ()
+    teleports = simulation.teleports()
+    while True:
+        world = simulation.world()
+        departed, arrived = simulation.departed(), simulation.arrived()
+        joining = set()
+        for vid in departed:
+            if vid not in world.id_set:  # came and went within one step
+                continue
+            vtype, vmax, decel, emergency = simulation.vehicle_type(vid)
+            if study.control.share > 0 and study.chosen(vid, vtype):
+                group.members[vid] = vmax
+                body[vid] = (vmax, decel, emergency)
+                joining.add(vid)
+                order.append(vid)
+        group.update(simulation, world, joining & world.id_set)
+        for vid in arrived:
+            if group.members.pop(vid, None) is not None:
+                body.pop(vid, None)
+                simulation.let_go(vid)
+        index = world.index(group.ids)
+        controlled = np.zeros(len(world.ids), dtype=bool)
+        controlled[index] = True
+        leaders, gaps = simulation.leaders(world.ids)
+        observe(StudyStep(
+            simulation.time_s, world, controlled, leaders, gaps, _speeds(world, leaders),
+            departed, arrived, teleports, new_collisions,
+        ))  # fmt: skip
+        done = simulation.time_s >= end_s - 1e-9 if end_s is not None else False
+        if done or (simulation.expected() == 0):
+            break
+        if progress is not None and end_s:
+            progress(min(simulation.time_s / end_s, 1.0))
+        if group.ids and group.controller is not None:
+            ids = group.ids
+            speed = world.speed_mps[index]
+            limits = np.array([body[v] for v in ids], dtype=float).reshape(-1, 3)
+            obs = Observation(
+                time_s=simulation.time_s, step_s=dt, mu=study.mu, ids=ids, index=index,
+                world=world, set_speed_mps=simulation.desired_speeds(ids, limits[:, 0]),
+                leader_gap_m=gaps[index],
+                leader_speed_mps=_speeds(world, [leaders[i] for i in index]),
+            )  # fmt: skip
+            accel = np.asarray(group.controller.step(obs).accel_mps2, dtype=float)
+            v_next = np.maximum(speed + accel * dt, 0.0)
+            caps = simulation.junction_caps(ids, world, index, limits[:, 1], limits[:, 2])
+            simulation.set_speeds(ids, np.minimum(v_next, caps))
+        simulation.step()
+        if on_step is not None:
+            on_step()
+        teleports = simulation.teleports()
+        fresh = []
+        for c in simulation.collisions():
+            pair = frozenset((c.collider, c.victim))
+            if pair not in collided:  # SUMO reports a contact every step the bodies overlap
+                collided.add(pair)
+                fresh.append(c)
+        new_collisions = tuple(fresh)
+    return tuple(order), simulation.time_s

@@ -1,0 +1,401 @@
+"""Study files (TOML): a traffic-level safety study on the user's own SUMO files (docs/studies.md
+section 5).
+
+A study names a SUMO configuration (or a network and route files), a controller and the share of
+the vehicles it drives. Everything is checked here, before SUMO starts: the files exist and are
+what they claim to be, the routes name edges of the network, and the vehicle-type filter selects
+a type some vehicle uses. A bad file raises :class:`ScenarioError` (``error: FILE: FIELD: what is
+wrong`` on the command line, exit 2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import tomllib
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from sumo_cavoid.common import config
+from sumo_cavoid.common.config import ConfigError
+from sumo_cavoid.control import registry
+from sumo_cavoid.control.actuation import ActuationParams
+from sumo_cavoid.control.params import PlannerParams
+from sumo_cavoid.control.sensors import SensorParams
+from sumo_cavoid.scenario.load import NAME_MAX, NAME_PATTERN, RESERVED_NAMES, _check_controller
+from sumo_cavoid.scenario.load import _controller_params as controller_params
+from sumo_cavoid.scenario.model import SUMO_MODELS, Ego, ScenarioError
+from sumo_cavoid.scenario.road import Road
+
+TOP_KEYS = ("name", "mu", "sumo", "control", "controller", "sensors", "measures")
+DEFAULT_VTYPE = "DEFAULT_VEHTYPE"  # SUMO's type of a vehicle that names none (a passenger car)
+SUMO_STEP_S = 1.0  # SUMO's own default step length
+# options the tool sets itself (docs/studies.md section 5): a study may not set them again
+TOOL_OPTIONS = frozenset((
+    "--collision.action", "--collision.mingap-factor", "--collision.check-junctions",
+    "--tripinfo-output", "--log", "--log-file", "-l", "--step-length", "--end", "-c",
+    "--configuration-file", "-n", "--net-file", "-r", "--route-files", "-a", "--additional-files",
+))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SumoTable:
+    """The study's ``[sumo]`` table as written."""
+
+    config: str = ""  # a .sumocfg, relative to the study file
+    net_file: str = ""  # or a network and route files
+    route_files: tuple[str, ...] = ()
+    additional_files: tuple[str, ...] = ()
+    end_s: float | None = None  # default: the config's end (else: until every vehicle arrived)
+    step_s: float | None = None  # default: the config's step length (else SUMO's, 1 s)
+    options: tuple[str, ...] = ()  # passed to SUMO as they are
+
+
+@dataclass(frozen=True)
+class Control:
+    """The study's ``[control]`` table: who drives which share of the vehicles."""
+
+    controller: str = "cavoid"
+    share: float = 0.0
+    vtypes: tuple[str, ...] = ()  # vType ids, vTypeDistribution ids or vClasses; (): any
+    seed: int = 0
+    compensation: Literal["map", "exact", "paper", "none"] = "exact"  # no lane map off a route
+    actuation: Literal["plant", "lag", "ideal"] = "plant"
+    lane_width_m: float = 3.2  # SUMO's default lane width: the target corridor's width
+
+    def problems(self) -> list[tuple[str, str]]:
+        out = config.within(self, "share", 0.0, 1.0)
+        out += config.within(self, "lane_width_m", 2.0, 6.0)
+        if not 0 <= self.seed < 2**31:
+            out.append(("seed", f"must be between 0 and {2**31 - 1}, got {self.seed}"))
+        return out
+
+
+@dataclass(frozen=True)
+class Measures:
+    """The study's ``[measures]`` table."""
+
+    ttc_threshold_s: float = 3.0  # TET and TIT count time below this time to collision
+    hard_brake_mps2: float = 4.0  # a hard-braking event: deceleration beyond this
+    leader_range_m: float = 200.0  # how far ahead a vehicle's leader is looked for
+
+    def problems(self) -> list[tuple[str, str]]:
+        return config.positive(self, "ttc_threshold_s", "hard_brake_mps2", "leader_range_m")
+
+
+@dataclass(frozen=True)
+class Study:
+    """A validated study: the SUMO files resolved and checked, every default filled in."""
+
+    name: str
+    path: Path
+    mu: float
+    config_file: Path | None  # the user's .sumocfg (SUMO reads it as it is), or None
+    net_file: Path
+    route_files: tuple[Path, ...]
+    additional_files: tuple[Path, ...]
+    end_s: float | None
+    step_s: float
+    options: tuple[str, ...]
+    control: Control
+    measures: Measures
+    planner: PlannerParams
+    actuation: ActuationParams
+    sensors: SensorParams
+    vtypes: frozenset[str] | None  # the vType ids the filter selects (None: every vehicle)
+    vtype_attrs: dict[str, dict[str, str]] = field(default_factory=dict, compare=False)
+
+    # what a controller factory reads of a scenario (control.cavoid.config_of)
+    @property
+    def seed(self) -> int:
+        return self.control.seed
+
+    @property
+    def ego(self) -> Ego:
+        c = self.control
+        return Ego(controller=c.controller, compensation=c.compensation, actuation=c.actuation)
+
+    @property
+    def road(self) -> Road:
+        return Road(lane_width_m=self.control.lane_width_m)
+
+    def chosen(self, vehicle_id: str, vtype: str) -> bool:
+        """Whether the controller drives this vehicle: a seeded hash of its id below the share,
+        so the choice depends neither on the order of insertion nor on the other vehicles."""
+        if self.vtypes is not None and vtype not in self.vtypes:
+            return False
+        return draw(self.control.seed, vehicle_id) < self.control.share
+
+    def resolved(self) -> dict[str, Any]:
+        """The study with every default filled in (written beside the run's summary)."""
+        return {
+            "name": self.name, "mu": self.mu,
+            "sumo": {
+                "config": str(self.config_file) if self.config_file else None,
+                "net_file": str(self.net_file),
+                "route_files": [str(p) for p in self.route_files],
+                "additional_files": [str(p) for p in self.additional_files],
+                "end_s": self.end_s, "step_s": self.step_s, "options": list(self.options),
+            },
+            "control": dataclasses.asdict(self.control),
+            "measures": dataclasses.asdict(self.measures),
+            "controller": dataclasses.asdict(self.planner) | dataclasses.asdict(self.actuation),
+            "sensors": dataclasses.asdict(self.sensors),
+            "selected_vtypes": None if self.vtypes is None else sorted(self.vtypes),
+        }  # fmt: skip
+
+
+def draw(seed: int, vehicle_id: str) -> float:
+    """A number in [0, 1) fixed by the seed and the vehicle id alone."""
+    digest = hashlib.blake2b(f"{seed}:{vehicle_id}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big") / 2.0**64
+
+
+def is_study(data: dict[str, Any]) -> bool:
+    """A parsed TOML file is a study when it has a ``[sumo]`` table."""
+    return "sumo" in data
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The file's TOML (raises :class:`ScenarioError` for a missing or unreadable one)."""
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ScenarioError(str(path), "file", "not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(str(path), "toml", f"not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(str(path), "file", f"not UTF-8 text (byte {e.start})") from None
+    except OSError as e:
+        raise ScenarioError(str(path), "file", f"cannot be read ({e.strerror})") from None
+
+
+def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Study:
+    """Read and validate a study file (``overrides``: dotted field -> value, as a batch)."""
+    from sumo_cavoid.scenario.load import _override
+
+    path = Path(path)
+    data = read_toml(path)
+    try:
+        for key, value in (overrides or {}).items():
+            _override(data, key, value)
+        return from_mapping(data, path)
+    except ConfigError as e:
+        raise ScenarioError(str(path), e.field, e.message) from None
+
+
+def from_mapping(data: dict[str, Any], path: Path) -> Study:
+    config.check_keys(data, TOP_KEYS, "")
+    name = data.get("name", path.stem)
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise ConfigError(
+            "name",
+            f"must be 1-{NAME_MAX} letters, digits and . _ + = - (not first: . or -), got {name!r}",
+        )
+    if name in RESERVED_NAMES:
+        raise ConfigError("name", f"{name!r} is the name of an output file; choose another")
+    mu = config.coerce(data.get("mu", 0.9), float, "mu")
+    if not 0.05 <= mu <= 1.2:
+        raise ConfigError("mu", f"must be between 0.05 and 1.2, got {mu!r}")
+    table = config.build(SumoTable, data.get("sumo"), "sumo")
+    control = config.build(Control, data.get("control"), "control")
+    _check_controller(control.controller, "control.controller")
+    if control.controller not in SUMO_MODELS and not registry.takes_new_vehicles(
+        control.controller
+    ):
+        raise ConfigError(
+            "control.controller",
+            f"{control.controller!r} drives a fixed set of vehicles (it has no reindex); a "
+            "study takes vehicles on as SUMO inserts them",
+        )
+    measures = config.build(Measures, data.get("measures"), "measures")
+    planner, actuation = controller_params(data.get("controller"))
+    sensors = config.build(SensorParams, data.get("sensors"), "sensors")
+
+    here = path.parent
+    cfg_file, net, routes, adds, end_s, step_s = _sumo_files(table, here)
+    for i, option in enumerate(table.options):
+        if option.split("=")[0] in TOOL_OPTIONS:
+            raise ConfigError(
+                f"sumo.options[{i}]",
+                f"{option!r} is set by the tool or by the study's own keys (docs/studies.md "
+                "section 5)",
+            )
+    net_obj = _read_net(net, "sumo.config" if cfg_file else "sumo.net_file")
+    types, used = _check_routes(net_obj, routes, adds, net.name)
+    vtypes = None
+    if control.vtypes:
+        vtypes = _select_types(control.vtypes, types, used)
+    if control.share > 0 and control.controller in SUMO_MODELS:
+        for vtype in vtypes if vtypes is not None else used:
+            if vtype not in types and vtype != DEFAULT_VTYPE:
+                raise ConfigError(
+                    "control.controller",
+                    f"vehicle type {vtype!r} is not defined in the files; a SUMO model needs it",
+                )
+    return Study(
+        name=name, path=path, mu=mu, config_file=cfg_file, net_file=net, route_files=routes,
+        additional_files=adds, end_s=end_s, step_s=step_s, options=table.options,
+        control=control, measures=measures, planner=planner, actuation=actuation,
+        sensors=sensors, vtypes=vtypes, vtype_attrs={k: v[1] for k, v in types.items() if v[0]},
+    )  # fmt: skip
+
+
+def _file(here: Path, name: str, where: str) -> Path:
+    path = (here / name).resolve()
+    if not path.is_file():
+        raise ConfigError(where, f"no such file: {name}")
+    return path
+
+
+def _xml_root(path: Path, where: str) -> ET.Element:
+    try:
+        return ET.parse(path).getroot()
+    except ET.ParseError as e:
+        raise ConfigError(where, f"{path.name} is not XML ({e})") from None
+    except OSError as e:
+        raise ConfigError(where, f"{path.name} cannot be read ({e.strerror})") from None
+
+
+def _sumo_files(table: SumoTable, here: Path):
+    """The files SUMO reads, the end and the step: from the config, overridden by the table."""
+    if bool(table.config) == bool(table.net_file):
+        raise ConfigError("sumo", "give either config or net_file (with route_files)")
+    end_s, step_s = table.end_s, table.step_s
+    cfg_file = None
+    if table.config:
+        cfg_file = _file(here, table.config, "sumo.config")
+        root = _xml_root(cfg_file, "sumo.config")
+        if root.tag not in ("configuration", "sumoConfiguration"):
+            raise ConfigError(
+                "sumo.config", f"{table.config} is not a SUMO configuration (root <{root.tag}>)"
+            )
+        values = {el.tag: el.get("value", "") for group in root for el in group}
+        values |= {k: v for group in root for k, v in group.attrib.items()}
+        base = cfg_file.parent
+
+        def files(key: str, *aliases: str) -> tuple[Path, ...]:
+            text = next((values[k] for k in (key, *aliases) if k in values), "")
+            names = [n.strip() for n in text.replace(" ", ",").split(",") if n.strip()]
+            return tuple(_file(base, n, f"sumo.config: {key}") for n in names)
+
+        nets = files("net-file", "n")
+        if len(nets) != 1:
+            raise ConfigError("sumo.config", f"{table.config} names no net-file")
+        net = nets[0]
+        routes = files("route-files", "r")
+        adds = files("additional-files", "a")
+        if end_s is None and "end" in values:
+            end_s = _config_number(values, "end")
+        if step_s is None and "step-length" in values:
+            step_s = _config_number(values, "step-length")
+    else:
+        net = _file(here, table.net_file, "sumo.net_file")
+        if not table.route_files:
+            raise ConfigError("sumo.route_files", "at least one route file is needed")
+        routes = tuple(
+            _file(here, r, f"sumo.route_files[{i}]") for i, r in enumerate(table.route_files)
+        )
+        adds = tuple(
+            _file(here, a, f"sumo.additional_files[{i}]")
+            for i, a in enumerate(table.additional_files)
+        )
+    step_s = SUMO_STEP_S if step_s is None else step_s
+    if not 0.001 <= step_s <= 1.0:
+        raise ConfigError("sumo.step_s", f"must be between 0.001 and 1, got {step_s!r}")
+    if end_s is not None and end_s <= 0:
+        raise ConfigError("sumo.end_s", f"must be > 0, got {end_s!r}")
+    return cfg_file, net, routes, adds, end_s, step_s
+
+
+def _config_number(values: dict[str, str], key: str) -> float:
+    try:
+        return float(values[key])
+    except ValueError:
+        raise ConfigError("sumo.config", f"{key} {values[key]!r} is not a number") from None
+
+
+@functools.lru_cache(maxsize=8)
+def _net(path: str, mtime_ns: int):
+    import sumolib
+
+    return sumolib.net.readNet(path)
+
+
+def _read_net(path: Path, where: str):
+    try:
+        net = _net(str(path), path.stat().st_mtime_ns)
+    except Exception as e:  # sumolib raises whatever its XML parser does
+        message = f"{path.name} is not a SUMO network ({type(e).__name__})"
+        raise ConfigError(where, message) from None
+    if not net.getEdges():  # sumolib reads any XML, and finds no edge in a file of another kind
+        raise ConfigError(where, f"{path.name} is not a SUMO network (it has no edges)")
+    return net
+
+
+# route-file elements and the attributes naming edges
+_EDGE_ATTRS = {"route": ("edges",), "trip": ("from", "to", "via"), "flow": ("from", "to", "via")}
+_TYPED = ("vehicle", "trip", "flow")
+
+
+def _check_routes(net, routes: tuple[Path, ...], adds: tuple[Path, ...], net_name: str):
+    """Every edge a route, trip or flow names is in the network.
+
+    Returns the vehicle types the files define (id -> (vClass, attributes); a distribution's id
+    maps to its members as ``("", {"members": ...})``) and the types vehicles use.
+    """
+    types: dict[str, tuple[str, dict[str, str]]] = {}
+    used: set[str] = set()
+    for group, files in (("route_files", routes), ("additional_files", adds)):
+        for i, path in enumerate(files):
+            where = f"sumo.{group}[{i}]"
+            root = _xml_root(path, where)
+            for dist in root.iter("vTypeDistribution"):
+                members = [t.get("id", "") for t in dist.iter("vType")]
+                members += (dist.get("vTypes") or "").split()
+                types[dist.get("id", "")] = ("", {"members": " ".join(members)})
+            for vt in root.iter("vType"):
+                types[vt.get("id", "")] = (vt.get("vClass", "passenger"), dict(vt.attrib))
+            for el in root.iter():
+                for attr in _EDGE_ATTRS.get(el.tag, ()):
+                    for edge in (el.get(attr) or "").split():
+                        if not net.hasEdge(edge):
+                            owner = el.get("id") or el.tag
+                            raise ConfigError(
+                                where,
+                                f"{path.name}: {el.tag} {owner!r} names edge {edge!r}, which is "
+                                f"not in {net_name}",
+                            )
+                if el.tag in _TYPED:
+                    used.add(el.get("type", DEFAULT_VTYPE))
+    return types, used
+
+
+def _select_types(wanted: tuple[str, ...], types, used: set[str]) -> frozenset[str]:
+    """The vType ids a filter of ids, distribution ids and vClasses selects among those used."""
+    concrete: set[str] = set()
+    for vtype in used:
+        if vtype in types and types[vtype][0] == "":  # a distribution: its members
+            concrete.update(types[vtype][1]["members"].split())
+        else:
+            concrete.add(vtype)
+    selected = set()
+    for want in wanted:
+        if want in types and types[want][0] == "":
+            selected.update(types[want][1]["members"].split())
+        selected.update(
+            t for t in concrete
+            if t == want or (types.get(t, ("passenger",))[0] == want)
+        )  # fmt: skip
+    selected &= concrete
+    if not selected:
+        shown = ", ".join(sorted(concrete)) or "none"
+        raise ConfigError(
+            "control.vtypes",
+            f"selects no vehicle type the route files use (they use: {shown})",
+        )
+    return frozenset(selected)

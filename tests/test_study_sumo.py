@@ -1,0 +1,305 @@
+"""Study files on SUMO scenarios of the user's own (docs/studies.md section 5), on networks built
+here by netconvert from plain XML: a motorway merge with an acceleration lane and flows of cars
+and trucks, and a signalised crossing."""
+
+from __future__ import annotations
+
+import subprocess
+import textwrap
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from sumo_cavoid import cli
+from sumo_cavoid.scenario import study as st
+from sumo_cavoid.sim.roads import sumo_binary, sumo_env
+from sumo_cavoid.study import traffic
+
+pytestmark = pytest.mark.sumo
+
+MERGE = {
+    "m.nod.xml": """
+        <nodes>
+          <node id="A" x="0" y="0"/> <node id="R" x="100" y="-60"/>
+          <node id="M" x="400" y="0" type="priority"/> <node id="D" x="650" y="0" type="priority"/>
+          <node id="B" x="1000" y="0"/>
+        </nodes>""",
+    "m.edg.xml": """
+        <edges>
+          <edge id="main" from="A" to="M" numLanes="2" speed="25"/>
+          <edge id="ramp" from="R" to="M" numLanes="1" speed="20"/>
+          <edge id="accel" from="M" to="D" numLanes="3" speed="25"/>
+          <edge id="out" from="D" to="B" numLanes="2" speed="25"/>
+        </edges>""",
+    # the acceleration lane (accel_0) ends: ramp traffic must change lanes to go on
+    "m.con.xml": """
+        <connections>
+          <connection from="main" to="accel" fromLane="0" toLane="1"/>
+          <connection from="main" to="accel" fromLane="1" toLane="2"/>
+          <connection from="ramp" to="accel" fromLane="0" toLane="0"/>
+          <connection from="accel" to="out" fromLane="1" toLane="0"/>
+          <connection from="accel" to="out" fromLane="2" toLane="1"/>
+        </connections>""",
+    "m.rou.xml": """
+        <routes>
+          <vType id="car" vClass="passenger" length="4.5"/>
+          <vType id="truck" vClass="truck" length="12" maxSpeed="25"/>
+          <flow id="m" type="car" begin="0" end="60" vehsPerHour="1800" from="main" to="out"
+                departLane="best" departSpeed="max"/>
+          <flow id="t" type="truck" begin="0" end="60" vehsPerHour="200" from="main" to="out"
+                departLane="best" departSpeed="max"/>
+          <flow id="r" type="car" begin="0" end="60" vehsPerHour="600" from="ramp" to="out"
+                departLane="best" departSpeed="max"/>
+        </routes>""",
+    "m.sumocfg": """
+        <configuration>
+          <input><net-file value="m.net.xml"/><route-files value="m.rou.xml"/></input>
+          <time><begin value="0"/><end value="90"/><step-length value="0.1"/></time>
+        </configuration>""",
+}
+CROSSING = {
+    "x.nod.xml": """
+        <nodes>
+          <node id="C" x="0" y="0" type="traffic_light"/> <node id="W" x="-300" y="0"/>
+          <node id="E" x="300" y="0"/> <node id="N" x="0" y="300"/> <node id="S" x="0" y="-300"/>
+        </nodes>""",
+    "x.edg.xml": """
+        <edges>
+          <edge id="WC" from="W" to="C" numLanes="1" speed="15"/>
+          <edge id="CE" from="C" to="E" numLanes="1" speed="15"/>
+          <edge id="NC" from="N" to="C" numLanes="1" speed="15"/>
+          <edge id="CS" from="C" to="S" numLanes="1" speed="15"/>
+        </edges>""",
+    "x.rou.xml": """
+        <routes>
+          <vType id="east" vClass="passenger"/> <vType id="south" vClass="passenger"/>
+          <flow id="we" type="east" begin="0" end="100" period="6" from="WC" to="CE"
+                departSpeed="max"/>
+          <flow id="ns" type="south" begin="0" end="100" period="6" from="NC" to="CS"
+                departSpeed="max"/>
+        </routes>""",
+}
+
+
+def _build(root: Path, files: dict[str, str], stem: str) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (root / name).write_text(textwrap.dedent(text).strip() + "\n")
+    cmd = [sumo_binary("netconvert"), "-n", f"{stem}.nod.xml", "-e", f"{stem}.edg.xml",
+           "-o", f"{stem}.net.xml", "--no-warnings", "true"]  # fmt: skip
+    if (root / f"{stem}.con.xml").exists():
+        cmd += ["-x", f"{stem}.con.xml"]
+    subprocess.run(cmd, cwd=root, env=sumo_env(), check=True, capture_output=True)
+    return root
+
+
+@pytest.fixture(scope="module")
+def merge(tmp_path_factory) -> Path:
+    return _build(tmp_path_factory.mktemp("merge"), MERGE, "m")
+
+
+@pytest.fixture(scope="module")
+def crossing(tmp_path_factory) -> Path:
+    return _build(tmp_path_factory.mktemp("crossing"), CROSSING, "x")
+
+
+def _study(root: Path, name: str, body: str) -> Path:
+    path = root / f"{name}.toml"
+    path.write_text(f'name = "{name}"\n' + textwrap.dedent(body))
+    return path
+
+
+def _trips(path: Path) -> dict[str, dict[str, str]]:
+    return {t.get("id"): dict(t.attrib) for t in ET.parse(path).getroot().iter("tripinfo")}
+
+
+class LaneWatch:
+    """Counts lane changes (a new lane of the same edge) of the chosen vehicles, from libsumo."""
+
+    def __init__(self, study: st.Study) -> None:
+        import libsumo
+
+        self.api, self.study, self.lane, self.changes = libsumo, study, {}, 0
+
+    def __call__(self) -> None:
+        v = self.api.vehicle
+        for vid in v.getIDList():
+            if not self.study.chosen(vid, v.getTypeID(vid)):
+                continue
+            lane = v.getLaneID(vid)
+            before = self.lane.get(vid)
+            if before and before != lane and before.rsplit("_", 1)[0] == lane.rsplit("_", 1)[0]:
+                self.changes += 1
+            self.lane[vid] = lane
+
+
+@pytest.fixture(scope="module")
+def cavoid30(merge, tmp_path_factory):
+    path = _study(merge, "merge30", """
+        [sumo]
+        config = "m.sumocfg"
+        [control]
+        controller = "cavoid"
+        share = 0.3
+        actuation = "ideal"
+        seed = 0
+    """)  # fmt: skip
+    study = st.load(path)
+    watch = LaneWatch(study)
+    out = tmp_path_factory.mktemp("out")
+    summary, outcome = traffic.run_study(study, out, on_step=watch)
+    return study, summary, outcome, watch, out
+
+
+def test_share30_runs_to_its_end_with_vehicles_entering_leaving_and_changing_lanes(cavoid30):
+    study, summary, outcome, watch, out = cavoid30
+    assert outcome.end_s == pytest.approx(90.0)
+    trips = _trips(out / "merge30" / "tripinfo.xml")
+    ctl = summary["by_class"]["controlled"]
+    assert summary["controlled"] == len(outcome.controlled) > 0
+    # the controlled set is exactly the chosen vehicles among those that arrived
+    chosen_arrived = {
+        vid for vid in trips if study.chosen(vid, "truck" if vid[0] == "t" else "car")
+    }
+    assert chosen_arrived <= set(outcome.controlled)
+    assert ctl["arrived"] == len(chosen_arrived) > 0
+    assert summary["arrived"] == len(trips)
+    assert watch.changes >= 1 and ctl["lane_changes"] >= 1  # SUMO changes their lanes
+    assert summary["collisions"] == 0 and summary["teleports"] == 0
+    durations = [float(trips[v]["duration"]) for v in chosen_arrived]
+    assert ctl["mean_travel_time_s"] == pytest.approx(sum(durations) / len(durations))
+    required = "vehicles vkm collisions_as_follower tet_s tit_s2 ssm_conflicts min_ttc_s"
+    required += " hard_brakes_per_1000_vkm mean_speed_mps mean_travel_time_s"
+    for name in ("controlled", "other"):
+        assert set(required.split()) <= set(summary["by_class"][name])
+    assert {p.name for p in (out / "merge30").iterdir()} == {
+        "summary.json", "study.json", "tripinfo.xml", "sumo.log"
+    }  # fmt: skip
+
+
+def _never_brake(merge: Path, tmp: Path, name: str, share: float, seed: int):
+    path = _study(merge, name, f"""
+        [sumo]
+        config = "m.sumocfg"
+        [control]
+        controller = "never_brake"
+        share = {share}
+        seed = {seed}
+    """)  # fmt: skip
+    study = st.load(path)
+    return (study, *traffic.run_study(study, tmp))
+
+
+def test_the_controlled_set_is_fixed_by_the_seed(merge, tmp_path):
+    _, _, a = _never_brake(merge, tmp_path, "seed0", 0.3, 0)
+    _, _, b = _never_brake(merge, tmp_path, "seed0again", 0.3, 0)
+    _, _, c = _never_brake(merge, tmp_path, "seed1", 0.3, 1)
+    assert a.controlled == b.controlled
+    assert set(a.controlled) != set(c.controlled)
+
+
+def test_a_never_braking_controller_collides_and_is_counted_as_follower(merge, tmp_path):
+    _, summary, outcome = _never_brake(merge, tmp_path, "nobrake20", 0.2, 0)
+    events = summary["collision_list"]
+    assert summary["collisions"] == len(events) > 0
+    controlled = set(outcome.controlled)
+    for e in events:
+        assert e["follower_class"] == ("controlled" if e["follower"] in controlled else "other")
+        assert e["leader_class"] == ("controlled" if e["leader"] in controlled else "other")
+    for name in ("controlled", "other"):
+        n = sum(e["follower_class"] == name for e in events)
+        assert summary["by_class"][name]["collisions_as_follower"] == n
+    assert summary["by_class"]["controlled"]["collisions_as_follower"] >= 1
+
+
+def test_share0_is_sumo_alone(merge, tmp_path):
+    path = _study(merge, "share0", """
+        [sumo]
+        config = "m.sumocfg"
+        [control]
+        share = 0.0
+    """)  # fmt: skip
+    _, outcome = traffic.run_study(st.load(path), tmp_path)
+    assert outcome.controlled == ()
+    alone = tmp_path / "alone.xml"
+    subprocess.run(
+        [sumo_binary("sumo"), "-c", str(merge / "m.sumocfg"), "--tripinfo-output", str(alone),
+         "--no-step-log", "true"],
+        env=sumo_env(), check=True, capture_output=True,
+    )  # fmt: skip
+    ours, theirs = _trips(tmp_path / "share0" / "tripinfo.xml"), _trips(alone)
+    assert len(theirs) > 30
+    keys = ("depart", "departLane", "arrival", "arrivalLane", "duration", "routeLength",
+            "timeLoss")  # fmt: skip
+    assert {v: [t[k] for k in keys] for v, t in ours.items()} == {
+        v: [t[k] for k in keys] for v, t in theirs.items()
+    }
+
+
+def test_no_controlled_vehicle_passes_a_red_light(crossing, tmp_path):
+    path = _study(crossing, "red", """
+        [sumo]
+        net_file = "x.net.xml"
+        route_files = ["x.rou.xml"]
+        end_s = 100.0
+        step_s = 0.1
+        [control]
+        controller = "never_brake"
+        share = 1.0
+        vtypes = ["east"]
+    """)  # fmt: skip
+    study = st.load(path)
+    import libsumo
+
+    v, seen = libsumo.vehicle, {"red_passes": 0, "stopped": set(), "prev": {}}
+
+    def check() -> None:  # a chosen vehicle that left the approach while its light was red
+        now = {}
+        for vid in v.getIDList():
+            if not vid.startswith("we"):
+                continue
+            lane = v.getLaneID(vid)
+            if lane == "WC_0":
+                tls = v.getNextTLS(vid)
+                now[vid] = tls[0][3] if tls else ""
+                if v.getSpeed(vid) < 0.1:
+                    seen["stopped"].add(vid)
+            elif seen["prev"].get(vid) in ("r", "R"):
+                seen["red_passes"] += 1
+        seen["prev"] = now
+
+    summary, outcome = traffic.run_study(study, tmp_path, on_step=check)
+    assert set(outcome.controlled) == {x for x in outcome.controlled if x.startswith("we")}
+    assert len(outcome.controlled) >= 10
+    assert seen["stopped"] and set(seen["stopped"]) <= set(outcome.controlled)  # held at red
+    assert summary["by_class"]["controlled"]["arrived"] > 0  # and went on at green
+    assert seen["red_passes"] == 0
+
+
+BAD = [
+    ('config = "missing.sumocfg"', "sumo.config: no such file: missing.sumocfg"),
+    ('config = "m.rou.xml"', "sumo.config: m.rou.xml is not a SUMO configuration (root <routes>)"),
+    ('config = "m.nod.xml"\n', "sumo.config: m.nod.xml is not a SUMO configuration"),
+    ('net_file = "m.net.xml"\nroute_files = ["bad.rou.xml"]',
+     "sumo.route_files[0]: bad.rou.xml: flow 'f' names edge 'nowhere', which is not in m.net.xml"),
+    ('net_file = "m.rou.xml"\nroute_files = ["m.rou.xml"]',
+     "sumo.net_file: m.rou.xml is not a SUMO network"),
+    ('config = "m.sumocfg"\noptions = ["--end", "5"]',
+     "sumo.options[0]: '--end' is set by the tool"),
+    ('config = "m.sumocfg"\n[control]\nvtypes = ["bicycle"]',
+     "control.vtypes: selects no vehicle type the route files use (they use: car, truck)"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("table", "message"), BAD)
+def test_bad_study_files_are_one_line_and_exit_2(merge, tmp_path, capsys, table, message):
+    (merge / "bad.rou.xml").write_text('<routes><flow id="f" from="main" to="nowhere"/></routes>')
+    path = merge / "bad_study.toml"
+    path.write_text(f'name = "bad"\n[sumo]\n{table}\n')
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: {path}: ")
+    assert message in err
+    assert not out.exists()
