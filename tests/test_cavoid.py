@@ -182,3 +182,27 @@ def test_without_a_lane_map_the_map_mode_is_the_exact_mode(tmp_path):
         t = 0.1 * k
         obs = observe(t, world(t, 20.0 + 20.0 * t, 89.5 + 10.0 * t), ("ego",))
         assert by_map.step(obs).accel_mps2[0] == exact.step(obs).accel_mps2[0]
+
+
+def test_leader_estimate_reads_a_braking_onset_within_two_steps_and_restarts_at_a_new_target(
+    tmp_path,
+):
+    """A leader 50 m ahead braking at 8 m/s^2 from step 3; then another car is the target."""
+    sc = scenario.load(straight_scenario(tmp_path, "s", actuation="ideal", mu=MU))
+    ctrl = from_scenario(sc, ("ego",))
+    lead_v, lead_x, estimates = 20.0, 70.0, []
+    for k in range(15):
+        t = 0.1 * k
+        if k > 2:
+            lead_x += lead_v * 0.1 - 0.5 * 8.0 * 0.01
+            lead_v -= 0.8
+        w = world(t, 20.0 + 20.0 * t, lead_x, speed_mps=(20.0, lead_v))
+        ctrl.step(observe(t, w, ("ego",)))
+        estimates.append(ctrl.leader_accel[0])
+    assert estimates[2] == 0.0  # a leader at a constant speed
+    assert estimates[4] <= -4.0  # half the deceleration two steps after the onset
+    assert estimates[-1] == pytest.approx(-8.0, abs=0.05)  # a constant deceleration, no lag
+    # the same gap and speed, but another car: its acceleration is not known yet
+    w = dataclasses.replace(w, ids=("ego", "cut"), time_s=1.5)
+    ctrl.step(observe(1.5, w, ("ego",)))
+    assert ctrl.leader_accel[0] == 0.0

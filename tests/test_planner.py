@@ -34,6 +34,7 @@ S_MIN = PlannerParams(
 # interval: without the standstill hold, which overrides the optimum on purpose.
 P_OBJECTIVE = PlannerParams(comfort="none", standstill_hold=False)
 # Horizon sums of the default prediction (t_i = 0.1 i, i = 1..100), by hand:
+MU = 0.9
 SUM_T = 0.1 * 5050  # sum t_i = 505 s
 SUM_HALF_T2 = 0.5 * 0.01 * 338350  # sum t_i^2 / 2 = 1691.75 s^2 (sum i^2 = 100 101 201 / 6)
 
@@ -317,3 +318,36 @@ def test_standstill_hold():
     assert held.constraint_active[0]
     moving_off = plan(0.0, 20.0, 18.0, 1.0, 0.9, P)  # the target drives off: follow it
     assert moving_off.accel_mps2[0] > 0.0
+
+
+# A stopped car ahead of an ego at 30 m/s: the least braking that keeps the gap above d_s = 5 m
+# is v^2 / (2 (s0 - 5)), by hand: 6 m/s^2 at s0 = 80 m (between ISO 15622's 3.5 m/s^2 above
+# 20 m/s and mu g), 3 m/s^2 at s0 = 155 m (within it).
+def test_risk_latch_holds_full_braking_until_the_comfort_deceleration_would_do():
+    free = plan(30.0, 30.0, 80.0, 0.0, MU, P, leader_accel_mps2=0.0)
+    assert free.mode[0] == Mode.FOLLOW and free.accel_mps2[0] == pytest.approx(-6.0, abs=0.01)
+    held = plan(30.0, 30.0, 80.0, 0.0, MU, P, leader_accel_mps2=0.0, risk_latched=True)
+    assert held.mode[0] == Mode.RISK and held.accel_mps2[0] == pytest.approx(-MU * G_MPS2)
+    released = plan(30.0, 30.0, 155.0, 0.0, MU, P, leader_accel_mps2=0.0, risk_latched=True)
+    assert released.mode[0] == Mode.FOLLOW
+    assert released.accel_mps2[0] >= -3.5 - 1e-9  # ISO 15622's limit above 20 m/s
+
+
+def test_risk_latch_without_a_target_brakes_on_until_standstill():
+    moving = plan(10.0, 30.0, np.nan, 0.0, MU, P, risk_latched=True)
+    assert moving.mode[0] == Mode.RISK and moving.accel_mps2[0] == pytest.approx(-MU * G_MPS2)
+    stopped = plan(0.1, 30.0, np.nan, 0.0, MU, P, risk_latched=True)
+    assert stopped.mode[0] == Mode.CRUISE and stopped.accel_mps2[0] > 0.0
+    assert plan(10.0, 30.0, np.nan, 0.0, MU, P).mode[0] == Mode.CRUISE  # not latched
+
+
+def test_a_stop_ends_without_a_braking_spike():
+    """0.8 m/s, 8.85 m behind a stopped car (3.85 m to spare above d_s: 0.08 m/s^2 would do).
+
+    J1's reward for moving has all but vanished (v < 1 m/s nears v_eps), so the objective alone
+    stops at once at -mu g for a slightly larger stopped gap; the comfort profile's stopping
+    taper allows 0.5 + 0.8 / 1 = 1.3 m/s^2."""
+    spike = plan(0.8, 20.0, 8.85, 0.0, MU, P_OBJECTIVE, leader_accel_mps2=0.0)
+    assert spike.accel_mps2[0] == pytest.approx(-MU * G_MPS2)
+    smooth = plan(0.8, 20.0, 8.85, 0.0, MU, P, leader_accel_mps2=0.0)
+    assert smooth.accel_mps2[0] == pytest.approx(-1.3)

@@ -603,9 +603,10 @@ def plan(
     When even ``-mu g`` cannot keep ``s_i >= d_s``, the collision-risk branch brakes with
     ``-mu g`` (Mode.RISK, paper Fig. 11), and keeps braking so (``risk_latched``, the caller's
     memory of the last step's mode) until the comfort deceleration would keep every
-    ``s_i >= d_s`` again, or the target is gone. Without a target the ego cruises toward ``v_des``
-    with ``a = cruise_gain (v_des - v)`` held to the ISO 15622 acceleration/deceleration limits
-    (and the jerk limit when ``comfort = "iso15622"``), Mode.CRUISE. The parts are
+    ``s_i >= d_s`` again, or, with the target lost, until standstill. Without a target the ego
+    cruises toward ``v_des`` with ``a = cruise_gain (v_des - v)`` held to the ISO 15622
+    acceleration/deceleration limits (and the jerk limit when ``comfort = "iso15622"``),
+    Mode.CRUISE. The parts are
     :func:`sanitise_readings`, :func:`cruise_accel` and :func:`follow_plan`.
 
     Parameters
@@ -666,6 +667,9 @@ def plan(
         cruise = ~r.has_target
         accel[cruise] = cruise_accel(r, lim, a_hi, c_lo, params)[cruise]
         risk = r.has_target & (r.contact | ~r.ego_ok)  # no prediction from these readings
+        # a target lost while braking for it (a dropout, a car no longer seen after contact)
+        # does not end full braking, standstill does
+        risk |= r.risk_latched & ~r.has_target & (r.v1_mps > STANDSTILL_MPS)
         idx = np.flatnonzero(r.has_target & ~risk)
         if idx.size:
             f = follow_plan(r.take(idx), a_hi[idx], c_lo[idx], lim.decel_mps2[idx], params)
