@@ -134,9 +134,18 @@ def cmd_batch(args: argparse.Namespace) -> int:
     problem = results.out_dir_problem(out, [j.name for j in jobs])
     if problem:
         return _fail(problem)
-    done = 0
-    # with --resume the finished runs are not run again: count only the others
-    total = sum(not (args.resume and batch.finished(out, j)) for j in jobs)
+    done = total = 0
+
+    def on_plan(plan: batch.Plan) -> None:
+        nonlocal total
+        total = plan.todo
+        if plan.stale_lock:
+            from sumo_cavoid.study.lock import describe
+
+            print(f"note: {out}: lock: took over the lock of a batch that is no longer running "
+                  f"({describe(plan.stale_lock)})", file=sys.stderr)  # fmt: skip
+        for name, why in plan.redo.items():
+            print(f"{name}: runs again: {why}", file=sys.stderr)
 
     def on_row(row: dict) -> None:
         nonlocal done
@@ -147,14 +156,14 @@ def cmd_batch(args: argparse.Namespace) -> int:
     try:
         table = batch.run_batch(
             jobs, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-            on_row=on_row,
+            on_row=on_row, on_plan=on_plan,
         )  # fmt: skip
-    except ScenarioError as e:  # the scheduler cannot be reached: nothing was written
+    except ScenarioError as e:  # no scheduler, or another batch's lock: nothing was written
         return _fail(str(e))
     except KeyboardInterrupt:
         print("interrupted: finished runs are kept; --resume runs the rest", file=sys.stderr)
         return 130
-    failed = int((~table["status"].str.startswith("ok")).sum())
+    failed = int((table["status"] != "ok").sum())
     print(f"{len(table)} runs, {failed} failed: {out / 'summary.csv'}")
     return EXIT_FAILED if failed else EXIT_OK
 
@@ -277,7 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers", type=_workers, default=None, help="local processes (default: CPUs)"
     )
     bat.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler, e.g. tcp://h:8786")
-    bat.add_argument("--resume", action="store_true", help="skip runs that finished before")
+    bat.add_argument(
+        "--resume", action="store_true", help="skip runs that finished before with the same inputs"
+    )
     bat.set_defaults(func=cmd_batch)
 
     ben = sub.add_parser("bench", help="measure speed against SUMO's models and SciPy")

@@ -79,12 +79,10 @@ def test_local_batch_keeps_failed_runs_and_resumes(tmp_path, capsys):
     assert done.stat().st_mtime_ns == mtime
     printed = capsys.readouterr().out.splitlines()
     assert [line.split("]")[0] for line in printed[:-1]] == ["[1/2", "[2/2"]  # 2 runs left
-    assert list(pd.read_csv(out / "summary.csv")["status"]) == [
-        "ok (resumed)",
-        "ok (resumed)",
-        "failed",
-        "failed",
-    ]
+    table = pd.read_csv(out / "summary.csv")
+    assert list(table["status"]) == ["ok", "ok", "failed", "failed"]
+    assert list(table["resumed"]) == [True, True, False, False]
+    assert list(table.columns[:4]) == ["scenario", "status", "resumed", "error"]
     # `report` on the batch's directory keeps the failed run and its error in summary.csv, and
     # (no paper runs here) reports the runs with the fleet's figures, without claims
     capsys.readouterr()
@@ -194,28 +192,40 @@ def test_the_shipped_traffic_study_expands_and_validates():
 
 
 @pytest.mark.sumo
-def test_an_interrupted_batch_keeps_its_finished_runs_and_stops_the_others(tmp_path):
+def test_an_interrupted_batch_keeps_its_finished_runs_and_stops_the_others(tmp_path, monkeypatch):
     """Ctrl-C (SIGINT to the process group): one line, exit 130, finished runs listed, the runs
     in flight stopped and nothing half-written; --resume would finish the rest."""
     import signal
     import subprocess
     import sys
-    import time
 
-    base = straight_scenario(tmp_path, "base", duration_s=300.0, controller="sumo:ACC")
-    g = grid_file(tmp_path, base, '"ego.controller" = ["sumo:ACC", "cavoid"]', "seeds = [0, 1]")
+    from tests.test_reliability import HOLD_DIR, ROOT, alive, wait_for
+
+    hold = tmp_path / "hold"
+    hold.mkdir()
+    monkeypatch.setenv(HOLD_DIR, str(hold))  # tests.test_reliability:Holding waits in its runs
+    base = straight_scenario(tmp_path, "base", duration_s=3.0, controller="sumo:ACC")
+    g = grid_file(
+        tmp_path, base, '"ego.controller" = ["sumo:ACC", "tests.test_reliability:Holding"]',
+        "seeds = [0, 1]",
+    )  # fmt: skip
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "sumo_cavoid.cli", "batch", str(g), "--out", str(out),
            "--workers", "2"]  # fmt: skip
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
     )  # fmt: skip
     finished = [out / f"base__controller=sumo-ACC__seed={s}" / "summary.json" for s in (0, 1)]
-    deadline = time.monotonic() + 60
-    while not all(p.exists() for p in finished) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    time.sleep(1.0)  # the cavoid runs (300 s simulated) are now in flight
+    started = [hold / f"base__controller=tests.test_reliability-Holding__seed={s}.started"
+               for s in (0, 1)]  # fmt: skip
+    try:  # the ACC runs finished, the Holding runs are in flight
+        wait_for(lambda: all(p.exists() for p in finished + started), 60.0, "the runs")
+    except BaseException:
+        proc.kill()
+        raise
+    workers = [int(p.read_text()) for p in started]
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
@@ -224,9 +234,9 @@ def test_an_interrupted_batch_keeps_its_finished_runs_and_stops_the_others(tmp_p
     assert sorted(table["scenario"]) == [p.parent.name for p in finished]
     assert sorted(p.name for p in out.iterdir()) == sorted([*(p.parent.name for p in finished),
                                                             "summary.csv"])  # fmt: skip
-    for _ in range(50):  # multiprocessing's resource tracker ends a moment after the batch
-        alive = subprocess.run(["pgrep", "-a", "-g", str(proc.pid)], capture_output=True, text=True)
-        if not alive.stdout:
-            break
-        time.sleep(0.1)
-    assert alive.stdout == ""  # no run left behind
+    wait_for(lambda: not any(alive(w) for w in workers), 10.0, "the workers to end")
+    # multiprocessing's resource tracker ends a moment after the batch
+    wait_for(
+        lambda: not subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True).stdout,
+        10.0, "every process of the batch to end",
+    )  # fmt: skip

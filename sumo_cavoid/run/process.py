@@ -8,14 +8,21 @@ rest. A worker lives on between jobs: a new process costs its imports (about 1.5
 
 Workers are started ``spawn``: a forked child would inherit whatever libsumo or matplotlib state
 the parent had. They ignore SIGINT: Ctrl-C reaches the whole process group, and the parent alone
-answers it, by ending the workers and reporting the jobs they held as abandoned.
+answers it, by ending the workers and reporting the jobs they held as abandoned. A worker ends
+with its parent whatever ends the parent (``kill -9`` included): on Linux the kernel kills it
+(``PR_SET_PDEATHSIG``); elsewhere it notices that its parent changed (``getppid``) within a
+second, and between jobs it sees its pipe close. Either way it leaves without a traceback.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
+import os
 import signal
+import sys
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -106,7 +113,7 @@ def run_isolated(
 
 def _start(ctx, fn) -> _Worker:
     receive, send = ctx.Pipe()
-    process = ctx.Process(target=_serve, args=(fn, send), daemon=True)
+    process = ctx.Process(target=_serve, args=(fn, send, os.getpid()), daemon=True)
     if threading.current_thread() is threading.main_thread():
         # SIGINT ignored is inherited through exec; only the main thread may change handlers
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -134,12 +141,36 @@ def _end(worker: _Worker, done: bool = False) -> None:
     worker.pipe.close()
 
 
-def _serve(fn, pipe) -> None:
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+PARENT_POLL_S = 0.5  # how often a worker without PR_SET_PDEATHSIG looks for its parent
+
+
+def _die_with_parent(parent: int) -> None:
+    """End this process when ``parent`` ends: the kernel's signal where there is one, and a
+    thread that watches ``getppid`` (a process whose parent died is re-parented)."""
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        except (OSError, AttributeError):  # no libc to ask: the thread below still watches
+            pass
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)  # at once: nobody is left to take a result, nor to read a traceback
+
+    if os.getppid() != parent:  # it died before the signal was asked for
+        os._exit(1)
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _serve(fn, pipe, parent: int) -> None:
     """A worker: run the jobs the parent sends, one at a time, until it sends None (or ends)."""
+    _die_with_parent(parent)
     while True:
         try:
             job = pipe.recv()
-        except EOFError:  # the parent is gone
+        except (EOFError, OSError):  # the parent is gone
             return
         if job is None:
             return
@@ -147,4 +178,7 @@ def _serve(fn, pipe) -> None:
             reply = _Reply(fn(job), None)
         except Exception as e:  # the job fails, the worker goes on
             reply = _Reply(None, f"{type(e).__name__}: {e}")
-        pipe.send(reply)
+        try:
+            pipe.send(reply)
+        except OSError:  # the parent is gone (BrokenPipeError): nobody to tell
+            return

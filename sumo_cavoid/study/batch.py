@@ -11,9 +11,12 @@ A grid file (TOML) names base scenarios and the fields to sweep; every combinati
     "controller.t_h_s" = [1.2, 1.6]
 
 Every variant is validated before the first run starts (a bad one: exit 2, nothing written). Each
-run writes ``DIR/NAME/`` atomically; ``DIR/summary.csv`` has one row per run, failed runs included
-with their error. ``--resume`` skips runs whose ``summary.json`` exists, so a batch cut short by an
-interrupt or a killed worker finishes where it stopped.
+run writes ``DIR/NAME/`` atomically, with ``run.json``: the digest of its fully resolved scenario
+and the tool's version; ``DIR/summary.csv`` has one row per run, failed runs included with their
+error. A batch holds the lock of ``DIR`` while it writes there (``study.lock``). ``--resume``
+skips the runs that finished with the same digest and version, so a batch cut short (an
+interrupt, ``kill -9``, a killed worker) finishes where it stopped, and a run whose inputs
+changed runs again (docs/studies.md section 4).
 
 libsumo runs one simulation per process: local runs go to worker processes (one run at a time
 each, a crash failing that run alone); on Dask, a per-process lock keeps a worker with several
@@ -22,11 +25,15 @@ threads to one simulation at a time.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import functools
 import hashlib
 import itertools
+import json
 import os
 import re
+import shutil
 import socket
 import threading
 import tomllib
@@ -40,9 +47,10 @@ import pandas as pd
 
 from sumo_cavoid.common import config
 from sumo_cavoid.common.config import ConfigError
-from sumo_cavoid.scenario import NAME_MAX, ScenarioError, load
+from sumo_cavoid.scenario import NAME_MAX, Scenario, ScenarioError, load
 
 GRID_KEYS = ("scenarios", "seeds", "grid")
+RUN_META = "run.json"  # beside a run's summary.json: what it ran (digest) and with what (version)
 _LIBSUMO_LOCK = threading.Lock()
 
 
@@ -53,6 +61,56 @@ class Job:
     name: str
     path: Path
     overrides: tuple[tuple[str, Any], ...]
+    digest: str = ""  # of the resolved scenario (:func:`digest`), when it was expanded
+
+
+@functools.cache
+def tool_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("sumo-cavoid")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a batch is about to do, once it holds its directory's lock."""
+
+    todo: int  # runs to run
+    redo: dict[str, str]  # finished runs that run again (``--resume``): name -> why
+    stale_lock: dict[str, Any] | None  # the record of a dead batch's lock it took over
+
+
+@functools.lru_cache(maxsize=64)
+def _file_digest(path: str, mtime_ns: int, size: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _canonical(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (tuple, list)):
+        return [_canonical(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _canonical(v) for k, v in value.items()}
+    if isinstance(value, Path):  # a file it reads: what counts is what the file holds
+        stat = value.stat()
+        return {"sha256": _file_digest(str(value), stat.st_mtime_ns, stat.st_size)}
+    if hasattr(value, "item"):  # a NumPy scalar
+        return value.item()
+    return value
+
+
+def digest(sc: Scenario) -> str:
+    """The sha256 of the fully resolved scenario: every field with its defaults filled in, as
+    canonical JSON, with the bytes of the files it reads (the network) in place of their paths.
+    The scenario file's own path is left out: moving the files changes nothing."""
+    fields = {f.name: _canonical(getattr(sc, f.name)) for f in dataclasses.fields(sc)
+              if f.name != "path"}  # fmt: skip
+    text = json.dumps(fields, sort_keys=True, separators=(",", ":"), default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _slug(value: Any) -> str:
@@ -113,11 +171,11 @@ def expand(grid_file: Path) -> list[Job]:
                 parts = [base, *(f"{_slug(k.split('.')[-1])}={_slug(v)}" for k, v in overrides)]
                 name = _short("__".join(parts))
                 try:
-                    load(path, {**dict(overrides), "name": name})
+                    sc = load(path, {**dict(overrides), "name": name})
                 except ScenarioError as e:
                     # The override came from the grid file: name it, and the variant it made.
                     raise ScenarioError(where, f"grid: {name}: {e.field}", e.message) from None
-                jobs.append(Job(name, path, (*overrides, ("name", name))))
+                jobs.append(Job(name, path, (*overrides, ("name", name)), digest(sc)))
     names = [j.name for j in jobs]
     if len(set(names)) != len(names):
         raise ScenarioError(where, "scenarios", "two variants would write the same output name")
@@ -131,8 +189,12 @@ def run_job(job: Job, out_dir: str) -> dict[str, Any]:
 
     with _LIBSUMO_LOCK:
         try:
-            result = loop.run(load(job.path, dict(job.overrides)))
-            summary = results.write_run(result, Path(out_dir), figures=False)
+            sc = load(job.path, dict(job.overrides))
+            meta = {"scenario_digest": digest(sc), "version": tool_version()}
+            result = loop.run(sc)
+            summary = results.write_run(
+                result, Path(out_dir), figures=False, extra={RUN_META: meta}
+            )
         except Exception as e:  # a failed run is a row of the summary, not the end of the batch
             error = f"{type(e).__name__}: {e}"
             return {"scenario": job.name, "status": "failed", "error": error,
@@ -140,18 +202,46 @@ def run_job(job: Job, out_dir: str) -> dict[str, Any]:
     return {"scenario": job.name, "status": "ok", "error": "", **summary}
 
 
+def previous(out_dir: Path, job: Job) -> tuple[dict[str, Any] | None, str | None]:
+    """What ``--resume`` finds of ``job`` in ``out_dir``: (its summary row, None) when it
+    finished with the same inputs and version, else (None, why it runs again; None when it
+    never finished)."""
+    run = out_dir / job.name
+    try:
+        summary = json.loads((run / "summary.json").read_text())
+    except FileNotFoundError:
+        return None, None
+    except (OSError, ValueError):
+        return None, "its summary.json cannot be read"
+    try:
+        meta = json.loads((run / RUN_META).read_text())
+    except (OSError, ValueError):
+        return None, f"it has no readable {RUN_META} (the record of what it ran)"
+    if not isinstance(meta, dict) or meta.get("scenario_digest") != job.digest:
+        return None, "its scenario changed since it ran (or a file it reads did)"
+    if meta.get("version") != tool_version():
+        return None, f"it ran with sumo-cavoid {meta.get('version')}, this is {tool_version()}"
+    return {"scenario": job.name, "status": "ok", "error": "", **summary}, None
+
+
 def finished(out_dir: Path, job: Job) -> bool:
-    """Whether ``job`` has finished outputs in ``out_dir`` (``--resume`` skips it)."""
-    return (out_dir / job.name / "summary.json").exists()
+    """Whether ``job`` has finished outputs of its current inputs (``--resume`` skips it)."""
+    return previous(out_dir, job)[0] is not None
 
 
-def _done(out_dir: Path, job: Job) -> dict[str, Any] | None:
-    if not finished(out_dir, job):
-        return None
-    path = out_dir / job.name / "summary.json"
-    import json
+def _discard_partials(out_dir: Path, jobs: list[Job]) -> None:
+    """Remove what writers that were killed left half-done (only while holding the lock)."""
+    from sumo_cavoid.study.results import discard_partial
 
-    return {"scenario": job.name, "status": "ok", "error": "", **json.loads(path.read_text())}
+    for job in jobs:
+        discard_partial(out_dir / job.name)
+    discard_partial(out_dir / "summary.csv")
+
+
+def _table(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    first = ["scenario", "status", "resumed", "error"]
+    frame = pd.DataFrame(rows, columns=None if rows else first)
+    return frame[[*first, *(c for c in frame.columns if c not in first)]]
 
 
 def run_batch(
@@ -161,43 +251,55 @@ def run_batch(
     scheduler: str | None = None,
     resume: bool = False,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    on_plan: Callable[[Plan], None] | None = None,
 ) -> pd.DataFrame:
     """Run ``jobs`` and write ``out_dir/summary.csv``; rows in the order of ``jobs``.
 
     Raises :class:`ScenarioError` before anything is written when ``scheduler`` cannot be
-    reached.
+    reached or another batch holds the lock of ``out_dir`` (:mod:`sumo_cavoid.study.lock`).
+    ``on_plan`` is told, before the first run starts, how many runs will run and which finished
+    ones run again.
     """
-    from sumo_cavoid.study.results import write_csv
+    from sumo_cavoid.study import lock
+    from sumo_cavoid.study.results import run_dir_problem, write_csv
 
-    client = connect(scheduler) if scheduler else None
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rows: dict[str, dict[str, Any]] = {}
-    todo = []
-    for job in jobs:
-        row = _done(out_dir, job) if resume else None
-        if row is not None:
-            rows[job.name] = {**row, "status": "ok (resumed)"}
-        else:
+    with contextlib.ExitStack() as stack:
+        client = stack.enter_context(connect(scheduler)) if scheduler else None
+        stale_lock = stack.enter_context(lock.hold(out_dir))
+        _discard_partials(out_dir, jobs)
+        rows: dict[str, dict[str, Any]] = {}
+        todo, redo = [], {}
+        for job in jobs:
+            row, why = previous(out_dir, job) if resume else (None, None)
+            if row is not None:
+                rows[job.name] = {**row, "resumed": True}
+                continue
             todo.append(job)
+            if why is not None:
+                redo[job.name] = why
+                if run_dir_problem(out_dir / job.name) is None:  # stale: must not stand in
+                    shutil.rmtree(out_dir / job.name)
+        if on_plan is not None:
+            on_plan(Plan(len(todo), redo, stale_lock))
 
-    def take(row: dict[str, Any]) -> None:
-        row.pop("traceback", None)
-        rows[row["scenario"]] = row
-        if on_row is not None:
-            on_row(row)
+        def take(row: dict[str, Any]) -> None:
+            row.pop("traceback", None)
+            rows[row["scenario"]] = {**row, "resumed": False}
+            if on_row is not None:
+                on_row(row)
 
-    try:
-        if client is not None:
-            with client:
+        try:
+            if client is not None:
                 _run_dask(todo, out_dir, client, take)
-        else:
-            _run_local(todo, out_dir, workers or os.cpu_count() or 1, take)
-    finally:
-        # Written also after an interrupt: what finished is kept and listed, the rest is missing.
-        ordered = [rows[j.name] for j in jobs if j.name in rows]
-        if ordered:
-            write_csv(out_dir / "summary.csv", pd.DataFrame(ordered))
-    return pd.DataFrame([rows[j.name] for j in jobs if j.name in rows])
+            else:
+                _run_local(todo, out_dir, workers or os.cpu_count() or 1, take)
+        finally:
+            # Written also after an interrupt: what finished is kept and listed, the rest is
+            # missing.
+            ordered = [rows[j.name] for j in jobs if j.name in rows]
+            if ordered:
+                write_csv(out_dir / "summary.csv", _table(ordered))
+    return _table([rows[j.name] for j in jobs if j.name in rows])
 
 
 def _run_local(jobs: list[Job], out_dir: Path, workers: int, take) -> None:

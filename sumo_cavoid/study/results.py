@@ -45,6 +45,7 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
 
 
 RUN_FILES = frozenset(("timeseries.csv", "summary.json", "run.png"))  # what write_run writes
+BATCH_FILES = frozenset(("run.json",))  # a batch's record of what a run ran (study.batch)
 # what a study run writes (study.traffic.run_study): a run directory may hold these too
 STUDY_FILES = frozenset(
     ("summary.json", "study.json", "tripinfo.xml", "sumo.log", "model_types.add.xml")
@@ -79,7 +80,9 @@ def run_dir_problem(path: Path) -> str | None:
         return None
     if path.is_symlink() or not path.is_dir():
         return f"{path}: name: exists and is not a run directory (it is left as it is)"
-    foreign = sorted(p.name for p in path.iterdir() if p.name not in RUN_FILES | STUDY_FILES)
+    foreign = sorted(
+        p.name for p in path.iterdir() if p.name not in RUN_FILES | STUDY_FILES | BATCH_FILES
+    )
     if foreign:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         return (
@@ -126,18 +129,31 @@ def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
 
 
 def discard_partial(final: Path) -> None:
-    """Remove what an interrupted :func:`publish_dir` of ``final`` left (its temporary siblings)."""
-    for partial in final.parent.glob(f".{glob.escape(final.name)}.tmp-*"):
-        shutil.rmtree(partial, ignore_errors=True)
+    """Remove what an interrupted :func:`publish_dir`, :func:`write_text` or :func:`write_csv`
+    of ``final`` left: its temporary siblings (``.NAME.tmp-*``, ``.NAME.old-*``)."""
+    for pattern in (".{}.tmp-*", ".{}.old-*"):
+        for partial in final.parent.glob(pattern.format(glob.escape(final.name))):
+            if partial.is_dir() and not partial.is_symlink():
+                shutil.rmtree(partial, ignore_errors=True)
+            else:
+                partial.unlink(missing_ok=True)
 
 
-def write_run(result: RunResult, out_dir: Path, figures: bool = True) -> dict[str, Any]:
-    """``out_dir/NAME/{timeseries.csv, summary.json, *.png}``; returns the summary."""
+def write_run(
+    result: RunResult,
+    out_dir: Path,
+    figures: bool = True,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``out_dir/NAME/{timeseries.csv, summary.json, *.png}``, and a JSON file per entry of
+    ``extra`` (file name -> data, one of :data:`BATCH_FILES`); returns the summary."""
     summary = metrics.summary(result)
 
     def fill(tmp: Path) -> None:
         write_csv(tmp / "timeseries.csv", result.timeseries)
         write_json(tmp / "summary.json", summary)
+        for name, data in (extra or {}).items():
+            write_json(tmp / name, data)
         if figures:
             from sumo_cavoid.study.figures import run_figure
 

@@ -1,0 +1,234 @@
+"""Batches that survive ``kill -9``, one writer per output folder, and resume that notices changed
+inputs (docs/studies.md section 4). No fixed sleeps: every wait is on a file or a process, with a
+deadline."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sumo_cavoid import cli
+from sumo_cavoid.controllers import Command, Observation
+from sumo_cavoid.scenario import load
+from sumo_cavoid.study import batch, lock
+from tests.conftest import straight_scenario, write
+
+ROOT = Path(__file__).resolve().parents[1]
+NETWORKS = ROOT / "networks"
+HOLD_DIR = "SUMO_CAVOID_TEST_HOLD_DIR"
+
+
+class Holding:
+    """A plug-in that, in its first step, writes its process id to ``$HOLD_DIR/NAME.started``
+    and waits until ``$HOLD_DIR/release`` exists: a run that is surely in flight when the test
+    kills its batch. Then it holds its speed."""
+
+    def __init__(self, scenario, ids) -> None:
+        self.n, self.name, self.held = len(ids), scenario.name, False
+
+    def step(self, obs: Observation) -> Command:
+        if not self.held:
+            hold = Path(os.environ[HOLD_DIR])
+            tmp = hold / f".{self.name}.{os.getpid()}"
+            tmp.write_text(str(os.getpid()))
+            os.replace(tmp, hold / f"{self.name}.started")
+            wait_for(lambda: (hold / "release").exists(), 60.0, "the test to release the run")
+            self.held = True
+        return Command(np.zeros(self.n))
+
+
+def wait_for(condition, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"waited {timeout_s:g} s for {what}")
+        time.sleep(0.02)
+
+
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie no longer does)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    except OSError:  # no /proc: ask the kernel
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def grid(tmp_path: Path, controllers: list[str], seeds=(0, 1), base_fields=None) -> Path:
+    fields = {"duration_s": 3.0, "controller": "sumo:ACC", "actuation": "ideal"}
+    straight_scenario(tmp_path, "base", **{**fields, **(base_fields or {})})
+    values = ", ".join(f'"{c}"' for c in controllers)
+    text = (
+        f'scenarios = ["base.toml"]\nseeds = {list(seeds)}\n[grid]\n"ego.controller" = [{values}]\n'
+    )
+    return write(tmp_path, "grid", text)
+
+
+@pytest.mark.sumo
+def test_a_batch_killed_with_sigkill_takes_its_workers_and_resumes_exactly_the_rest(
+    tmp_path, monkeypatch, capsys
+):
+    hold = tmp_path / "hold"
+    hold.mkdir()
+    monkeypatch.setenv(HOLD_DIR, str(hold))
+    g = grid(tmp_path, ["sumo:ACC", "tests.test_reliability:Holding", "never_brake"])
+    jobs = batch.expand(g)
+    names = [j.name for j in jobs]
+    acc, holding, rest = names[:2], names[2:4], names[4:]
+    assert all("ACC" in n for n in acc) and all("Holding" in n for n in holding)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "sumo_cavoid.cli", "batch", str(g), "--out", str(out),
+           "--workers", "2"]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        # the two ACC runs finished, both workers are in a Holding run, two runs wait
+        started = [hold / f"{n}.started" for n in holding]
+        wait_for(lambda: all(p.exists() for p in started), 60.0, "both Holding runs to start")
+    except BaseException:
+        proc.kill()
+        raise
+    workers = [int(p.read_text()) for p in started]
+    assert proc.pid not in workers and all(alive(w) for w in workers)
+    done = {n: (out / n / "summary.json").stat().st_mtime_ns for n in acc}
+    proc.send_signal(signal.SIGKILL)
+    # the workers hold the batch's stderr too: it ends only when they are gone
+    _, err = proc.communicate(timeout=15)
+    wait_for(lambda: not any(alive(w) for w in workers), 10.0, "the workers to end")
+    assert proc.returncode == -signal.SIGKILL
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
+    assert not (out / "summary.csv").exists()  # the batch never got to write it
+    assert (out / lock.LOCK_FILE).exists()  # left by the dead batch: stale
+    # what a kill in the middle of publishing a run (or the table) leaves behind
+    (out / f".{rest[0]}.tmp-k9").mkdir()
+    (out / f".{rest[0]}.tmp-k9" / "summary.json").write_text("{}")
+    (out / ".summary.csv.tmp-99999").write_text("scenario\n")
+
+    (hold / "release").touch()
+    capsys.readouterr()
+    assert cli.main(["batch", str(g), "--out", str(out), "--workers", "2", "--resume"]) == 0
+    captured = capsys.readouterr()
+    printed = captured.out.splitlines()
+    assert sorted(line.split("]")[0] for line in printed[:-1]) == [f"[{i}/4" for i in (1, 2, 3, 4)]
+    assert {line.split("] ")[1].split(":")[0] for line in printed[:-1]} == {*holding, *rest}
+    assert printed[-1] == f"6 runs, 0 failed: {out / 'summary.csv'}"
+    assert captured.err.startswith(f"note: {out}: lock: took over the lock of a batch that is no")
+    assert f"pid {proc.pid} " in captured.err and captured.err.count("\n") == 1
+    table = pd.read_csv(out / "summary.csv")
+    assert list(table["scenario"]) == names  # every run once, in the grid's order
+    assert list(table["status"]) == ["ok"] * 6
+    assert list(table["resumed"]) == [True, True, False, False, False, False]
+    assert {n: (out / n / "summary.json").stat().st_mtime_ns for n in acc} == done
+    # nothing else: no lock, no temporary file or directory
+    assert sorted(p.name for p in out.iterdir()) == sorted([*names, "summary.csv"])
+    for n in names:
+        assert sorted(p.name for p in (out / n).iterdir()) == [
+            "run.json", "summary.json", "timeseries.csv"
+        ]  # fmt: skip
+
+
+def test_a_second_batch_on_a_locked_folder_is_refused_in_one_line(tmp_path, capsys):
+    g = grid(tmp_path, ["sumo:ACC"], seeds=[0])
+    out = tmp_path / "out"
+    with lock.hold(out) as stale:
+        assert stale is None
+        assert cli.main(["batch", str(g), "--out", str(out)]) == 2
+        captured = capsys.readouterr()
+        host = json.loads((out / lock.LOCK_FILE).read_text())["host"]
+        assert captured.err.startswith(
+            f"error: {out}: lock: another batch is writing here (pid {os.getpid()} on {host}, "
+        )
+        assert captured.err.count("\n") == 1 and captured.out == ""
+        assert sorted(p.name for p in out.iterdir()) == [lock.LOCK_FILE]
+    assert not out.exists() or not any(out.iterdir())  # the lock goes with its holder
+
+
+def test_a_lock_nobody_holds_is_taken_over(tmp_path):
+    dead = {"pid": 2**22 + 1, "host": "elsewhere", "started": 0.0}
+    (tmp_path / lock.LOCK_FILE).write_text(json.dumps(dead))
+    with lock.hold(tmp_path) as stale:
+        assert stale == dead
+        mine = json.loads((tmp_path / lock.LOCK_FILE).read_text())
+        assert mine["pid"] == os.getpid()
+    assert not (tmp_path / lock.LOCK_FILE).exists()
+
+
+def test_the_digest_is_of_the_resolved_scenario_and_the_files_it_reads(tmp_path):
+    explicit = straight_scenario(tmp_path, "a", duration_s=3.0)
+    implicit = tmp_path / "b.toml"
+    # the same scenario with mu and step_s left to their defaults (0.9, 0.1), and a comment
+    implicit.write_text(
+        "# the same run\n" + explicit.read_text().replace("step_s = 0.1\n", "").replace(
+            "mu = 0.9\n", ""
+        )
+    )  # fmt: skip
+    a, b = load(explicit), load(implicit, {"name": "a"})
+    assert batch.digest(a) == batch.digest(b)
+    assert batch.digest(load(explicit, {"mu": 0.4})) != batch.digest(a)
+    assert batch.digest(load(explicit, {"controller.t_h_s": 1.7})) != batch.digest(a)
+
+    net = tmp_path / "my.net.xml"
+    shutil.copy(NETWORKS / "straight.net.xml", net)
+    text = explicit.read_text().replace(
+        'kind = "straight"\nlanes = 2\nlane_width_m = 4.0\nlength_m = 3000.0',
+        'kind = "net"\nnet_file = "my.net.xml"\nroute = ["road"]',
+    )
+    assert 'kind = "net"' in text
+    on_net = write(tmp_path, "n", text)
+    before = batch.digest(load(on_net))
+    net.write_text(net.read_text() + "<!-- touched -->\n")
+    assert batch.digest(load(on_net)) != before
+
+
+@pytest.mark.sumo
+def test_resume_reruns_and_names_the_runs_whose_inputs_changed(tmp_path, capsys):
+    g = grid(tmp_path, ["sumo:ACC"], seeds=[0, 1])
+    out = tmp_path / "out"
+    names = [j.name for j in batch.expand(g)]
+    assert cli.main(["batch", str(g), "--out", str(out), "--workers", "1"]) == 0
+    meta = json.loads((out / names[0] / "run.json").read_text())
+    assert meta == {"scenario_digest": batch.expand(g)[0].digest, "version": batch.tool_version()}
+    # nothing changed: nothing runs
+    capsys.readouterr()
+    assert cli.main(["batch", str(g), "--out", str(out), "--resume"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == f"2 runs, 0 failed: {out / 'summary.csv'}\n" and captured.err == ""
+    # mu 0.9 -> 0.4 in the base scenario: both runs are stale
+    base = tmp_path / "base.toml"
+    base.write_text(base.read_text().replace("mu = 0.9", "mu = 0.4"))
+    # and one ran with another version of the tool (after the edit: its digest is current)
+    assert cli.main(["batch", str(g), "--out", str(out), "--resume", "--workers", "1"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.splitlines() == [
+        f"{n}: runs again: its scenario changed since it ran (or a file it reads did)"
+        for n in names
+    ]
+    assert [line.split("]")[0] for line in captured.out.splitlines()[:-1]] == ["[1/2", "[2/2"]
+    table = pd.read_csv(out / "summary.csv")
+    assert list(table["status"]) == ["ok", "ok"] and not table["resumed"].any()
+    assert table["mu"].tolist() == [0.4, 0.4]
+    run_json = out / names[1] / "run.json"
+    run_json.write_text(json.dumps({**json.loads(run_json.read_text()), "version": "0.0.1"}))
+    assert cli.main(["batch", str(g), "--out", str(out), "--resume", "--workers", "1"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == (
+        f"{names[1]}: runs again: it ran with sumo-cavoid 0.0.1, this is {batch.tool_version()}\n"
+    )
+    assert list(pd.read_csv(out / "summary.csv")["resumed"]) == [True, False]
