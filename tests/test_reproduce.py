@@ -3,7 +3,9 @@ and the report.
 
 One module-scoped fixture runs ``reproduce.run_all`` once; every test reads that directory. The
 assertions are on the numbers in each claim's ``values`` (so a failure shows the number), with the
-thresholds ``claims`` states in the claim's text.
+thresholds ``claims`` states in the claim's text, and every claim must hold with a margin of at
+least ``MIN_MARGIN``: each test derives the margin from those numbers and the thresholds
+(docs/reproduction.md section 2) and checks the claim's own ``margin`` against it.
 """
 
 from __future__ import annotations
@@ -14,11 +16,13 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from sumo_cavoid.common.units import G_MPS2
 from sumo_cavoid.study import reproduce
 from sumo_cavoid.study.claims import (
     ACCEL_TOL_MPS2,
     FINAL_GAP_TOL_M,
     PAPER_FINAL_GAP_M,
+    PAPER_MU,
     PAPER_RUNS,
     S51,
     S53,
@@ -33,6 +37,22 @@ from sumo_cavoid.study.report import write_report
 from sumo_cavoid.study.rundir import load_dir
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+MIN_MARGIN = 0.10  # issue 13: every claim holds with at least 10 % margin
+# ...but for these, which no calibrated weight lifts to 10 % (docs/reproduction.md sections 3
+# and 4): the planner brakes at mu g and the plant peaks at about 0.9 mu g. They must hold;
+# their 10 % is a strict expected failure.
+SHORT_OF_MIN_MARGIN = ("5.1-accel-bound", "5.3-accel-bound")
+
+
+def below(xs, limit: float) -> float:
+    """Margin of ``x < limit`` for every x: the smallest ``(limit - x) / limit``."""
+    return min((limit - x) / limit for x in xs)
+
+
+def check_margin(c: Claim, expected: float) -> None:
+    assert c.margin == pytest.approx(expected, abs=1e-12), (c.id, c.margin, expected)
+    floor = 0.0 if c.id in SHORT_OF_MIN_MARGIN else MIN_MARGIN
+    assert expected > floor, (c.id, expected, c.measured)
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +86,7 @@ def test_no_collision(by_id, section):
     assert len(counts) == len(SECTIONS[section])
     assert all(v == 0 for v in counts.values()), counts
     assert c.passed
+    check_margin(c, 1.0)  # a count: 1 when it holds
 
 
 @pytest.mark.sumo
@@ -75,7 +96,10 @@ def test_accel_within_mu_g(by_id, section):
     for name in SECTIONS[section]:
         peak, limit = c.values[f"max_abs_accel_mps2.{name}"], c.values[f"mu_g_mps2.{name}"]
         assert peak <= limit + ACCEL_TOL_MPS2, (name, peak, limit)
+        assert limit == pytest.approx(PAPER_MU * G_MPS2)
     assert c.passed
+    peaks = [c.values[f"max_abs_accel_mps2.{n}"] for n in SECTIONS[section]]
+    check_margin(c, below(peaks, PAPER_MU * G_MPS2))
 
 
 @pytest.mark.sumo
@@ -84,6 +108,8 @@ def test_51_settles_at_leader_speed(by_id):
     for name in S51.values():
         assert abs(c.values[f"final_speed_diff_mps.{name}"]) < SETTLED_DIFF_MPS, name
     assert c.passed
+    dv = [abs(c.values[f"final_speed_diff_mps.{n}"]) for n in S51.values()]
+    check_margin(c, below(dv, SETTLED_DIFF_MPS))
 
 
 @pytest.mark.sumo
@@ -94,6 +120,7 @@ def test_51_earlier_response_from_108(by_id):
     assert t72 is not None and t108 is not None, c.measured
     assert t108 < t72, c.measured
     assert c.passed
+    check_margin(c, (t72 - t108) / t72)  # relative to the time that must be the longer
 
 
 @pytest.mark.sumo
@@ -103,6 +130,8 @@ def test_52_final_gap_about_25_m(by_id):
         gap = c.values[f"final_gap_m.{name}"]
         assert abs(gap - PAPER_FINAL_GAP_M) <= FINAL_GAP_TOL_M, (name, gap)
     assert c.passed
+    off = [abs(c.values[f"final_gap_m.{n}"] - PAPER_FINAL_GAP_M) for n in SECTIONS["5.2"]]
+    check_margin(c, below(off, FINAL_GAP_TOL_M))  # to the nearer edge, over the half-width
 
 
 @pytest.mark.sumo
@@ -113,6 +142,8 @@ def test_52_tracks_in_step(by_id):
     for name in SECTIONS["5.2"]:
         assert abs(c.values[f"final_speed_diff_mps.{name}"]) < SETTLED_DIFF_MPS, c.measured
     assert c.passed
+    dv = [abs(c.values[f"final_speed_diff_mps.{n}"]) for n in SECTIONS["5.2"]]
+    check_margin(c, below(dv, SETTLED_DIFF_MPS))
 
 
 @pytest.mark.sumo
@@ -121,6 +152,7 @@ def test_53_no_switch_with_compensation(by_id):
     for with_c, _ in S53.values():
         assert c.values[f"target_switches.{with_c}"] == 0, c.measured
     assert c.passed
+    check_margin(c, 1.0)
 
 
 @pytest.mark.sumo
@@ -130,6 +162,7 @@ def test_53_switches_without_compensation(by_id):
         assert c.values[f"target_switches.{without}"] >= 1, c.measured
         assert c.values[f"seconds_on_lead2.{without}"] > 0.0, c.measured
     assert c.passed
+    check_margin(c, 1.0)
 
 
 @pytest.mark.sumo
@@ -138,6 +171,8 @@ def test_53_smooth_with_compensation(by_id):
     for with_c, _ in S53.values():
         assert c.values[f"speed_std_last_mps.{with_c}"] < SMOOTH_STD_MPS, c.measured
     assert c.passed
+    std = [c.values[f"speed_std_last_mps.{with_c}"] for with_c, _ in S53.values()]
+    check_margin(c, below(std, SMOOTH_STD_MPS))
 
 
 @pytest.mark.sumo
@@ -147,6 +182,8 @@ def test_53_fluctuates_more_without_compensation(by_id):
     for with_c, without in S53.values():
         assert std[without] > std[with_c], c.measured
     assert c.passed
+    # relative to the spread that must be the larger
+    check_margin(c, min((std[wo] - std[w]) / std[wo] for w, wo in S53.values()))
 
 
 @pytest.mark.sumo
@@ -158,6 +195,26 @@ def test_54_stable_tracking(by_id):
         assert abs(c.values[f"final_speed_diff_mps.{name}"]) < SETTLED_DIFF_MPS, c.measured
         assert c.values[f"speed_std_last_mps.{name}"] < SMOOTH_STD_MPS, c.measured
     assert c.passed
+    dv = [abs(c.values[f"final_speed_diff_mps.{n}"]) for n in SECTIONS["5.4"]]
+    std = [c.values[f"speed_std_last_mps.{n}"] for n in SECTIONS["5.4"]]
+    check_margin(c, min(below(dv, SETTLED_DIFF_MPS), below(std, SMOOTH_STD_MPS)))
+
+
+@pytest.mark.sumo
+def test_every_claim_has_a_margin_of_at_least_10_percent(reproduced):
+    low = {c.id: c.margin for c in reproduced.claims if c.margin is None or c.margin < MIN_MARGIN}
+    assert len(reproduced.claims) == 17
+    assert set(low) <= set(SHORT_OF_MIN_MARGIN), low
+
+
+@pytest.mark.sumo
+@pytest.mark.xfail(strict=True, reason="docs/reproduction.md section 3: plant peak ~0.9 mu g")
+@pytest.mark.parametrize("cid", SHORT_OF_MIN_MARGIN)
+def test_accel_margin_of_at_least_10_percent(by_id, cid):
+    c = by_id[cid]
+    section = cid.split("-", 1)[0]
+    peaks = [c.values[f"max_abs_accel_mps2.{n}"] for n in SECTIONS[section]]
+    assert below(peaks, PAPER_MU * G_MPS2) >= MIN_MARGIN, c.measured
 
 
 @pytest.mark.sumo
@@ -205,6 +262,7 @@ def test_write_report_is_idempotent_from_files(reproduced):
 def test_missing_runs_fail_their_claims():
     out = claims({}, {})
     assert out and not any(c.passed for c in out)
+    assert all(c.margin is None for c in out)
     assert all("missing" in c.measured for c in out)
 
 
