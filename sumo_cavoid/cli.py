@@ -78,6 +78,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     from sumo_cavoid.study import results
 
     problem = results.out_dir_problem(Path(args.out), names)
+    if not problem and args.gui:
+        from sumo_cavoid.sim import display_problem
+
+        if gui := display_problem():
+            problem = f"--gui: {gui}"
     if problem:
         return _fail(problem)
 

@@ -232,3 +232,117 @@ def test_resume_reruns_and_names_the_runs_whose_inputs_changed(tmp_path, capsys)
         f"{names[1]}: runs again: it ran with sumo-cavoid 0.0.1, this is {batch.tool_version()}\n"
     )
     assert list(pd.read_csv(out / "summary.csv")["resumed"]) == [True, False]
+
+
+# Fail fast: each bad input is one line on stderr, exit 2, nothing on stdout, nothing written.
+
+
+def fail_fast(capsys, argv: list[str], out: Path) -> str:
+    start = time.monotonic()
+    assert cli.main(argv) == 2
+    assert time.monotonic() - start < 10.0
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("\n") == 1, captured
+    assert not out.exists()
+    return captured.err
+
+
+ROUTES = '<routes>\n  <vType id="car"/>\n</routes>\n'
+NET_ROAD = 'kind = "net"\nnet_file = "{net}"\nroute = ["road"]'
+STRAIGHT_ROAD = 'kind = "straight"\nlanes = 2\nlane_width_m = 4.0\nlength_m = 3000.0'
+
+
+@pytest.mark.parametrize(
+    ("case", "expected"),
+    [
+        ("empty", "file: is empty"),
+        ("comments_only", "file: is empty"),
+        (
+            "os.path:join",
+            "ego.controller: controller 'os.path:join' is a function that does not "
+            "declare it returns a controller; annotate it",
+        ),
+        ("os:path", "ego.controller: controller 'os:path' is a module, not a controller class"),
+        (
+            "sumo_cavoid.control.interface:Command",
+            "ego.controller: controller 'sumo_cavoid.control.interface:Command' is a class "
+            "without a step method",
+        ),
+        (
+            "builtins:len",
+            "ego.controller: controller 'builtins:len' cannot be called as factory(scenario, ids)",
+        ),
+        (
+            "routes_as_net",
+            "road.net_file: not a SUMO network (its root element is <routes>, not <net>)",
+        ),
+        ("empty_net", "road.net_file: not a SUMO network (ParseError)"),
+    ],
+)
+def test_bad_inputs_fail_fast_in_one_line(tmp_path, capsys, case, expected):
+    path = straight_scenario(tmp_path, "s", duration_s=3.0)
+    if case == "empty":
+        path.write_text("")
+    elif case == "comments_only":
+        path.write_text("# a scenario, one day\n\n")
+    elif ":" in case:
+        path.write_text(path.read_text().replace('controller = "cavoid"', f'controller = "{case}"'))
+    else:
+        (tmp_path / "my.net.xml").write_text(ROUTES if case == "routes_as_net" else "")
+        path.write_text(path.read_text().replace(STRAIGHT_ROAD, NET_ROAD.format(net="my.net.xml")))
+    out = tmp_path / "out"
+    err = fail_fast(capsys, ["run", str(path), "--out", str(out)], out)
+    assert err.startswith(f"error: {path}: {expected}"), err
+
+
+def test_controller_factories_are_inspected_not_called():
+    from sumo_cavoid.control import registry
+
+    assert registry.plugin_problem("sumo_cavoid.control.cavoid:from_scenario") is None  # -> Cavoid
+    assert registry.plugin_problem("tests.test_reliability:Holding") is None  # a class with step
+    assert registry.plugin_problem("tests.test_reliability:annotated") is None
+    assert "does not declare" in registry.plugin_problem("tests.test_reliability:unannotated")
+
+
+def annotated(scenario, ids) -> Holding:
+    raise AssertionError("a factory is not called when the file is loaded")
+
+
+def unannotated(scenario, ids):
+    raise AssertionError("a factory is not called when the file is loaded")
+
+
+def test_gui_without_a_display_fails_at_once(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    path = straight_scenario(tmp_path, "s", duration_s=3.0)
+    out = tmp_path / "out"
+    err = fail_fast(capsys, ["run", str(path), "--gui", "--out", str(out)], out)
+    assert err == (
+        "error: --gui: no display to open sumo-gui on (DISPLAY and WAYLAND_DISPLAY are unset); "
+        "run without --gui\n"
+    )
+
+
+def test_a_port_where_no_scheduler_answers_fails_within_the_timeout(tmp_path, capsys):
+    """Something listens but says nothing: a Dask Client would wait for ever."""
+    pytest.importorskip("distributed")
+    import socket
+    import threading
+
+    from sumo_cavoid.scenario import ScenarioError
+
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(8)
+        accepted = []
+        threading.Thread(target=lambda: accepted.append(server.accept()), daemon=True).start()
+        address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+        start = time.monotonic()
+        with pytest.raises(ScenarioError) as e:
+            batch.connect(address, timeout_s=1.0)
+        assert time.monotonic() - start < 5.0
+    assert str(e.value) == (
+        f"{address}: --scheduler: cannot connect: no Dask scheduler answered within 1 s"
+    )

@@ -200,7 +200,7 @@ BAD = [
     (
         "plugin_not_callable",
         _replace('controller = "cavoid"', 'controller = "os:path"'),
-        "ego.controller: unknown controller 'os:path'",
+        "ego.controller: controller 'os:path' is a module, not a controller class or factory",
     ),
 ]
 

@@ -6,11 +6,20 @@ object with ``step(observation) -> Command`` (``interface.Controller``). Built-i
 import paths and imported only when a run builds them, so validating a scenario file does not
 import the planner (and Numba). SUMO's own car-following models (``"sumo:ACC"`` ...) are not
 controllers of this registry: SUMO drives those vehicles (``scenario.model.SUMO_MODELS``).
+
+A ``module:factory`` name is checked when the scenario is loaded, without calling anything
+(:func:`plugin_problem`): a class must define ``step`` and be constructible as
+``cls(scenario, ids)``; a function must take ``(scenario, ids)`` and declare that it returns a
+controller, with a return annotation naming a class that defines ``step`` (or ``Controller``).
+Calling a factory to see what it returns could be slow or have effects, and a function's
+signature alone cannot tell a factory from ``os.path.join``. Registered names are trusted.
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
+import typing
 from collections.abc import Callable
 from typing import Any
 
@@ -65,15 +74,48 @@ def resolve(name: str) -> Factory:
     raise KeyError(name)
 
 
-def is_plugin_name(name: str) -> bool:
-    """Whether ``name`` resolves to a callable factory (checked when a scenario is loaded)."""
-    if name in BUILTINS and name not in _REGISTRY:
-        return True  # known without importing it
+def _is_controller_class(obj: Any) -> bool:
+    return isinstance(obj, type) and callable(getattr(obj, "step", None))
+
+
+def plugin_problem(name: str) -> str | None:
+    """Why ``name`` is not a controller factory (a phrase), or None: checked when a scenario is
+    loaded, by inspection only (the module docstring says what is accepted)."""
+    if name in _REGISTRY or name in BUILTINS:
+        return None  # registered on purpose; the built-ins are known without importing them
+    if ":" not in name:
+        return "unknown"
     try:
         factory = resolve(name)
-    except (KeyError, ImportError, AttributeError, ValueError):
-        return False
-    return callable(factory)
+    except ImportError as e:
+        return f"cannot be imported ({type(e).__name__}: {e})"
+    except (AttributeError, ValueError):
+        return "names nothing in its module"
+    if not callable(factory):
+        return f"is a {type(factory).__name__}, not a controller class or factory"
+    try:
+        inspect.signature(factory).bind(None, ())
+    except TypeError:
+        return "cannot be called as factory(scenario, ids)"
+    except ValueError:  # a built-in without a signature: nothing to go by
+        return "has no signature to check; wrap it in a class with a step method"
+    if isinstance(factory, type):
+        return None if _is_controller_class(factory) else "is a class without a step method"
+    try:
+        returns = typing.get_type_hints(factory).get("return")
+    except Exception:  # an annotation that does not resolve
+        returns = None
+    if returns is Controller or _is_controller_class(returns):
+        return None
+    return (
+        "is a function that does not declare it returns a controller; annotate it "
+        "(def factory(scenario, ids) -> MyController) with a class that has a step method"
+    )
+
+
+def is_plugin_name(name: str) -> bool:
+    """Whether ``name`` resolves to a controller factory (:func:`plugin_problem`)."""
+    return plugin_problem(name) is None
 
 
 def takes_new_vehicles(name: str) -> bool:

@@ -68,6 +68,8 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
         raise ScenarioError(str(path), "file", f"not UTF-8 text (byte {e.start})") from None
     except OSError as e:
         raise ScenarioError(str(path), "file", f"cannot be read ({e.strerror})") from None
+    if not data:  # nothing but defaults is almost surely the wrong file, not a scenario
+        raise ScenarioError(str(path), "file", "is empty")
     try:
         for key, value in (overrides or {}).items():
             _override(data, key, value)
@@ -81,11 +83,16 @@ def _takes_new_vehicles(name: str) -> bool:
 
 
 def _check_controller(name: str, field: str) -> None:
-    if name not in SUMO_MODELS and not registry.is_plugin_name(name):
+    if name in SUMO_MODELS:
+        return
+    problem = "unknown" if name.startswith("sumo:") else registry.plugin_problem(name)
+    if problem == "unknown":
         choices = ", ".join([*registry.BUILTINS, *SUMO_MODELS, *sorted(registry.registered())])
         raise ConfigError(
             field, f"unknown controller {name!r}; choose from {choices} or 'module:factory'"
         )
+    if problem:
+        raise ConfigError(field, f"controller {name!r} {problem}")
 
 
 def _override(data: dict[str, Any], dotted: str, value: Any) -> None:
@@ -209,12 +216,32 @@ def _read_net(path: str, mtime_ns: int):
     return sumolib.net.readNet(path)
 
 
+def _root_element(path: Path) -> str:
+    """The tag of an XML file's root element (gzip-compressed or not), read from its start."""
+    import gzip
+    import xml.etree.ElementTree as ET
+
+    try:
+        with path.open("rb") as raw:
+            gz = raw.read(2) == b"\x1f\x8b"
+        with (gzip.open if gz else open)(path, "rb") as f:
+            _, elem = next(ET.iterparse(f, events=("start",)))
+    except (ET.ParseError, OSError, EOFError, StopIteration) as e:
+        raise ConfigError("road.net_file", f"not a SUMO network ({type(e).__name__})") from None
+    return elem.tag
+
+
 def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
     """Check a ``kind = "net"`` route against its network.
 
     Every edge must exist and lead to the next. Vehicles depart on the first edge, so its lane
     count and length bound where they start; returns those and the most lanes of any edge.
     """
+    root = _root_element(net_path)
+    if root != "net":  # sumolib would read a route file as an empty network
+        raise ConfigError(
+            "road.net_file", f"not a SUMO network (its root element is <{root}>, not <net>)"
+        )
     try:
         net = _read_net(str(net_path), net_path.stat().st_mtime_ns)
     except Exception as e:  # sumolib raises whatever its XML parser does

@@ -292,6 +292,21 @@ def start(scenario: Scenario, backend: Backend = "libsumo", gui: bool = False) -
     return launch(net, routes, scenario.step_s, scenario.seed, backend, gui)
 
 
+def display_problem() -> str | None:
+    """Why sumo-gui cannot open a window here (one line), or None. On X11 and Wayland systems
+    it needs a display; without one it would retry its connection for about a minute."""
+    import os
+    import sys
+
+    if sys.platform in ("darwin", "win32"):
+        return None
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return None
+    return (
+        "no display to open sumo-gui on (DISPLAY and WAYLAND_DISPLAY are unset); run without --gui"
+    )
+
+
 def launch(
     net: Path,
     routes: Callable[[str], str],
@@ -306,6 +321,9 @@ def launch(
     ssm_file = Path(tmp.name) / "ssm.xml"
     route_path = Path(tmp.name) / "scenario.rou.xml"
     route_path.write_text(routes(str(ssm_file)))
+    if gui and (problem := display_problem()):
+        tmp.cleanup()
+        raise RuntimeError(problem)
     cmd = command(net, route_path, step_s, seed, ssm_file, gui)
     if gui or backend == "traci":
         import os

@@ -335,10 +335,38 @@ def connect(scheduler: str, timeout_s: float = 10.0):
         if scheme in ("tcp", "tls"):
             # probe first: a Client that fails to connect complains again when it is collected
             socket.create_connection(parse_host_port(location), timeout=timeout_s).close()
+        if scheme == "tcp":
+            _ask_identity(scheduler, timeout_s)
         return Client(scheduler, timeout=timeout_s)
     except (OSError, ValueError, TypeError) as e:  # bad address, refused, timed out
         message = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise ScenarioError(scheduler, "--scheduler", f"cannot connect: {message}") from None
+
+
+def _ask_identity(scheduler: str, timeout_s: float) -> None:
+    """Raise unless a Dask scheduler answers at ``scheduler`` within ``timeout_s``: a Client
+    waits for ever on a port where something else listens."""
+    import asyncio
+
+    from distributed.core import rpc
+
+    try:
+        asyncio.get_running_loop()
+        return  # inside an event loop (a notebook): the Client's own timeout has to do
+    except RuntimeError:
+        pass
+
+    async def ask() -> dict:
+        async with rpc(scheduler, timeout=timeout_s) as remote:
+            return await remote.identity()
+
+    try:
+        identity = asyncio.run(asyncio.wait_for(ask(), timeout_s))
+    except OSError:  # TimeoutError included
+        raise OSError(f"no Dask scheduler answered within {timeout_s:g} s") from None
+    kind = identity.get("type") if isinstance(identity, dict) else None
+    if kind != "Scheduler":
+        raise OSError(f"a Dask {kind or 'peer'} answered, not a scheduler")
 
 
 def _run_dask(jobs: list[Job], out_dir: Path, client, take) -> None:
