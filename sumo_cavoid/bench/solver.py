@@ -105,7 +105,8 @@ def solver_benchmark(
     """
     from scipy.optimize import minimize
 
-    params = PlannerParams()
+    # the comfort-free interval: the one search_interval, the grid and SLSQP search too
+    params = PlannerParams(comfort="none")
     rng = np.random.default_rng(seed)
     per_vehicle: dict[int, float] = {}
     for n in sizes:

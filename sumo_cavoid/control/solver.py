@@ -103,12 +103,17 @@ def set_vehicle(x, c, w):
     dt, tau_r = c.dt_s, c.gap_recovery_s
     d, rate = x[DEF], x[RATE]
     t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
+    # without a deficit (D = 0, so rho <= 0) e(t) <= 0 and the centre does not move
+    shifted = tau_r > 0.0 and d > 0.0
+    decay_step = math.exp(-dt / tau_r) if shifted else 1.0
+    decay = 1.0  # exp(-t_i / tau) by recursion: one library call per vehicle, not per step
     for i in range(t.size):
         t[i] = (i + 1) * dt  # as prediction.horizon_times
         tau2 = min(t[i], t_lim2)
         ci = x[CTR]
-        if tau_r > 0.0:
-            ci -= max((d + (rate + d / tau_r) * t[i]) * math.exp(-t[i] / tau_r), 0.0)
+        if shifted:
+            decay *= decay_step
+            ci -= max((d + (rate + d / tau_r) * t[i]) * decay, 0.0)
         g[i] = (x[S0] + ((v2 + a2 * tau2) * t[i] - 0.5 * a2 * tau2 * tau2)) - ci
 
 
