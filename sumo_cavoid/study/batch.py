@@ -10,6 +10,11 @@ A grid file (TOML) names base scenarios and the fields to sweep; every combinati
     "ego.controller" = ["cavoid", "sumo:ACC"]
     "controller.t_h_s" = [1.2, 1.6]
 
+A base file may be a study file (a ``[sumo]`` table, docs/studies.md section 5): its variants
+run through the study runner, ``seeds`` set ``control.seed``, and each ``summary.csv`` row has a
+column per swept field and ``seed`` after the first four, then the summary with its classes as
+``CLASS.FIELD`` columns (:mod:`.sweep`).
+
 Every variant is validated before the first run starts (a bad one: exit 2, nothing written). Each
 run writes ``DIR/NAME/`` atomically, with ``run.json``: the digest of its fully resolved scenario
 and the tool's version; ``DIR/summary.csv`` has one row per run, failed runs included with their
@@ -48,6 +53,8 @@ import pandas as pd
 from sumo_cavoid.common import config
 from sumo_cavoid.common.config import ConfigError
 from sumo_cavoid.scenario import NAME_MAX, Scenario, ScenarioError, load
+from sumo_cavoid.scenario import study as study_file
+from sumo_cavoid.scenario.study import Study
 
 GRID_KEYS = ("scenarios", "seeds", "grid")
 RUN_META = "run.json"  # beside a run's summary.json: what it ran (digest) and with what (version)
@@ -62,6 +69,12 @@ class Job:
     path: Path
     overrides: tuple[tuple[str, Any], ...]
     digest: str = ""  # of the resolved scenario (:func:`digest`), when it was expanded
+    kind: str = "scenario"  # or "study": a study file (docs/studies.md section 5)
+
+    def swept(self) -> dict[str, Any]:
+        """The grid's values of this variant (``summary.csv`` has a column per field)."""
+        seed = "control.seed" if self.kind == "study" else "seed"
+        return {("seed" if k == seed else k): v for k, v in self.overrides if k != "name"}
 
 
 @functools.cache
@@ -93,6 +106,8 @@ def _canonical(value: Any) -> Any:
         return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, (tuple, list)):
         return [_canonical(v) for v in value]
+    if isinstance(value, (set, frozenset)):  # in a fixed order: its repr changes per process
+        return sorted(_canonical(v) for v in value)
     if isinstance(value, Mapping):
         return {str(k): _canonical(v) for k, v in value.items()}
     if isinstance(value, Path):  # a file it reads: what counts is what the file holds
@@ -103,7 +118,7 @@ def _canonical(value: Any) -> Any:
     return value
 
 
-def digest(sc: Scenario) -> str:
+def digest(sc: Scenario | Study) -> str:
     """The sha256 of the fully resolved scenario: every field with its defaults filled in, as
     canonical JSON, with the bytes of the files it reads (the network) in place of their paths.
     The scenario file's own path is left out: moving the files changes nothing."""
@@ -162,20 +177,23 @@ def expand(grid_file: Path) -> list[Job]:
     keys = list(grid)
     for file in files:
         path = (grid_file.parent / file).resolve()
+        # a study file (a [sumo] table) sweeps its [control] seed (docs/studies.md section 5)
+        is_study = study_file.is_study(study_file.read_toml(path))
+        read, kind = (study_file.load, "study") if is_study else (load, "scenario")
         for combo in itertools.product(*(grid[k] for k in keys)):
             for seed in seeds:
                 overrides = list(zip(keys, combo, strict=True))
                 if seed is not None:
-                    overrides.append(("seed", seed))
-                base = load(path).name  # validates the base file on its own first
+                    overrides.append(("control.seed" if is_study else "seed", seed))
+                base = read(path).name  # validates the base file on its own first
                 parts = [base, *(f"{_slug(k.split('.')[-1])}={_slug(v)}" for k, v in overrides)]
                 name = _short("__".join(parts))
                 try:
-                    sc = load(path, {**dict(overrides), "name": name})
+                    sc = read(path, {**dict(overrides), "name": name})
                 except ScenarioError as e:
                     # The override came from the grid file: name it, and the variant it made.
                     raise ScenarioError(where, f"grid: {name}: {e.field}", e.message) from None
-                jobs.append(Job(name, path, (*overrides, ("name", name)), digest(sc)))
+                jobs.append(Job(name, path, (*overrides, ("name", name)), digest(sc), kind))
     names = [j.name for j in jobs]
     if len(set(names)) != len(names):
         raise ScenarioError(where, "scenarios", "two variants would write the same output name")
@@ -189,17 +207,48 @@ def run_job(job: Job, out_dir: str) -> dict[str, Any]:
 
     with _LIBSUMO_LOCK:
         try:
-            sc = load(job.path, dict(job.overrides))
-            meta = {"scenario_digest": digest(sc), "version": tool_version()}
-            result = loop.run(sc)
-            summary = results.write_run(
-                result, Path(out_dir), figures=False, extra={RUN_META: meta}
-            )
+            if job.kind == "study":
+                summary = _run_study(job, Path(out_dir))
+            else:
+                sc = load(job.path, dict(job.overrides))
+                meta = {"scenario_digest": digest(sc), "version": tool_version()}
+                result = loop.run(sc)
+                summary = results.write_run(
+                    result, Path(out_dir), figures=False, extra={RUN_META: meta}
+                )
         except Exception as e:  # a failed run is a row of the summary, not the end of the batch
-            error = f"{type(e).__name__}: {e}"
-            return {"scenario": job.name, "status": "failed", "error": error,
+            return {**failed_row(job, f"{type(e).__name__}: {e}"),
                     "traceback": traceback.format_exc()}  # fmt: skip
-    return {"scenario": job.name, "status": "ok", "error": "", **summary}
+    return _row(job, summary)
+
+
+def _run_study(job: Job, out_dir: Path) -> dict[str, Any]:
+    """A study variant's run (``study.traffic.run_study``), with the batch's record of it."""
+    from sumo_cavoid.study import traffic
+    from sumo_cavoid.study.results import write_json
+
+    study = study_file.load(job.path, dict(job.overrides))
+    meta = {"scenario_digest": digest(study), "version": tool_version()}
+    summary, _ = traffic.run_study(study, out_dir)
+    # Written after the run's folder is published: a batch killed in between finds no record
+    # and runs it again with --resume.
+    write_json(out_dir / job.name / RUN_META, meta)
+    return summary
+
+
+def _row(job: Job, summary: dict[str, Any]) -> dict[str, Any]:
+    """A finished run's summary row; a study's with its swept values and its classes flat."""
+    if job.kind != "study":
+        return {"scenario": job.name, "status": "ok", "error": "", **summary}
+    from sumo_cavoid.study.sweep import flat_row
+
+    return {"scenario": job.name, "status": "ok", "error": "", **job.swept(), **flat_row(summary)}
+
+
+def failed_row(job: Job, error: str) -> dict[str, Any]:
+    """A failed run's summary row (a study's with its swept values)."""
+    swept = job.swept() if job.kind == "study" else {}
+    return {"scenario": job.name, "status": "failed", "error": error, **swept}
 
 
 def previous(out_dir: Path, job: Job) -> tuple[dict[str, Any] | None, str | None]:
@@ -221,7 +270,7 @@ def previous(out_dir: Path, job: Job) -> tuple[dict[str, Any] | None, str | None
         return None, "its scenario changed since it ran (or a file it reads did)"
     if meta.get("version") != tool_version():
         return None, f"it ran with sumo-cavoid {meta.get('version')}, this is {tool_version()}"
-    return {"scenario": job.name, "status": "ok", "error": "", **summary}, None
+    return _row(job, summary), None
 
 
 def finished(out_dir: Path, job: Job) -> bool:
@@ -311,8 +360,7 @@ def _run_local(jobs: list[Job], out_dir: Path, workers: int, take) -> None:
     from sumo_cavoid.study.results import discard_partial
 
     def finish(end) -> None:
-        take(end.result if end.ok else {"scenario": end.job.name, "status": "failed",
-                                        "error": end.error})  # fmt: skip
+        take(end.result if end.ok else failed_row(end.job, end.error))
 
     run_isolated(
         functools.partial(run_job, out_dir=str(out_dir)), jobs, workers, finish,
@@ -379,5 +427,4 @@ def _run_dask(jobs: list[Job], out_dir: Path, client, take) -> None:
         try:
             take(fut.result())
         except Exception as e:  # a lost worker fails that run only
-            take({"scenario": by_key[fut.key].name, "status": "failed",
-                  "error": f"{type(e).__name__}: {e}"})  # fmt: skip
+            take(failed_row(by_key[fut.key], f"{type(e).__name__}: {e}"))

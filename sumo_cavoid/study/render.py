@@ -39,6 +39,20 @@ FLEET_FIELDS = (
     ("ended_early", "ended early", "{:d}"),
 )
 
+# ...and of study runs (docs/studies.md section 5): the whole traffic, by class in summary.csv
+STUDY_FIELDS = (
+    ("controller", "controller", "{}"),
+    ("share", "share", "{:.2f}"),
+    ("seed", "seed", "{:d}"),
+    ("vehicles", "vehicles", "{:d}"),
+    ("controlled", "controlled", "{:d}"),
+    ("arrived", "arrived", "{:d}"),
+    ("collisions", "collisions", "{:d}"),
+    ("teleports", "teleports", "{:d}"),
+    ("vkm", "veh-km", "{:.1f}"),
+    ("wall_s", "wall [s]", "{:.1f}"),
+)
+
 
 def summary_frame(runs: RunSet) -> pd.DataFrame:
     """One row per run (the summary fields), failed runs included with their error."""
@@ -51,6 +65,16 @@ def summary_frame(runs: RunSet) -> pd.DataFrame:
         }
         for n, s in runs.summaries.items()
     ]
+    if runs.studies:
+        from sumo_cavoid.study.sweep import SEED_FIELD, flat_row, flatten, swept_fields
+
+        swept = [k for k in swept_fields(runs.resolved) if k != SEED_FIELD]
+        for n, s in runs.studies.items():
+            flat = flatten(runs.resolved[n])
+            rows.append({
+                "scenario": n, "status": "ok", "error": "", **{k: flat.get(k) for k in swept},
+                **{k: v for k, v in flat_row(s).items() if k != "scenario"},
+            })  # fmt: skip
     rows += [{"scenario": n, "status": "failed", "error": e} for n, e in runs.failed.items()]
     order = {n: i for i, n in enumerate(PAPER_RUNS)}
     rows.sort(key=lambda r: (order.get(r["scenario"], len(order)), r["scenario"]))
@@ -61,6 +85,8 @@ def _cell(summary: Mapping[str, Any], key: str, spec: str) -> str:
     v = summary.get(key)
     if v is None:
         return "-"
+    if spec == "{}":
+        return str(v)
     if isinstance(v, float) and not math.isfinite(v):
         return "-"
     return spec.format(int(v) if spec.endswith("d}") else float(v))
@@ -110,14 +136,19 @@ def render_markdown(
                 f"{margin_text(c)} | {'pass' if c.passed else '**FAIL**'} |"
             )
         lines.append("")
-    lines += ["## Runs", ""]
-    lines.append("| run | " + " | ".join(h for _, h, _ in fields) + " |")
-    lines.append("|---" * (len(fields) + 1) + "|")
-    for name in _ordered(runs.summaries):
-        s = runs.summaries[name]
-        lines.append(f"| {name} | " + " | ".join(_cell(s, k, f) for k, _, f in fields) + " |")
+    tables = [("Runs", fields, runs.summaries)] if runs.summaries or not runs.studies else []
+    if runs.studies:
+        tables.append(("Study runs", STUDY_FIELDS, runs.studies))
+    for heading, columns, summaries in tables:
+        lines += [f"## {heading}", ""]
+        lines.append("| run | " + " | ".join(h for _, h, _ in columns) + " |")
+        lines.append("|---" * (len(columns) + 1) + "|")
+        for name in _ordered(summaries):
+            s = summaries[name]
+            lines.append(f"| {name} | " + " | ".join(_cell(s, k, f) for k, _, f in columns) + " |")
+        lines.append("")
     if figs:
-        lines += ["", "## Figures", ""]
+        lines += ["## Figures", ""]
     for caption, path in figs:
         rel = path.relative_to(out_dir).as_posix()
         lines += [f"![{_md_escape(caption)}]({rel})", "", caption, ""]
@@ -134,9 +165,14 @@ def _intro(claim_list: list[Claim], runs: RunSet) -> str:
     if is_paper_set(runs):
         passed = sum(c.passed for c in claim_list)
         return f"{passed} of {len(claim_list)} claims hold. {_timing_text(runs)}"
+    if runs.studies and not runs.summaries:
+        return (
+            f"{len(runs.studies)} study runs finished, {len(runs.failed)} failed. Measures by "
+            "class are in summary.csv (CLASS.FIELD columns) and each run's summary.json."
+        )
     return (
-        f"{len(runs.summaries)} runs finished, {len(runs.failed)} failed. The fleet figures "
-        "cover every driven vehicle (summary.json, fleet_*)."
+        f"{len(runs.summaries) + len(runs.studies)} runs finished, {len(runs.failed)} failed. "
+        "The fleet figures cover every driven vehicle (summary.json, fleet_*)."
     )
 
 
@@ -190,16 +226,20 @@ def render_html(claim_list: list[Claim], runs: RunSet, figs: list[tuple[str, Pat
                 f'<td class="num">{e(margin_text(c))}</td><td class="{cls}">{word}</td></tr>'
             )
         parts.append("</table>")
-    parts += [
-        "<h2>Runs</h2>",
-        '<table class="runs">',
-        "<tr><th>run</th>" + "".join(f"<th>{e(h)}</th>" for _, h, _ in fields) + "</tr>",
-    ]
-    for name in _ordered(runs.summaries):
-        s = runs.summaries[name]
-        cells = "".join(f'<td class="num">{e(_cell(s, k, f))}</td>' for k, _, f in fields)
-        parts.append(f"<tr><td>{e(name)}</td>{cells}</tr>")
-    parts.append("</table>")
+    tables = [("Runs", fields, runs.summaries)] if runs.summaries or not runs.studies else []
+    if runs.studies:
+        tables.append(("Study runs", STUDY_FIELDS, runs.studies))
+    for heading, columns, summaries in tables:
+        parts += [
+            f"<h2>{heading}</h2>",
+            '<table class="runs">',
+            "<tr><th>run</th>" + "".join(f"<th>{e(h)}</th>" for _, h, _ in columns) + "</tr>",
+        ]
+        for name in _ordered(summaries):
+            s = summaries[name]
+            cells = "".join(f'<td class="num">{e(_cell(s, k, f))}</td>' for k, _, f in columns)
+            parts.append(f"<tr><td>{e(name)}</td>{cells}</tr>")
+        parts.append("</table>")
     if figs:
         parts.append("<h2>Figures</h2>")
     for caption, path in figs:

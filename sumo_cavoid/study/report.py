@@ -6,14 +6,15 @@
 directory (each file atomically: temporary name, then rename): ``figures/*.png`` (the paper's
 Figs. 12, 13, 15, 16 laid out as in the paper, plus control panels per section), ``claims.json``
 (:mod:`.claims`), ``summary.csv`` (one row per run, failed runs included with their error),
-``report.md`` and a self-contained ``report.html`` (:mod:`.render`).
+``report.md`` and a self-contained ``report.html`` (:mod:`.render`). On a sweep of study runs,
+``figures/sweep.png`` and ``sweep.csv`` instead (:mod:`.sweep`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from sumo_cavoid.study import figures, results
+from sumo_cavoid.study import figures, results, sweep
 from sumo_cavoid.study.claims import (
     PAPER_MU,
     S51,
@@ -47,9 +48,14 @@ def write_report(out_dir: Path) -> list[Claim]:
     out_dir = Path(out_dir)
     runs = load_dir(out_dir)
     if not is_paper_set(runs):  # a batch or a study: its runs and the fleet's figures
+        figs = []
+        if runs.studies:  # a sweep of study runs: its measures against the swept value
+            records, figs = sweep.write_sweep(runs.studies, runs.resolved, out_dir / "figures")
+            if records:
+                results.write_csv(out_dir / "sweep.csv", sweep.records_frame(records))
         results.write_csv(out_dir / "summary.csv", summary_frame(runs))
-        results.write_text(out_dir / "report.md", render_markdown([], runs, [], out_dir))
-        results.write_text(out_dir / "report.html", render_html([], runs, []))
+        results.write_text(out_dir / "report.md", render_markdown([], runs, figs, out_dir))
+        results.write_text(out_dir / "report.html", render_html([], runs, figs))
         return []
     claim_list = claims(runs.summaries, runs.timeseries)
     figs = draw_figures(runs, out_dir / "figures")

@@ -2,13 +2,15 @@
 
 Everything the report shows comes from the directory's files alone (``NAME/summary.json`` and
 ``NAME/timeseries.csv`` of each run, plus ``reproduce.json`` if ``reproduce.run_all`` wrote it),
-so ``sumo-cavoid report DIR`` rebuilds exactly what ``sumo-cavoid reproduce`` wrote.
+so ``sumo-cavoid report DIR`` rebuilds exactly what ``sumo-cavoid reproduce`` wrote. A study run
+(docs/studies.md section 5) has no time series: its ``summary.json`` and ``study.json`` (the
+resolved study) are read instead.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +19,7 @@ import pandas as pd
 from sumo_cavoid.study.claims import PAPER_RUNS
 
 META_FILE = "reproduce.json"
+STUDY_FILE = "study.json"  # beside a study run's summary.json: the study it ran, resolved
 
 
 @dataclass(frozen=True)
@@ -27,6 +30,8 @@ class RunSet:
     timeseries: dict[str, pd.DataFrame]
     failed: dict[str, str]  # name -> error
     meta: dict[str, Any]  # reproduce.json, or {} when the directory was not made by run_all
+    studies: dict[str, dict[str, Any]] = field(default_factory=dict)  # study runs' summaries
+    resolved: dict[str, dict[str, Any]] = field(default_factory=dict)  # and their study.json
 
 
 def load_dir(out_dir: Path) -> RunSet:
@@ -52,8 +57,23 @@ def load_dir(out_dir: Path) -> RunSet:
                 failed[str(row.scenario)] = str(row.error)
     summaries: dict[str, dict[str, Any]] = {}
     series: dict[str, pd.DataFrame] = {}
+    studies: dict[str, dict[str, Any]] = {}
+    resolved: dict[str, dict[str, Any]] = {}
     for sub in sorted(p for p in out_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
         if sub.name in failed or not (sub / "summary.json").exists():
+            continue
+        if (sub / STUDY_FILE).exists() and not (sub / "timeseries.csv").exists():
+            try:
+                summary = json.loads((sub / "summary.json").read_text())
+                study = json.loads((sub / STUDY_FILE).read_text())
+            except ValueError as e:
+                failed[sub.name] = f"unreadable output ({type(e).__name__})"
+                continue
+            if not isinstance(summary, dict) or not isinstance(summary.get("by_class"), dict) \
+                    or not isinstance(study, dict):  # fmt: skip
+                failed[sub.name] = "unreadable output (not this tool's files)"
+                continue
+            studies[sub.name], resolved[sub.name] = summary, study
             continue
         if not (sub / "timeseries.csv").exists():
             failed[sub.name] = "timeseries.csv missing"
@@ -71,7 +91,7 @@ def load_dir(out_dir: Path) -> RunSet:
     for name in meta.get("runs", ()):
         if name not in summaries and name not in failed:
             failed[name] = "no output found"
-    return RunSet(summaries, series, failed, meta)
+    return RunSet(summaries, series, failed, meta, studies, resolved)
 
 
 def is_paper_set(runs: RunSet) -> bool:
