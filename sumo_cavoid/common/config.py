@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import math
 import types
 import typing
@@ -45,9 +46,15 @@ def check_keys(table: Mapping[str, Any], valid: typing.Iterable[str], where: str
             raise ConfigError(join(where, key), unknown_key_message(key, valid))
 
 
+def shown(text: str) -> str:
+    """``text`` as it is when it prints on one line, else quoted with escapes."""
+    return text if text.isprintable() and text else json.dumps(text)
+
+
 def join(where: str, key: str | int) -> str:
     if isinstance(key, int):
         return f"{where}[{key}]"
+    key = shown(key)  # one line, never empty
     return f"{where}.{key}" if where else key
 
 
@@ -57,6 +64,15 @@ def _type_name(tp: Any) -> str:
     )
 
 
+def _short(value: Any) -> str:
+    """``repr(value)``, cut short: a value in a message is a hint, not a dump."""
+    try:
+        text = repr(value)
+    except ValueError:  # an integer of more digits than Python prints
+        return "an integer of too many digits"
+    return text if len(text) <= 40 else f"{text[:20]}...({len(text)} characters)"
+
+
 def coerce(value: Any, tp: Any, field: str) -> Any:
     """Check ``value`` against the annotation ``tp`` (float, int, str, bool, Literal, Optional)."""
     origin = typing.get_origin(tp)
@@ -64,7 +80,7 @@ def coerce(value: Any, tp: Any, field: str) -> Any:
         choices = typing.get_args(tp)
         if value not in choices:
             shown = ", ".join(repr(c) for c in choices)
-            raise ConfigError(field, f"must be one of {shown}, got {value!r}")
+            raise ConfigError(field, f"must be one of {shown}, got {_short(value)}")
         return value
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -73,26 +89,30 @@ def coerce(value: Any, tp: Any, field: str) -> Any:
         return coerce(value, args[0], field)
     if origin is tuple:  # tuple[X, ...]: a TOML array of X
         if not isinstance(value, list | tuple):
-            raise ConfigError(field, f"must be a list, got {value!r}")
+            raise ConfigError(field, f"must be a list, got {_short(value)}")
         item = typing.get_args(tp)[0]
         return tuple(coerce(v, item, join(field, i)) for i, v in enumerate(value))
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(field, f"must be true or false, got {value!r}")
+            raise ConfigError(field, f"must be true or false, got {_short(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(field, f"must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(field, f"must be finite, got {value!r}")
-        return float(value)
+            raise ConfigError(field, f"must be a number, got {_short(value)}")
+        try:  # TOML integers have no bound, floats do
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            raise ConfigError(field, f"must be finite, got {_short(value)}")
+        return number
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(field, f"must be an integer, got {value!r}")
+            raise ConfigError(field, f"must be an integer, got {_short(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(field, f"must be a string, got {value!r}")
+            raise ConfigError(field, f"must be a string, got {_short(value)}")
         return value
     raise TypeError(f"unsupported field type {tp!r} for {field}")
 

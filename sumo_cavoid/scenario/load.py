@@ -57,17 +57,7 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
         For a missing or unreadable file, a TOML syntax error, or any bad field.
     """
     path = Path(path)
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ScenarioError(str(path), "file", "not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(str(path), "toml", f"not valid TOML ({e})") from None
-    except UnicodeDecodeError as e:
-        raise ScenarioError(str(path), "file", f"not UTF-8 text (byte {e.start})") from None
-    except OSError as e:
-        raise ScenarioError(str(path), "file", f"cannot be read ({e.strerror})") from None
+    data = read_toml(path)
     if not data:  # nothing but defaults is almost surely the wrong file, not a scenario
         raise ScenarioError(str(path), "file", "is empty")
     try:
@@ -76,6 +66,27 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
         return from_mapping(data, path)
     except ConfigError as e:
         raise ScenarioError(str(path), e.field, e.message) from None
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The file's TOML (raises :class:`ScenarioError` for a missing, unreadable or bad one)."""
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ScenarioError(str(path), "file", "not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(str(path), "toml", f"not valid TOML ({e})") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(str(path), "file", f"not UTF-8 text (byte {e.start})") from None
+    except IsADirectoryError:
+        raise ScenarioError(str(path), "file", "is a directory") from None
+    except OSError as e:
+        raise ScenarioError(str(path), "file", f"cannot be read ({e.strerror})") from None
+    except ValueError as e:  # an integer of more digits than Python converts; a NUL in the path
+        raise ScenarioError(str(path), "toml", f"not readable ({e})") from None
+    except RecursionError:
+        raise ScenarioError(str(path), "toml", "nested too deeply") from None
 
 
 def _takes_new_vehicles(name: str) -> bool:
@@ -95,20 +106,26 @@ def _check_controller(name: str, field: str) -> None:
         raise ConfigError(field, f"controller {name!r} {problem}")
 
 
+OVERRIDE_PART = re.compile(r"([A-Za-z0-9_]+)(?:\[([0-9]+)\])?")  # ASCII digits only
+
+
 def _override(data: dict[str, Any], dotted: str, value: Any) -> None:
     """Set ``data[a][b]...`` from ``"a.b"``; ``"vehicle[1].x"`` indexes the array of tables."""
+    field = config.shown(dotted)
     node: Any = data
     parts = dotted.split(".")
     for depth, part in enumerate(parts):
-        name, _, index = part.partition("[")
+        match = OVERRIDE_PART.fullmatch(part)
+        if not match:
+            raise ConfigError(field, f"{part!r}: write a field as table.key or table[0].key")
+        name, index = match.groups()
         last = depth == len(parts) - 1
-        if index:
-            items = node.get(name)
-            if not re.fullmatch(r"[0-9]+\]", index):
-                raise ConfigError(dotted, f"{part!r}: write an index as {name}[0], {name}[1], ...")
-            i = int(index[:-1])  # ASCII digits only (isdigit() would take "²")
+        if not isinstance(node, dict):
+            raise ConfigError(field, f"{parts[depth - 1]!r} is not a table")
+        if index is not None:
+            items, i = node.get(name), int(index)
             if not isinstance(items, list) or not 0 <= i < len(items):
-                raise ConfigError(dotted, f"the scenario has no {name}[{i}] to override")
+                raise ConfigError(field, f"the scenario has no {name}[{i}] to override")
             if last:
                 items[i] = value
             node = items[i]
@@ -116,8 +133,6 @@ def _override(data: dict[str, Any], dotted: str, value: Any) -> None:
             node[name] = value
         else:
             node = node.setdefault(name, {})
-            if not isinstance(node, dict):
-                raise ConfigError(dotted, f"{name} is not a table")
 
 
 def _number(data: Mapping[str, Any], key: str, default: float, lo: float, hi: float) -> float:
@@ -171,7 +186,7 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     if road.kind == "net":
         net_path = (path.parent / road.net_file).resolve()
         if not net_path.is_file():
-            raise ConfigError("road.net_file", f"no such file: {road.net_file}")
+            raise ConfigError("road.net_file", f"no such file: {config.shown(road.net_file)}")
         lanes, max_lanes, length = _net_route(net_path, road)
     ego = config.build(Ego, data.get("ego"), "ego")
     _check_controller(ego.controller, "ego.controller")

@@ -22,6 +22,7 @@ from sumo_cavoid.scenario.road import Road
 SUMO_MODELS = ("sumo:ACC", "sumo:CACC", "sumo:IDM", "sumo:EIDM", "sumo:Krauss")
 VEHICLE_LENGTH_M = 4.5
 VEHICLE_WIDTH_M = 1.8
+MAX_TRAFFIC = 100_000  # background vehicles of one run: beyond, memory runs out before SUMO starts
 
 
 class ScenarioError(ValueError):
@@ -164,6 +165,12 @@ class Traffic:
             if o.depart_s == 0.0:
                 front = front_position_m(ego, o)
                 taken.append((o.lane, front - o.length_m, front))
+        count = road.lanes * (end / spacing + (duration_s * v / spacing if self.inflow else 0.0))
+        if count > MAX_TRAFFIC:
+            raise config.ConfigError(
+                "traffic.flow_veh_h",
+                f"would place about {count:.3g} vehicles on this road; at most {MAX_TRAFFIC}",
+            )
         slots = []
         for lane in range(road.lanes):
             for front in np.arange(VEHICLE_LENGTH_M + lane * spacing / road.lanes, end, spacing):

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,13 @@ from sumo_cavoid.control import registry
 from sumo_cavoid.control.actuation import ActuationParams
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.sensors import SensorParams
-from sumo_cavoid.scenario.load import NAME_MAX, NAME_PATTERN, RESERVED_NAMES, _check_controller
+from sumo_cavoid.scenario.load import (
+    NAME_MAX,
+    NAME_PATTERN,
+    RESERVED_NAMES,
+    _check_controller,
+    read_toml,
+)
 from sumo_cavoid.scenario.load import _controller_params as controller_params
 from sumo_cavoid.scenario.model import SUMO_MODELS, Ego, ScenarioError
 from sumo_cavoid.scenario.road import Road
@@ -159,21 +164,6 @@ def is_study(data: dict[str, Any]) -> bool:
     return "sumo" in data
 
 
-def read_toml(path: Path) -> dict[str, Any]:
-    """The file's TOML (raises :class:`ScenarioError` for a missing or unreadable one)."""
-    try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ScenarioError(str(path), "file", "not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(str(path), "toml", f"not valid TOML ({e})") from None
-    except UnicodeDecodeError as e:
-        raise ScenarioError(str(path), "file", f"not UTF-8 text (byte {e.start})") from None
-    except OSError as e:
-        raise ScenarioError(str(path), "file", f"cannot be read ({e.strerror})") from None
-
-
 def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Study:
     """Read and validate a study file (``overrides``: dotted field -> value, as a batch)."""
     from sumo_cavoid.scenario.load import _override
@@ -248,7 +238,7 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
 def _file(here: Path, name: str, where: str) -> Path:
     path = (here / name).resolve()
     if not path.is_file():
-        raise ConfigError(where, f"no such file: {name}")
+        raise ConfigError(where, f"no such file: {config.shown(name)}")
     return path
 
 
