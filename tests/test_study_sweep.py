@@ -154,3 +154,40 @@ def test_study_digest_is_the_same_in_every_process(sweep_dir):
         for seed in ("1", "2", "3")
     }  # fmt: skip
     assert len(digests) == 1
+
+
+def test_shipped_example_study_runs_end_to_end_at_reduced_size(tmp_path):
+    """scripts/example_study: its network built by netconvert, its grid valid as shipped, and a
+    reduced grid of it (40 s, shares 0 and 1, both controllers, one seed) run and reported."""
+    import runpy
+    import shutil
+
+    folder = tmp_path / "example_study"
+    shipped = HERE.parent / "scripts" / "example_study"
+    shutil.copytree(shipped, folder, ignore=shutil.ignore_patterns("*.net.xml", "__pycache__"))
+    script = runpy.run_path(str(folder / "run.py"))
+    script["build"](folder)
+    jobs = batch.expand(folder / "grid.toml")  # as shipped: 5 shares x 2 controllers x 3 seeds
+    assert len(jobs) == 30 and len({j.digest for j in jobs}) == 30
+    small = folder / "small.toml"
+    small.write_text(
+        textwrap.dedent("""
+        scenarios = ["study.toml"]
+        seeds = [0]
+        [grid]
+        "sumo.end_s" = [40.0]
+        "control.share" = [0.0, 1.0]
+        "control.controller" = ["cavoid", "sumo:ACC"]
+    """)
+    )
+    out = tmp_path / "out"
+    assert script["main"](["--grid", str(small), "--out", str(out), "--workers", "2"]) == 0
+    table = pd.read_csv(out / "summary.csv").set_index(["control.share", "control.controller"])
+    assert set(table["status"]) == {"ok"}
+    for model in ("cavoid", "sumo:ACC"):
+        full = table.loc[(1.0, model)]
+        assert full["vehicles"] > 10 and full["controlled"] == full["vehicles"]
+        # the acceleration lane and the dropped lane end: controlled vehicles change lanes
+        assert full["controlled.lane_changes"] > 0
+        assert table.loc[(0.0, model)]["controlled"] == 0
+    assert (out / "figures" / "sweep.png").exists() and (out / "report.html").exists()
