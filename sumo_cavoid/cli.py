@@ -102,7 +102,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             return 130
         except Exception as e:  # one failed run must not stop the others
             progress.done()
-            print(f"{sc.name}: failed: {type(e).__name__}: {e}", file=sys.stderr)
+            notes = "".join(f" ({n})" for n in getattr(e, "__notes__", ()))
+            print(f"{sc.name}: failed: {type(e).__name__}: {e}{notes}", file=sys.stderr)
             status = EXIT_FAILED
             continue
         progress.done()

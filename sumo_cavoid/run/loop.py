@@ -58,11 +58,13 @@ def run(
     wall = time.perf_counter()
     simulation = sim.start(scenario, backend=backend, gui=gui)
     try:
-        trace = _loop(simulation, scenario, progress)
-    finally:
-        simulation.close()
-    ssm = read_ssm(simulation.ssm_file)
-    simulation.cleanup()
+        try:
+            trace = _loop(simulation, scenario, progress)
+        finally:
+            simulation.close()
+        ssm = read_ssm(simulation.ssm_file)
+    finally:  # a failed run leaves no temporary files either
+        simulation.cleanup()
     return RunResult(
         scenario=scenario,
         timeseries=_frame(trace.rows),
@@ -180,6 +182,15 @@ def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
 
 
 def _loop(simulation: sim.Simulation, scenario: Scenario, progress) -> _Trace:
+    clock = [0.0]  # the run's time, for the note on an error
+    try:
+        return _steps(simulation, scenario, progress, clock)
+    except Exception as e:  # SUMO, or a controller, failed: say when (docs/outputs.md section 5)
+        e.add_note(f"at t = {clock[0]:g} s")
+        raise
+
+
+def _steps(simulation: sim.Simulation, scenario: Scenario, progress, clock: list[float]) -> _Trace:
     simulation.step()  # SUMO inserts every vehicle departing at t = 0: this state is t = 0
     t0 = simulation.time_s
     profiled = {v.id: v for v in scenario.vehicles if not v.controller}
@@ -194,7 +205,7 @@ def _loop(simulation: sim.Simulation, scenario: Scenario, progress) -> _Trace:
     ended_early = False
     seen: set[str] = set()
     for k in range(scenario.steps + 1):
-        t = k * dt
+        t = clock[0] = k * dt
         world = simulation.world()
         arrivals = world.id_set - seen
         for vid in arrivals & profiled.keys():  # this package drives the profiled ones

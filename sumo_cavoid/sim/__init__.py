@@ -292,6 +292,18 @@ def start(scenario: Scenario, backend: Backend = "libsumo", gui: bool = False) -
     return launch(net, routes, scenario.step_s, scenario.seed, backend, gui)
 
 
+def libsumo() -> ModuleType:
+    """The libsumo module. Its import prints a pyarrow version warning on standard output (which
+    must stay the commands' results alone); this package uses none of its pyarrow calls."""
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        import libsumo
+
+    return libsumo
+
+
 def display_problem() -> str | None:
     """Why sumo-gui cannot open a window here (one line), or None. On X11 and Wayland systems
     it needs a display; without one it would retry its connection for about a minute."""
@@ -325,15 +337,21 @@ def launch(
         tmp.cleanup()
         raise RuntimeError(problem)
     cmd = command(net, route_path, step_s, seed, ssm_file, gui)
-    if gui or backend == "traci":
-        import os
+    try:
+        if gui or backend == "traci":
+            import contextlib
+            import io
+            import os
 
-        import traci as api
+            import traci as api
 
-        os.environ.setdefault("SUMO_HOME", sumo_home())
-        api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
-    else:
-        import libsumo as api
-
-        api.start(cmd)
+            os.environ.setdefault("SUMO_HOME", sumo_home())
+            with contextlib.redirect_stdout(io.StringIO()):  # its "Retrying in 1 seconds"
+                api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
+        else:
+            api = libsumo()
+            api.start(cmd)
+    except BaseException:
+        tmp.cleanup()
+        raise
     return Simulation(api, step_s, ssm_file, tmp, Path(net))

@@ -24,12 +24,22 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary name, then rename (readers never see half a file)."""
+def _replace(path: Path, write: Callable[[Path], None]) -> None:
+    """``write(tmp)``, then rename ``tmp`` to ``path``: readers never see half a file, and a
+    failed write (a full disk) leaves nothing, the old ``path`` included, changed."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary name, then rename (:func:`_replace`)."""
+    _replace(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def write_json(path: Path, data: Any) -> None:
@@ -38,10 +48,8 @@ def write_json(path: Path, data: Any) -> None:
 
 
 def write_csv(path: Path, frame: pd.DataFrame) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    frame.to_csv(tmp, index=False, float_format="%.10g")
-    os.replace(tmp, path)
+    """Write ``frame`` as CSV, atomically (:func:`_replace`)."""
+    _replace(path, lambda tmp: frame.to_csv(tmp, index=False, float_format="%.10g"))
 
 
 RUN_FILES = frozenset(("timeseries.csv", "summary.json", "run.png"))  # what write_run writes
