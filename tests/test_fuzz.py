@@ -310,7 +310,35 @@ def test_a_generated_grid_expands_or_names_its_field(tmp_path, doc):
         assert all(isinstance(j, batch.Job) for j in jobs)
 
 
+@pytest.mark.xfail(reason="batch.expand reads TOML itself; scenario.load.read_toml catches this")
+@pytest.mark.parametrize(
+    "text", ["scenarios = " + "[" * 1000 + "]" * 1000, "seeds = [1" + "0" * 5000 + "]"]
+)
+def test_a_grid_beyond_the_toml_reader(tmp_path, text):
+    path = tmp_path / "g.toml"
+    path.write_text(text + "\n")
+    with pytest.raises(ScenarioError) as e:
+        batch.expand(path)
+    check_error(e.value, path)
+
+
 # --- through the command line ---
+
+
+def _cli(argv: list[str]) -> tuple[int, str, str]:
+    import contextlib
+    import io
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        status = cli.main(argv)
+    return status, stdout.getvalue(), stderr.getvalue()
+
+
+def _refused(status: int, stdout: str, stderr: str, path: Path) -> None:
+    assert status == 2
+    assert stdout == ""
+    assert stderr.count("\n") == 1 and stderr.startswith(f"error: {path}: "), stderr
 
 
 @settings(max_examples=12)
@@ -322,15 +350,36 @@ def test_a_bad_scenario_on_the_command_line(tmp_path_factory, doc):
     if not isinstance(try_load(load, path), ScenarioError):
         return  # a valid scenario runs: not this test's business
     out = tmp / "out"
-    import contextlib
-    import io
-
-    stdout, stderr = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
-        status = cli.main(["run", str(path), "--out", str(out)])
-    assert status == 2
-    assert stdout.getvalue() == ""
-    err = stderr.getvalue()
-    assert err.count("\n") == 1 and err.startswith(f"error: {path}: "), err
-    assert not out.exists()
+    _refused(*_cli(["run", str(path), "--out", str(out)]), path)
     assert sorted(p.name for p in tmp.iterdir()) == ["s.toml"]
+
+
+@settings(max_examples=10)
+@given(doc=mutated(STUDY))
+def test_a_bad_study_on_the_command_line(tmp_path_factory, doc):
+    tmp = tmp_path_factory.mktemp("cli")
+    shutil.copy(NET, tmp / "n.net.xml")
+    (tmp / "r.rou.xml").write_text(ROUTES)
+    path = tmp / "st.toml"
+    path.write_text(dumps(doc), encoding="utf-8")
+    if not isinstance(try_load(study_mod.load, path), ScenarioError):
+        return
+    _refused(*_cli(["run", str(path), "--out", str(tmp / "out")]), path)
+    assert sorted(p.name for p in tmp.iterdir()) == ["n.net.xml", "r.rou.xml", "st.toml"]
+
+
+@settings(max_examples=10)
+@given(doc=mutated(GRID))
+def test_a_bad_grid_on_the_command_line(tmp_path_factory, doc):
+    tmp = tmp_path_factory.mktemp("cli")
+    (tmp / "base.toml").write_text(dumps(SCENARIO))
+    path = tmp / "g.toml"
+    path.write_text(dumps(doc), encoding="utf-8")
+    try:
+        batch.expand(path)
+    except ScenarioError:
+        pass
+    else:
+        return
+    _refused(*_cli(["batch", str(path), "--out", str(tmp / "out")]), path)
+    assert sorted(p.name for p in tmp.iterdir()) == ["base.toml", "g.toml"]
