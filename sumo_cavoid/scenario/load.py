@@ -117,6 +117,9 @@ def _override(data: dict[str, Any], dotted: str, value: Any) -> None:
     for depth, part in enumerate(parts):
         match = OVERRIDE_PART.fullmatch(part)
         if not match:
+            name = part.partition("[")[0]
+            if "[" in part:
+                raise ConfigError(field, f"{part!r}: write an index as {name}[0], {name}[1], ...")
             raise ConfigError(field, f"{part!r}: write a field as table.key or table[0].key")
         name, index = match.groups()
         last = depth == len(parts) - 1
