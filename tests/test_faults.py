@@ -215,3 +215,16 @@ def test_the_output_folder_made_unwritable_mid_run(tmp_path, monkeypatch, capsys
     assert status == 1 and stdout == ""
     assert stderr.count("\n") == 1 and "Permission denied" in stderr, stderr
     assert _left(out) == []
+
+
+def test_sumo_killed_leaves_no_process_or_connection(tmp_path):
+    """In process: the dead SUMO is reaped (no zombie), its TraCI connection dropped, and
+    the error says when."""
+    import traci
+
+    path = _scenario(tmp_path, controller="tests.test_faults:KillsSumo")
+    with pytest.raises(traci.FatalTraCIError) as e:
+        loop.run(load(path), backend="traci")
+    assert e.value.__notes__ == [f"at t = {(FAULT_STEP - 1) * 0.1:g} s"]  # its next command
+    assert _children("sumo") == []
+    assert not any(label.startswith("sumo_cavoid-") for label in traci.connection._connections)
