@@ -54,6 +54,7 @@ from sumo_cavoid.common import config
 from sumo_cavoid.common.config import ConfigError
 from sumo_cavoid.scenario import NAME_MAX, Scenario, ScenarioError, load
 from sumo_cavoid.scenario import study as study_file
+from sumo_cavoid.scenario.load import read_toml
 from sumo_cavoid.scenario.study import Study
 
 GRID_KEYS = ("scenarios", "seeds", "grid")
@@ -153,6 +154,10 @@ def expand(grid_file: Path) -> list[Job]:
         raise ScenarioError(where, "file", f"not UTF-8 text (byte {e.start})") from None
     except OSError as e:
         raise ScenarioError(where, "file", f"cannot be read ({e.strerror})") from None
+    except ValueError as e:  # an integer of more digits than Python converts
+        raise ScenarioError(where, "toml", f"not readable ({e})") from None
+    except RecursionError:
+        raise ScenarioError(where, "toml", "nested too deeply") from None
     try:
         config.check_keys(data, GRID_KEYS, "")
         files = data.get("scenarios")
@@ -178,7 +183,7 @@ def expand(grid_file: Path) -> list[Job]:
     for file in files:
         path = (grid_file.parent / file).resolve()
         # a study file (a [sumo] table) sweeps its [control] seed (docs/studies.md section 5)
-        is_study = study_file.is_study(study_file.read_toml(path))
+        is_study = study_file.is_study(read_toml(path))
         read, kind = (study_file.load, "study") if is_study else (load, "scenario")
         for combo in itertools.product(*(grid[k] for k in keys)):
             for seed in seeds:
