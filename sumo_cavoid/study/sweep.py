@@ -48,6 +48,8 @@ def class_value(summary: Mapping[str, Any], key: str, cls: str) -> float:
     defined); NaN when the class has none (no vehicle, no trip)."""
     by = summary.get("by_class") or {}
     if cls != "all":
+        if not by.get(cls, {}).get("vehicles"):  # an empty class (share 0 or 1) is no point
+            return math.nan
         if key == "collisions":
             key = "collisions_as_follower"
         return _num(by.get(cls, {}).get(key))
