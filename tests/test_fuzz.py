@@ -298,7 +298,8 @@ def test_a_generated_grid_expands_or_names_its_field(tmp_path, doc):
     grid = doc.get("grid")
     if isinstance(grid, dict):  # a product of at most a few hundred variants
         lists = [v for v in grid.values() if isinstance(v, list)]
-        if math.prod(len(v) for v in lists) * len(doc.get("seeds") or [1]) > 200:
+        seeds = doc.get("seeds")
+        if math.prod(len(v) for v in lists) * (len(seeds) if isinstance(seeds, list) else 1) > 200:
             return
     path = tmp_path / "g.toml"
     path.write_text(dumps(doc), encoding="utf-8")
@@ -310,7 +311,6 @@ def test_a_generated_grid_expands_or_names_its_field(tmp_path, doc):
         assert all(isinstance(j, batch.Job) for j in jobs)
 
 
-@pytest.mark.xfail(reason="batch.expand reads TOML itself; scenario.load.read_toml catches this")
 @pytest.mark.parametrize(
     "text", ["scenarios = " + "[" * 1000 + "]" * 1000, "seeds = [1" + "0" * 5000 + "]"]
 )
