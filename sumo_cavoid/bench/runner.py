@@ -159,9 +159,9 @@ def machine() -> dict[str, Any]:
 def _sumo_runtime_version() -> str | None:
     """SUMO's own version string, from a libsumo that has run (``getVersion`` needs no sim)."""
     try:
-        import libsumo
+        from sumo_cavoid import sim
 
-        return str(libsumo.getVersion()[1])
+        return str(sim.libsumo().getVersion()[1])
     except Exception:  # informational only: the bench goes on without it
         return None
 

@@ -16,7 +16,7 @@ from xml.sax.saxutils import quoteattr
 
 from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import DEFAULT_VTYPE, Study
-from sumo_cavoid.sim import Backend, Simulation, _labels, sumo_binary, sumo_home
+from sumo_cavoid.sim import Backend, Simulation, _labels, libsumo, sumo_binary, sumo_home
 
 TRIPINFO_FILE = "tripinfo.xml"
 LOG_FILE = "sumo.log"
@@ -85,7 +85,6 @@ def start(study: Study, work_dir: Path, backend: Backend = "libsumo") -> Simulat
         os.environ.setdefault("SUMO_HOME", sumo_home())
         api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
     else:
-        import libsumo as api
-
+        api = libsumo()
         api.start(cmd)
     return Simulation(api, study.step_s, Path(tmp.name) / "ssm.xml", tmp, study.net_file)
