@@ -60,12 +60,31 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
     data = read_toml(path)
     if not data:  # nothing but defaults is almost surely the wrong file, not a scenario
         raise ScenarioError(str(path), "file", "is empty")
+    return build(path, data, overrides, from_mapping)
+
+
+def build(path: Path, data: dict[str, Any], overrides: Mapping[str, Any] | None, validate):
+    """``validate(data, path)`` after ``overrides``; a :class:`ConfigError` becomes the file's
+    :class:`ScenarioError` (scenario and study files alike)."""
     try:
         for key, value in (overrides or {}).items():
             _override(data, key, value)
-        return from_mapping(data, path)
+        return validate(data, path)
     except ConfigError as e:
         raise ScenarioError(str(path), e.field, e.message) from None
+
+
+def run_name(data: Mapping[str, Any], path: Path) -> str:
+    """The ``name`` field (default: the file's stem), checked as the name of a run directory."""
+    name = data.get("name", path.stem)
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        raise ConfigError(
+            "name",
+            f"must be 1-{NAME_MAX} letters, digits and . _ + = - (not first: . or -), got {name!r}",
+        )
+    if name in RESERVED_NAMES:
+        raise ConfigError("name", f"{name!r} is the name of an output file; choose another")
+    return name
 
 
 def read_toml(path: Path) -> dict[str, Any]:
@@ -93,7 +112,7 @@ def _takes_new_vehicles(name: str) -> bool:
     return name in SUMO_MODELS or registry.takes_new_vehicles(name)
 
 
-def _check_controller(name: str, field: str) -> None:
+def check_controller(name: str, field: str) -> None:
     if name in SUMO_MODELS:
         return
     problem = "unknown" if name.startswith("sumo:") else registry.plugin_problem(name)
@@ -145,7 +164,7 @@ def _number(data: Mapping[str, Any], key: str, default: float, lo: float, hi: fl
     return value
 
 
-def _controller_params(table: Any) -> tuple[PlannerParams, ActuationParams]:
+def controller_params(table: Any) -> tuple[PlannerParams, ActuationParams]:
     """Split the flat ``[controller]`` table between the planner's and the actuation's fields."""
     if table is None:
         table = {}
@@ -166,14 +185,7 @@ def _controller_params(table: Any) -> tuple[PlannerParams, ActuationParams]:
 def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     """Validate parsed TOML ``data``; raises :class:`ConfigError` naming the field."""
     config.check_keys(data, TOP_KEYS + TABLES, "")
-    name = data.get("name", path.stem)
-    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
-        raise ConfigError(
-            "name",
-            f"must be 1-{NAME_MAX} letters, digits and . _ + = - (not first: . or -), got {name!r}",
-        )
-    if name in RESERVED_NAMES:
-        raise ConfigError("name", f"{name!r} is the name of an output file; choose another")
+    name = run_name(data, path)
     duration_s = _number(data, "duration_s", 40.0, 0.1, 86400.0)
     step_s = _number(data, "step_s", 0.1, 0.001, 1.0)
     if abs(duration_s / step_s - round(duration_s / step_s)) > 1e-6:
@@ -192,14 +204,14 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
             raise ConfigError("road.net_file", f"no such file: {config.shown(road.net_file)}")
         lanes, max_lanes, length = _net_route(net_path, road)
     ego = config.build(Ego, data.get("ego"), "ego")
-    _check_controller(ego.controller, "ego.controller")
+    check_controller(ego.controller, "ego.controller")
     raw_vehicles = data.get("vehicle", [])
     if not isinstance(raw_vehicles, list):
         raise ConfigError("vehicle", "must be an array of tables ([[vehicle]])")
     vehicles = tuple(config.build(Vehicle, v, f"vehicle[{i}]") for i, v in enumerate(raw_vehicles))
     for i, v in enumerate(vehicles):
         if v.controller:
-            _check_controller(v.controller, f"vehicle[{i}].controller")
+            check_controller(v.controller, f"vehicle[{i}].controller")
         if v.depart_s >= duration_s:
             raise ConfigError(
                 f"vehicle[{i}].depart_s", f"must be before the run's end ({duration_s:g} s)"
@@ -210,7 +222,7 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
                 f"controller {v.controller!r} drives a fixed set of vehicles (it has no "
                 "reindex), so it cannot take this one on during the run",
             )
-    planner, actuation = _controller_params(data.get("controller"))
+    planner, actuation = controller_params(data.get("controller"))
     sensors = config.build(SensorParams, data.get("sensors"), "sensors")
     traffic = config.build(Traffic, data.get("traffic"), "traffic")
     if traffic.flow_veh_h > 0 and road.kind == "net":

@@ -25,14 +25,13 @@ from sumo_cavoid.control.actuation import ActuationParams
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.sensors import SensorParams
 from sumo_cavoid.scenario.load import (
-    NAME_MAX,
-    NAME_PATTERN,
-    RESERVED_NAMES,
-    _check_controller,
+    build,
+    check_controller,
+    controller_params,
     read_toml,
+    run_name,
 )
-from sumo_cavoid.scenario.load import _controller_params as controller_params
-from sumo_cavoid.scenario.model import SUMO_MODELS, Ego, ScenarioError
+from sumo_cavoid.scenario.model import SUMO_MODELS, Ego
 from sumo_cavoid.scenario.road import Road
 
 TOP_KEYS = ("name", "mu", "sumo", "control", "controller", "sensors", "measures")
@@ -166,34 +165,19 @@ def is_study(data: dict[str, Any]) -> bool:
 
 def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Study:
     """Read and validate a study file (``overrides``: dotted field -> value, as a batch)."""
-    from sumo_cavoid.scenario.load import _override
-
     path = Path(path)
-    data = read_toml(path)
-    try:
-        for key, value in (overrides or {}).items():
-            _override(data, key, value)
-        return from_mapping(data, path)
-    except ConfigError as e:
-        raise ScenarioError(str(path), e.field, e.message) from None
+    return build(path, read_toml(path), overrides, from_mapping)
 
 
 def from_mapping(data: dict[str, Any], path: Path) -> Study:
     config.check_keys(data, TOP_KEYS, "")
-    name = data.get("name", path.stem)
-    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
-        raise ConfigError(
-            "name",
-            f"must be 1-{NAME_MAX} letters, digits and . _ + = - (not first: . or -), got {name!r}",
-        )
-    if name in RESERVED_NAMES:
-        raise ConfigError("name", f"{name!r} is the name of an output file; choose another")
+    name = run_name(data, path)
     mu = config.coerce(data.get("mu", 0.9), float, "mu")
     if not 0.05 <= mu <= 1.2:
         raise ConfigError("mu", f"must be between 0.05 and 1.2, got {mu!r}")
     table = config.build(SumoTable, data.get("sumo"), "sumo")
     control = config.build(Control, data.get("control"), "control")
-    _check_controller(control.controller, "control.controller")
+    check_controller(control.controller, "control.controller")
     if control.controller not in SUMO_MODELS and not registry.takes_new_vehicles(
         control.controller
     ):
