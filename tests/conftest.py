@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, settings
 
+from sumo_cavoid.control.params import PlannerParams
+
 # "ci" (the default): the same examples on every run and machine, so a failure reproduces and a
 # pass means the same thing everywhere; no deadline and no speed health check, since Numba
 # compiles on first call and the 2 cores are shared. "dev" explores new examples each run.
@@ -81,3 +83,16 @@ def write(tmp_path: Path, name: str, text: str) -> Path:
     path = tmp_path / f"{name}.toml"
     path.write_text(textwrap.dedent(text))
     return path
+
+
+# The objective as first read (S_j centred at a fixed s_min = 15 m, t_h 1.6 s, v_max 1.1 v_des,
+# no comfort profile, no gap recovery, constant-speed leader): the reading that the planner tests'
+# hand values, named adversarial states and monotonicity counter-examples were found on.
+S_MIN_PLANNER = PlannerParams(
+    sigmoid_centre="s_min",
+    t_h_s=1.6,
+    v_max_factor=1.1,
+    comfort="none",
+    gap_recovery_s=0.0,
+    leader_model="constant_speed",
+)

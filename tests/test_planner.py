@@ -15,6 +15,7 @@ from sumo_cavoid.control.planner import (
     follow_problem,
     plan,
 )
+from tests.conftest import S_MIN_PLANNER
 
 P = PlannerParams()
 # The paper's setting, as its scenario files name it (docs/reproduction.md section 1).
@@ -22,14 +23,7 @@ PAPER = PlannerParams(
     comfort="none", v_max_factor=1.1, gap_recovery_s=0.0, leader_model="constant_speed"
 )
 # S_j centred at a fixed s_min = 15 m, t_h 1.6 s: the reading the hand values below use.
-S_MIN = PlannerParams(
-    sigmoid_centre="s_min",
-    t_h_s=1.6,
-    v_max_factor=1.1,
-    comfort="none",
-    gap_recovery_s=0.0,
-    leader_model="constant_speed",
-)
+S_MIN = S_MIN_PLANNER
 # The objective alone, for comparisons with a dense grid over search_interval's comfort-free
 # interval: without the standstill hold, which overrides the optimum on purpose.
 P_OBJECTIVE = PlannerParams(comfort="none", standstill_hold=False)

@@ -15,17 +15,11 @@ from hypothesis import strategies as st
 from sumo_cavoid.bench.solver import search_interval
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.planner import G_MPS2, PlannerParams, follow_problem, plan
+from tests.conftest import S_MIN_PLANNER
 
 P = PlannerParams()
 # the objective the monotonicity counter-examples were found on (S_j centred at s_min = 15 m)
-S_MIN = PlannerParams(
-    sigmoid_centre="s_min",
-    t_h_s=1.6,
-    v_max_factor=1.1,
-    comfort="none",
-    gap_recovery_s=0.0,
-    leader_model="constant_speed",
-)
+S_MIN = S_MIN_PLANNER
 speed = st.floats(0.0, 45.0)
 gap = st.floats(0.5, 200.0)
 mu = st.floats(0.1, 1.2)

@@ -14,19 +14,13 @@ from sumo_cavoid.bench.solver import (
 from sumo_cavoid.control import planner as pl
 from sumo_cavoid.control import solver
 from sumo_cavoid.control.modes import Mode
+from tests.conftest import S_MIN_PLANNER
 
 # search_interval's interval is comfort-free, so these compare plan() without the comfort profile
 P = pl.PlannerParams(comfort="none")
 # the objective the named adversarial states below were found on: S_j centred at s_min = 15 m,
 # v_max = 1.1 v_des (cap kinks need v_max above the set speed)
-S_MIN = pl.PlannerParams(
-    sigmoid_centre="s_min",
-    t_h_s=1.6,
-    v_max_factor=1.1,
-    comfort="none",
-    gap_recovery_s=0.0,
-    leader_model="constant_speed",
-)
+S_MIN = S_MIN_PLANNER
 
 
 def _problem(n, seed):
