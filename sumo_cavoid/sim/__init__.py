@@ -148,6 +148,7 @@ class Simulation:
     def take_on(self, vid: str) -> None:
         """A study's controlled vehicle: SUMO keeps its lane changing and junction rules."""
         self.api.vehicle.setSpeedMode(vid, SPEED_MODE_STUDY)
+        self.api.vehicle.subscribe(vid, (tc.VAR_ALLOWED_SPEED,))  # merges into its subscription
         self._route[vid] = tuple(self.api.vehicle.getRoute(vid))
 
     def let_go(self, vid: str) -> None:
@@ -226,9 +227,12 @@ class Simulation:
         return (v.getTypeID(vid), v.getMaxSpeed(vid), v.getDecel(vid), v.getEmergencyDecel(vid))
 
     def desired_speeds(self, ids: tuple[str, ...], max_speed_mps: np.ndarray) -> np.ndarray:
-        """Each vehicle's lane speed limit times its speed factor, up to its type's maximum."""
-        allowed = self.api.vehicle.getAllowedSpeed
-        return np.minimum(np.array([allowed(v) for v in ids], dtype=float), max_speed_mps)
+        """Each vehicle's lane speed limit times its speed factor, up to its type's maximum
+        (subscribed by :meth:`take_on`; read directly only in the step a vehicle was taken on)."""
+        res, allowed = self._results, self.api.vehicle.getAllowedSpeed
+        speeds = [res[v].get(tc.VAR_ALLOWED_SPEED) for v in ids]
+        speeds = [allowed(v) if s is None else s for v, s in zip(ids, speeds, strict=True)]
+        return np.minimum(np.array(speeds, dtype=float), max_speed_mps)
 
     def expected(self) -> int:
         """Vehicles still to come or on the road (0: the demand is done)."""
