@@ -4,7 +4,7 @@ one vectorised controller (docs/studies.md section 5).
 Each vehicle SUMO inserts is chosen or not (``Study.chosen``: its type and a seeded hash of its
 id); a chosen one joins the controller's group (``loop._Group``) when it appears and leaves when
 it arrives. Every step the group's vehicles get one controller call, their commanded speeds are
-capped where SUMO's junction model holds them (``Simulation.junction_caps``), and the observer
+capped where SUMO's junction model holds them (``StudySimulation.junction_caps``), and the observer
 is handed the step's state of every vehicle, so measures are reduced as the run goes.
 """
 
@@ -74,7 +74,7 @@ def run(
     return StudyRun(study, controlled, end_s, time.perf_counter() - wall)
 
 
-def _loop(simulation: sim.Simulation, study: Study, observe, progress, on_step):
+def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress, on_step):
     name, dt = study.control.controller, study.step_s
     simulation.watch_all_m = study.measures.leader_range_m
     if name in SUMO_MODELS:

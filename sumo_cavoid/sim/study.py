@@ -14,13 +14,23 @@ import tempfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+import numpy as np
+
+from sumo_cavoid.control.interface import World
 from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import DEFAULT_VTYPE, Study
 from sumo_cavoid.sim import Backend, Simulation, _labels, libsumo, sumo_binary, sumo_home
+from sumo_cavoid.sim import protocol as tc
 
 TRIPINFO_FILE = "tripinfo.xml"
 LOG_FILE = "sumo.log"
 MODEL_TYPES_FILE = "model_types.add.xml"
+# A study's controlled vehicles (docs/studies.md section 5): the safe-speed bit (1) is off, so a
+# controller's rear-end collisions are real; the right-of-way (8) and red-light (16) bits stay
+# on. SUMO folds red lights and right of way into that same safe speed, so the study loop also
+# caps the speed before a link SUMO reports closed (:meth:`Simulation.junction_caps`).
+SPEED_MODE_STUDY = 8 | 16
+LINK_STOP_MARGIN_M = 0.1  # a vehicle held at a closed link stops this far before its stop line
 TOOL_OPTIONS = (
     "--collision.action", "warn",  # keep both vehicles: the collision is counted, not hidden
     "--collision.mingap-factor", "0",  # physical contact only
@@ -87,4 +97,108 @@ def start(study: Study, work_dir: Path, backend: Backend = "libsumo") -> Simulat
     else:
         api = libsumo()
         api.start(cmd)
-    return Simulation(api, study.step_s, Path(tmp.name) / "ssm.xml", tmp, study.net_file)
+    return StudySimulation(api, study.step_s, Path(tmp.name) / "ssm.xml", tmp, study.net_file)
+
+
+class StudySimulation(Simulation):
+    """A running study: vehicles come and go, and the controlled ones keep SUMO's lane changing
+    and junction rules (docs/studies.md section 5)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._route: dict[str, tuple[str, ...]] = {}  # the controlled vehicles' routes
+        self._leads_to: dict[tuple[str, str], bool] = {}  # (lane, edge): a connection exists
+        self._lane_length: dict[str, float] = {}
+
+    def take_on(self, vid: str) -> None:
+        """A study's controlled vehicle: SUMO keeps its lane changing and junction rules."""
+        self.api.vehicle.setSpeedMode(vid, SPEED_MODE_STUDY)
+        self.api.vehicle.subscribe(vid, (tc.VAR_ALLOWED_SPEED,))  # merges into its subscription
+        self._route[vid] = tuple(self.api.vehicle.getRoute(vid))
+
+    def let_go(self, vid: str) -> None:
+        self._route.pop(vid, None)
+
+    def _lane_leads_to(self, lane: str, edge: str) -> bool:
+        key = (lane, edge)
+        if key not in self._leads_to:
+            links = self.api.lane.getLinks(lane)
+            self._leads_to[key] = any(link[0].rpartition("_")[0] == edge for link in links)
+        return self._leads_to[key]
+
+    def lane_length_m(self, lane: str) -> float:
+        if lane not in self._lane_length:
+            self._lane_length[lane] = float(self.api.lane.getLength(lane))
+        return self._lane_length[lane]
+
+    def junction_caps(
+        self,
+        ids: tuple[str, ...],
+        world: World,
+        index: np.ndarray,
+        decel_mps2: np.ndarray,
+        emergency_mps2: np.ndarray,
+    ) -> np.ndarray:
+        """The highest speed each vehicle may have after the next step (inf: no limit).
+
+        SUMO's junction model decides; this applies it to vehicles whose safe-speed check is off:
+        before a link it reports closed (a red light, a foe with the right of way) or a yellow
+        light the vehicle can stop for at its type's deceleration, and at the end of a lane that
+        does not lead on along the route, the cap is SUMO's own stopping speed (``getStopSpeed``),
+        never below what the type's emergency deceleration reaches in a step (a vehicle too
+        close to stop passes, as SUMO's own vehicles do).
+        """
+        vehicle, dt = self.api.vehicle, self.step_s
+        out = np.full(len(ids), np.inf)
+        speed = world.speed_mps[index]
+        for k, vid in enumerate(ids):
+            v, b, row = float(speed[k]), float(decel_mps2[k]), int(index[k])
+            reach = v * v / (2.0 * b) + v * dt + 10.0  # what lies further ahead can wait
+            dist = self.lane_length_m(world.lane_id[row]) - float(world.lane_pos_m[row])
+            if dist > reach:
+                continue
+            lane_id, stop_at = world.lane_id[row], None
+            if not lane_id.startswith(":"):  # on an edge, not inside a junction
+                route, at = self._route.get(vid, ()), vehicle.getRouteIndex(vid)
+                if 0 <= at < len(route) - 1 and not self._lane_leads_to(lane_id, route[at + 1]):
+                    stop_at = dist  # the lane ends short of the route's next edge
+            # the links ahead along the vehicle's best lanes, with SUMO's verdict for it
+            links = () if stop_at is not None else vehicle.getNextLinks(vid)
+            for lane, _prio, is_open, _foe, _via, state, _dir, length in links:
+                if dist > reach:
+                    break
+                if not is_open or (state in "yY" and v * v / (2.0 * b) <= dist):
+                    stop_at = dist
+                    break
+                dist += length + self.lane_length_m(lane)
+            if stop_at is not None:
+                cap = vehicle.getStopSpeed(vid, v, max(stop_at - LINK_STOP_MARGIN_M, 0.0))
+                out[k] = max(cap, v - float(emergency_mps2[k]) * dt, 0.0)
+        return out
+
+    def departed(self) -> tuple[str, ...]:
+        return tuple(self.api.simulation.getDepartedIDList())
+
+    def arrived(self) -> tuple[str, ...]:
+        return tuple(self.api.simulation.getArrivedIDList())
+
+    def teleports(self) -> int:
+        """Vehicles SUMO began to teleport in the last step."""
+        return int(self.api.simulation.getStartingTeleportNumber())
+
+    def vehicle_type(self, vid: str) -> tuple[str, float, float, float]:
+        """A vehicle's type id, maximum speed, deceleration and emergency deceleration."""
+        v = self.api.vehicle
+        return (v.getTypeID(vid), v.getMaxSpeed(vid), v.getDecel(vid), v.getEmergencyDecel(vid))
+
+    def desired_speeds(self, ids: tuple[str, ...], max_speed_mps: np.ndarray) -> np.ndarray:
+        """Each vehicle's lane speed limit times its speed factor, up to its type's maximum
+        (subscribed by :meth:`take_on`; read directly only in the step a vehicle was taken on)."""
+        res, allowed = self._results, self.api.vehicle.getAllowedSpeed
+        speeds = [res[v].get(tc.VAR_ALLOWED_SPEED) for v in ids]
+        speeds = [allowed(v) if s is None else s for v, s in zip(ids, speeds, strict=True)]
+        return np.minimum(np.array(speeds, dtype=float), max_speed_mps)
+
+    def expected(self) -> int:
+        """Vehicles still to come or on the road (0: the demand is done)."""
+        return int(self.api.simulation.getMinExpectedNumber())
