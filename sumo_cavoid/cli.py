@@ -7,8 +7,10 @@ Exit status: 0 done; 2 bad input (one line ``error: FILE: FIELD: what is wrong``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from sumo_cavoid.scenario import ScenarioError
@@ -74,7 +76,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         return _fail(f"{', '.join(sorted(dup))}: name: two scenarios would write the same output")
-    from sumo_cavoid.run import loop
     from sumo_cavoid.study import results
 
     problem = results.out_dir_problem(Path(args.out), names)
@@ -85,6 +86,27 @@ def cmd_run(args: argparse.Namespace) -> int:
             problem = f"--gui: {gui}"
     if problem:
         return _fail(problem)
+    return _locked(Path(args.out), "run", lambda: _run_scenarios(scenarios, args))
+
+
+def _locked(out: Path, command: str, work: Callable[[], int]) -> int:
+    """``work()`` while holding the lock of ``out`` (``study.lock``): one writer per folder."""
+    from sumo_cavoid.study import lock
+
+    with contextlib.ExitStack() as stack:
+        try:
+            stale = stack.enter_context(lock.hold(out, command))
+        except ScenarioError as e:
+            return _fail(str(e))
+        if stale:
+            print(lock.took_over(out, stale), file=sys.stderr)
+        return work()
+
+
+def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
+    from sumo_cavoid.run import loop
+    from sumo_cavoid.scenario import study as study_mod
+    from sumo_cavoid.study import results
 
     status = EXIT_OK
     backend = "traci" if args.gui else args.backend
@@ -146,10 +168,9 @@ def cmd_batch(args: argparse.Namespace) -> int:
         nonlocal total
         total = plan.todo
         if plan.stale_lock:
-            from sumo_cavoid.study.lock import describe
+            from sumo_cavoid.study.lock import took_over
 
-            print(f"note: {out}: lock: took over the lock of a batch that is no longer running "
-                  f"({describe(plan.stale_lock)})", file=sys.stderr)  # fmt: skip
+            print(took_over(out, plan.stale_lock), file=sys.stderr)
         for name, why in plan.redo.items():
             print(f"{name}: runs again: {why}", file=sys.stderr)
 
@@ -175,9 +196,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from sumo_cavoid.study import reproduce, results
+    from sumo_cavoid.study import results
     from sumo_cavoid.study.claims import PAPER_RUNS
-    from sumo_cavoid.study.render import claims_markdown
 
     problem = results.out_dir_problem(Path(args.out), PAPER_RUNS)
     if not problem and args.docs:
@@ -186,6 +206,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         problem = docblock.problem(Path(args.docs), "claims")
     if problem:
         return _fail(problem)
+    return _locked(Path(args.out), "reproduce", lambda: _reproduce(args))
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from sumo_cavoid.study import docblock, reproduce
+    from sumo_cavoid.study.render import claims_markdown
 
     def progress(outcome, done: int, total: int) -> None:
         state = "ok" if outcome.ok else f"failed: {outcome.error}"

@@ -38,3 +38,15 @@ class Exploding:
 
     def step(self, obs: Observation) -> Command:
         raise RuntimeError("boom")
+
+
+class ExplodingLater:
+    """Holds its speed, then raises at t = 0.3 s (its fourth step): a run that fails mid-way."""
+
+    def __init__(self, scenario, ids) -> None:
+        self.n = len(ids)
+
+    def step(self, obs: Observation) -> Command:
+        if obs.time_s > 0.25:  # steps at 0.0, 0.1, 0.2, 0.3 s: half a step from either
+            raise RuntimeError("boom")
+        return Command(np.zeros(self.n))

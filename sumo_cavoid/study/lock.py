@@ -1,9 +1,10 @@
-"""One writer per output directory: the lock a batch holds on ``DIR`` while it writes there.
+"""One writer per output directory: the lock a ``batch``, ``run`` or ``reproduce`` holds on
+``DIR`` while it writes there.
 
-The lock is ``DIR/.sumo-cavoid.lock``, holding the writer's pid, host and start time (for the
-message a second batch gets). What holds it is an exclusive ``flock`` on that file, which the
-kernel releases however the writer ends (``kill -9`` included): a lock file that nobody holds
-is stale, and the next batch takes it over. Where there is no ``flock`` (not POSIX) a lock
+The lock is ``DIR/.sumo-cavoid.lock``, holding the writer's command, pid, host and start time
+(for the message a second writer gets). What holds it is an exclusive ``flock`` on that file,
+which the kernel releases however the writer ends (``kill -9`` included): a lock file that nobody
+holds is stale, and the next writer takes it over. Where there is no ``flock`` (not POSIX) a lock
 file whose process is no longer running on this host is stale.
 """
 
@@ -26,6 +27,11 @@ except ImportError:  # not POSIX
     fcntl = None  # type: ignore[assignment]
 
 LOCK_FILE = ".sumo-cavoid.lock"
+_WHAT = {"batch": "batch", "run": "run", "reproduce": "reproduction"}  # command -> a noun
+
+
+def _what(holder: dict[str, Any]) -> str:
+    return _WHAT.get(holder.get("command"), "batch")  # a lock without one is a batch's
 
 
 def describe(holder: dict[str, Any]) -> str:
@@ -34,8 +40,18 @@ def describe(holder: dict[str, Any]) -> str:
     return f"pid {holder.get('pid', '?')} on {holder.get('host', '?')}, since {when}"
 
 
-def _record() -> dict[str, Any]:
-    return {"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}
+def took_over(out_dir: Path, holder: dict[str, Any]) -> str:
+    """The note printed when the stale lock ``holder`` of ``out_dir`` was taken over."""
+    return (
+        f"note: {out_dir}: lock: took over the lock of a {_what(holder)} that is no longer "
+        f"running ({describe(holder)})"
+    )
+
+
+def _record(command: str) -> dict[str, Any]:
+    return {
+        "command": command, "pid": os.getpid(), "host": socket.gethostname(), "started": time.time()
+    }  # fmt: skip
 
 
 def _read(fd: int) -> dict[str, Any]:
@@ -50,13 +66,15 @@ def _read(fd: int) -> dict[str, Any]:
 def _refuse(out_dir: Path, holder: dict[str, Any]) -> ScenarioError:
     return ScenarioError(
         str(out_dir), "lock",
-        f"another batch is writing here ({describe(holder)}); wait for it to end or stop it",
+        f"another {_what(holder)} is writing here ({describe(holder)}); wait for it to end or "
+        "stop it",
     )  # fmt: skip
 
 
 @contextlib.contextmanager
-def hold(out_dir: Path) -> Iterator[dict[str, Any] | None]:
-    """Hold the lock of ``out_dir`` (created if need be) for the ``with`` block.
+def hold(out_dir: Path, command: str = "batch") -> Iterator[dict[str, Any] | None]:
+    """Hold the lock of ``out_dir`` (created if need be) for the ``with`` block, as ``command``
+    (``batch``, ``run`` or ``reproduce``: what a second writer is told holds it).
 
     Yields the record of a stale lock it took over (a writer that did not end cleanly), else
     None. Raises :class:`ScenarioError` (field ``lock``) when another writer holds it.
@@ -68,7 +86,7 @@ def hold(out_dir: Path) -> Iterator[dict[str, Any] | None]:
         stale = _read(fd) or None
         os.ftruncate(fd, 0)
         os.lseek(fd, 0, os.SEEK_SET)
-        os.write(fd, json.dumps(_record()).encode())
+        os.write(fd, json.dumps(_record(command)).encode())
         yield stale
     finally:
         with contextlib.suppress(OSError):
