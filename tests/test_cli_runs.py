@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -106,3 +107,105 @@ def test_one_failing_scenario_of_three_exits_1_and_the_others_are_written_whole(
         assert ts["time_s"].max() == pytest.approx(duration_s)
         summary = json.loads((out / name / "summary.json").read_text())
         assert summary["collisions"] == 0
+
+
+# Ctrl-C: SIGINT to the command's process group, as a terminal sends it.
+
+
+def _start(argv: list[str], env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "sumo_cavoid.cli", *argv], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, start_new_session=True, env={**os.environ, **env},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+
+
+def _read_until(proc: subprocess.Popen, done, timeout_s: float) -> str:
+    """What ``proc`` printed to stdout up to the first line that ``done(line)``, read as it
+    comes; kills it and raises after ``timeout_s``."""
+    import selectors
+
+    deadline = time.monotonic() + timeout_s
+    text = b""
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        while not any(done(line) for line in text.decode().splitlines(keepends=True)
+                      if line.endswith("\n")):  # fmt: skip
+            left = deadline - time.monotonic()
+            chunk = os.read(proc.stdout.fileno(), 65536) if left > 0 and sel.select(left) else b""
+            if not chunk:
+                proc.kill()
+                proc.communicate()
+                raise TimeoutError(f"waited {timeout_s:g} s for a line; got {text!r}")
+            text += chunk
+    return text.decode()
+
+
+def _sumo_temporaries(tmp: Path) -> list[str]:
+    return sorted(p.name for p in tmp.glob("sumo_cavoid-*"))
+
+
+@pytest.mark.sumo
+def test_an_interrupted_run_exits_130_and_writes_nothing_of_the_run_in_flight(tmp_path):
+    """The first scenario finished, the second is in flight (a plug-in waits in its first step
+    until the test releases it, which it never does): Ctrl-C ends the run at once."""
+    from tests.test_reliability import HOLD_DIR, wait_for
+
+    hold, tmp = tmp_path / "hold", tmp_path / "tmp"
+    hold.mkdir(), tmp.mkdir()
+    done = straight_scenario(tmp_path, "done", duration_s=2.0, controller="sumo:ACC")
+    held = straight_scenario(
+        tmp_path, "held", duration_s=2.0, controller="tests.test_reliability:Holding"
+    )
+    out = tmp_path / "out"
+    proc = _start(
+        ["run", str(done), str(held), "--out", str(out), "--no-figures"],
+        {HOLD_DIR: str(hold), "TMPDIR": str(tmp)},
+    )
+    try:
+        wait_for(lambda: (hold / "held.started").exists(), 60.0, "the second run to start")
+    except BaseException:
+        proc.kill()
+        proc.communicate()
+        raise
+    assert _left(out) == [lock.LOCK_FILE, "done"]
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert stderr.decode() == "held: interrupted; its outputs were not written\n"
+    assert stdout.decode().startswith("done: collisions 0, ") and stdout.count(b"\n") == 1
+    assert _left(out) == ["done"]  # no lock, no temporary folder of the run in flight
+    assert _left(out / "done") == RUN_FILES
+    assert _sumo_temporaries(tmp) == []  # SUMO's files of both runs went with them
+
+
+@pytest.mark.sumo
+def test_an_interrupted_reproduce_exits_130_and_keeps_only_whole_runs(tmp_path):
+    """Interrupted once its first run is done (its progress line printed), on a folder whose
+    lock a dead reproduction left: the lock is taken over, and after Ctrl-C the folder holds
+    the finished runs, whole, and nothing else (no lock, no report, no temporary folder)."""
+    out, tmp = tmp_path / "out", tmp_path / "tmp"
+    tmp.mkdir()
+    dead = _dead_writer(out, "reproduce")
+    proc = _start(["reproduce", "--out", str(out), "--workers", "2"], {"TMPDIR": str(tmp)})
+    printed = _read_until(proc, lambda line: line.startswith("[1/12] "), 300.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    note, *rest = stderr.decode().splitlines()
+    assert note.startswith(
+        f"note: {out}: lock: took over the lock of a reproduction that is no longer running "
+        f"(pid {dead} "
+    )
+    assert rest == ["interrupted: finished outputs are kept"]
+    finished = [
+        line.split("] ")[1].split(":")[0] for line in (printed + stdout.decode()).splitlines()
+    ]
+    assert 1 <= len(finished) < 12 and all(": ok (" in line for line in printed.splitlines())
+    # a run that ended as Ctrl-C came is whole, whether its line was printed or not
+    kept = _left(out)
+    assert set(finished) <= set(kept) and len(kept) < 12
+    for name in kept:
+        assert {"summary.json", "timeseries.csv"} <= set(_left(out / name))
+        assert not any(n.startswith(".") for n in _left(out / name))
+    assert _sumo_temporaries(tmp) == []
