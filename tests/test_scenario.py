@@ -31,6 +31,27 @@ def test_valid_file_loads_with_defaults(tmp_path):
         sc.ego.lane = 1  # type: ignore[misc]
 
 
+def test_output_defaults_and_the_auto_format(tmp_path):
+    sc = scenario.load(straight_scenario(tmp_path, "s"))
+    assert sc.output == scenario.Output()  # every vehicle at every step
+    assert (sc.log_every, sc.timeseries_format) == (1, "csv")  # 2 x 401 rows
+    text = VALID.replace("duration_s = 40.0", "duration_s = 20000.0")
+    big = scenario.from_mapping(tomllib.loads(text), tmp_path / "big.toml")
+    assert big.timeseries_format == "parquet"  # 2 vehicles x 200 001 steps > 250 000 rows
+    # logged every 2 s: 2 x 10 001 rows; only the ego: 200 001 rows
+    for output, fmt, every in (
+        ({"period_s": 2.0}, "csv", 20),
+        ({"vehicles": ["ego"]}, "csv", 1),
+        ({"vehicles": "controlled"}, "csv", 1),
+        ({"vehicles": "none"}, "csv", 1),
+        ({"format": "parquet"}, "parquet", 1),
+        ({"format": "csv"}, "csv", 1),
+    ):
+        data = tomllib.loads(text) | {"output": output}
+        sc = scenario.from_mapping(data, tmp_path / "big.toml")
+        assert (sc.timeseries_format, sc.log_every) == (fmt, every), output
+
+
 def test_front_positions_by_gap_ahead_and_behind():
     ego = scenario.Ego(start_m=100.0)  # front bumper at 100 m, rear at 95.5 m
     ahead = scenario.Vehicle(id="a", gap_m=10.0)  # its rear 10 m ahead of the ego's front
@@ -201,6 +222,67 @@ BAD = [
         "plugin_not_callable",
         _replace('controller = "cavoid"', 'controller = "os:path"'),
         "ego.controller: controller 'os:path' is a module, not a controller class or factory",
+    ),
+    ("output_not_table", "output = 1\n" + VALID, "output: must be a table"),
+    (
+        "output_unknown_key",
+        VALID + "[output]\nperiod = 1\n",
+        "output.period: unknown key; did you mean 'period_s'?",
+    ),
+    (
+        "output_format",
+        VALID + '[output]\nformat = "hdf5"\n',
+        "output.format: must be one of 'auto', 'csv', 'parquet', got 'hdf5'",
+    ),
+    (
+        "output_period_zero",
+        VALID + "[output]\nperiod_s = 0\n",
+        "output.period_s: must be a whole number of steps of 0.1 s, at most duration_s (40 s), got 0.0",
+    ),
+    (
+        "output_period_fraction",
+        VALID + "[output]\nperiod_s = 0.25\n",
+        "output.period_s: must be a whole number of steps of 0.1 s",
+    ),
+    (
+        "output_period_too_long",
+        VALID + "[output]\nperiod_s = 50\n",
+        "output.period_s: must be a whole number of steps of 0.1 s, at most duration_s (40 s), got 50.0",
+    ),
+    (
+        "output_period_text",
+        VALID + '[output]\nperiod_s = "1"\n',
+        "output.period_s: must be a number, got '1'",
+    ),
+    (
+        "output_vehicles_word",
+        VALID + '[output]\nvehicles = "some"\n',
+        "output.vehicles: must be 'all', 'controlled', 'none' or a list of ids, got some",
+    ),
+    (
+        "output_vehicles_empty",
+        VALID + "[output]\nvehicles = []\n",
+        'output.vehicles: is an empty list; write "none" to log nothing',
+    ),
+    (
+        "output_vehicles_number",
+        VALID + "[output]\nvehicles = 3\n",
+        "output.vehicles: must be a list, got 3",
+    ),
+    (
+        "output_vehicles_unknown",
+        VALID + '[output]\nvehicles = ["ego", "nobody"]\n',
+        "output.vehicles[1]: no vehicle 'nobody' in the scenario",
+    ),
+    (
+        "output_vehicles_twice",
+        VALID + '[output]\nvehicles = ["lead", "lead"]\n',
+        "output.vehicles[1]: duplicate id 'lead'",
+    ),
+    (
+        "output_vehicles_not_str",
+        VALID + '[output]\nvehicles = ["ego", 2]\n',
+        "output.vehicles[1]: must be a string, got 2",
     ),
 ]
 

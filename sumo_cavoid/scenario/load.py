@@ -23,8 +23,11 @@ from sumo_cavoid.control.actuation import ActuationParams
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.sensors import SensorParams
 from sumo_cavoid.scenario.model import (
+    LOG_CHOICES,
     SUMO_MODELS,
     Ego,
+    Output,
+    OutputFormat,
     Scenario,
     ScenarioError,
     Traffic,
@@ -42,7 +45,7 @@ RESERVED_NAMES = frozenset(
      "bench.json", "bench.md")
 )  # fmt: skip
 VEHICLE_ID_PATTERN = re.compile(r"[A-Za-z0-9_.:+#-]{1,100}")  # a safe subset of SUMO's ids
-TABLES = ("road", "ego", "controller", "sensors", "vehicle", "traffic")
+TABLES = ("road", "ego", "controller", "sensors", "vehicle", "traffic", "output")
 
 
 def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
@@ -231,11 +234,51 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
 
     first = f"first edge ({road.route[0]!r})" if road.kind == "net" else "road"
     _check_placement(lanes, max_lanes, length, ego, vehicles, first)
+    output = _output(data.get("output"), duration_s, step_s, ("ego", *(v.id for v in vehicles)))
     return Scenario(
         name=name, path=path, duration_s=duration_s, step_s=step_s, mu=mu, seed=seed, road=road,
         ego=ego, vehicles=vehicles, planner=planner, actuation=actuation, sensors=sensors,
-        traffic=traffic, net_path=net_path,
+        traffic=traffic, net_path=net_path, output=output,
     )  # fmt: skip
+
+
+def _output(table: Any, duration_s: float, step_s: float, ids: tuple[str, ...]) -> Output:
+    """The ``[output]`` table, checked against the run's step and its vehicles' ids."""
+    if table is None:
+        return Output()
+    if not isinstance(table, Mapping):
+        raise ConfigError("output", "must be a table")
+    config.check_keys(table, ("format", "period_s", "vehicles"), "output")
+    fmt = config.coerce(table.get("format", "auto"), OutputFormat, "output.format")
+    period = table.get("period_s")
+    if period is not None:
+        period = config.coerce(period, float, "output.period_s")
+        steps = period / step_s
+        if not 0 < period <= duration_s or abs(steps - round(steps)) > 1e-6:
+            raise ConfigError(
+                "output.period_s",
+                f"must be a whole number of steps of {step_s:g} s, at most duration_s "
+                f"({duration_s:g} s), got {period!r}",
+            )
+    vehicles = table.get("vehicles", "all")
+    if isinstance(vehicles, str):
+        if vehicles not in LOG_CHOICES:
+            shown = ", ".join(repr(c) for c in LOG_CHOICES)
+            raise ConfigError(
+                "output.vehicles", f"must be {shown} or a list of ids, got {config.shown(vehicles)}"
+            )
+    else:
+        vehicles = config.coerce(vehicles, tuple[str, ...], "output.vehicles")
+        if not vehicles:
+            raise ConfigError("output.vehicles", 'is an empty list; write "none" to log nothing')
+        known, seen = set(ids), set()
+        for i, vid in enumerate(vehicles):
+            if vid not in known:
+                raise ConfigError(f"output.vehicles[{i}]", f"no vehicle {vid!r} in the scenario")
+            if vid in seen:
+                raise ConfigError(f"output.vehicles[{i}]", f"duplicate id {vid!r}")
+            seen.add(vid)
+    return Output(format=fmt, period_s=period, vehicles=vehicles)
 
 
 @functools.lru_cache(maxsize=8)

@@ -23,6 +23,11 @@ SUMO_MODELS = ("sumo:ACC", "sumo:CACC", "sumo:IDM", "sumo:EIDM", "sumo:Krauss")
 VEHICLE_LENGTH_M = 4.5
 VEHICLE_WIDTH_M = 1.8
 MAX_TRAFFIC = 100_000  # background vehicles of one run: beyond, memory runs out before SUMO starts
+# format = "auto" writes Parquet above this many rows (vehicles x logged steps, an upper bound):
+# about 30 MB of CSV, where CSV stops being a file to open in a spreadsheet
+PARQUET_ABOVE_ROWS = 250_000
+LOG_CHOICES = ("all", "controlled", "none")
+OutputFormat = Literal["auto", "csv", "parquet"]
 
 
 class ScenarioError(ValueError):
@@ -208,6 +213,20 @@ class Traffic:
 
 
 @dataclass(frozen=True)
+class Output:
+    """The optional ``[output]`` table: what the time series holds and how it is written.
+
+    ``period_s`` None logs every step; ``vehicles`` is one of :data:`LOG_CHOICES` or the ids of
+    the vehicles to log. The summary is computed from every step of every vehicle whatever is
+    logged (docs/outputs.md section 2).
+    """
+
+    format: OutputFormat = "auto"
+    period_s: float | None = None
+    vehicles: str | tuple[str, ...] = "all"
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario: everything a run needs, nothing left to check."""
 
@@ -225,7 +244,31 @@ class Scenario:
     sensors: SensorParams
     traffic: Traffic
     net_path: Path | None = None  # kind = "net": the resolved network file
+    output: Output = Output()
 
     @property
     def steps(self) -> int:
         return round(self.duration_s / self.step_s)
+
+    @property
+    def log_every(self) -> int:
+        """Steps between two logged steps (``[output] period_s``)."""
+        period = self.output.period_s
+        return 1 if period is None else round(period / self.step_s)
+
+    @property
+    def timeseries_format(self) -> Literal["csv", "parquet"]:
+        """``[output] format``, with ``auto`` resolved: Parquet for a large run, else CSV."""
+        if self.output.format != "auto":
+            return self.output.format
+        logged = self.output.vehicles
+        if logged == "none":
+            return "csv"
+        if logged == "all":
+            count = 1 + len(self.vehicles)
+        elif logged == "controlled":
+            count = 1 + sum(1 for v in self.vehicles if v.controller not in ("", *SUMO_MODELS))
+        else:
+            count = len(logged)
+        rows = count * (self.steps // self.log_every + 1)
+        return "parquet" if rows > PARQUET_ABOVE_ROWS else "csv"
