@@ -1,0 +1,162 @@
+"""The embedding API (docs/api.md): the test writes its own SUMO loop and hands two vehicles to a
+:class:`Driver`. Real SUMO on a road netconvert builds here.
+
+Expected values come from the spacing policy by hand (eqs. 1-4 at equal speeds: d_des = t_h v +
+d0 with the defaults t_h = 2 s, d0 = 5 m) and from SUMO itself (the speed a vehicle has one step
+after the driver's command).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sumo_cavoid.control.cavoid import CavoidConfig, CavoidController
+from sumo_cavoid.control.params import PlannerParams
+from sumo_cavoid.run.embed import Driver
+from sumo_cavoid.sim import libsumo, sumo_binary, sumo_home
+from sumo_cavoid.sim.roads import sumo_env
+
+LEADER_MPS = 20.0  # the leader's type cannot go faster; the lane allows 30 m/s
+STEP_S = 0.1
+ROAD = {
+    "r.nod.xml": '<nodes><node id="A" x="0" y="0"/><node id="B" x="2500" y="0"/></nodes>',
+    "r.edg.xml": '<edges><edge id="AB" from="A" to="B" numLanes="1" speed="30"/></edges>',
+    "r.rou.xml": f"""
+        <routes>
+          <vType id="slow" maxSpeed="{LEADER_MPS}" sigma="0" speedFactor="1"/>
+          <vType id="car" sigma="0" speedFactor="1"/>
+          <route id="r" edges="AB"/>
+          <vehicle id="lead" type="slow" route="r" depart="0" departSpeed="{LEADER_MPS}"/>
+          <vehicle id="f0" type="car" route="r" depart="4" departSpeed="25"/>
+          <vehicle id="f1" type="car" route="r" depart="8" departSpeed="25"/>
+        </routes>""",
+}
+
+
+@pytest.fixture(scope="module")
+def road(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("embed")
+    for name, text in ROAD.items():
+        (root / name).write_text(textwrap.dedent(text).strip() + "\n")
+    subprocess.run(
+        [sumo_binary("netconvert"), "-n", "r.nod.xml", "-e", "r.edg.xml", "-o", "r.net.xml"],
+        cwd=root, env=sumo_env(), check=True, capture_output=True,
+    )  # fmt: skip
+    return root
+
+
+def _cmd(road: Path) -> list[str]:
+    return [
+        sumo_binary("sumo"), "-n", str(road / "r.net.xml"), "-r", str(road / "r.rou.xml"),
+        "--step-length", f"{STEP_S:g}", "--no-step-log", "true", "--no-warnings", "true",
+        "--collision.action", "warn", "--collision.mingap-factor", "0",
+    ]  # fmt: skip
+
+
+def _drive(api, duration_s: float, t_h_s: float = 2.0):
+    """The user's loop: step SUMO, let the driver command f0 and f1, record what SUMO did."""
+    config = CavoidConfig(step_s=STEP_S, planner=PlannerParams(t_h_s=t_h_s))
+    driver = Driver.attach(api, CavoidController(config, ()))
+    driver.add(["f0", "f1"])
+    seen, delivered, collisions = [], [], 0
+    commanded: dict[str, float] = {}
+    while api.simulation.getTime() < duration_s:
+        api.simulationStep()
+        for vid, v in commanded.items():  # what SUMO made of the last command
+            if vid in api.vehicle.getIDList():
+                delivered.append(abs(api.vehicle.getSpeed(vid) - v))
+        collisions += len(api.simulation.getCollisions())
+        step = driver.step()
+        seen.append((api.simulation.getTime(), step.ids))
+        commanded = dict(zip(step.ids, step.speed_mps.tolist(), strict=True))
+    gaps = {vid: api.vehicle.getLeader(vid, 500.0)[1] + api.vehicle.getMinGap(vid)
+            for vid in ("f0", "f1")}  # fmt: skip
+    speeds = {vid: api.vehicle.getSpeed(vid) for vid in ("f0", "f1")}
+    return seen, delivered, collisions, gaps, speeds
+
+
+def test_a_users_libsumo_loop_drives_vehicles_to_the_time_headway_gap(road):
+    api = libsumo()
+    api.start(_cmd(road))
+    try:
+        seen, delivered, collisions, gaps, speeds = _drive(api, 100.0)
+    finally:
+        api.close()
+    # vehicles are taken on when SUMO inserts them, not before
+    first = {vid: next(t for t, ids in seen if vid in ids) for vid in ("f0", "f1")}
+    assert first["f0"] == pytest.approx(4.0, abs=STEP_S + 1e-9)
+    assert first["f1"] == pytest.approx(8.0, abs=STEP_S + 1e-9)
+    assert collisions == 0
+    # setSpeed with the safety guard off: SUMO delivers the commanded speed exactly
+    assert max(delivered) < 1e-6
+    for vid in ("f0", "f1"):  # they settle behind a 20 m/s leader at t_h v + d0 = 45 m
+        assert speeds[vid] == pytest.approx(LEADER_MPS, abs=0.3)
+        assert gaps[vid] == pytest.approx(2.0 * LEADER_MPS + 5.0, rel=0.10)
+
+
+def test_the_headway_setting_moves_the_gap_in_a_traci_loop(road):
+    import traci
+
+    os.environ.setdefault("SUMO_HOME", sumo_home())
+    gap_at = {}
+    for t_h in (1.2, 3.0):
+        traci.start(_cmd(road), label=f"embed-{t_h}")
+        try:
+            _seen, _delivered, collisions, gaps, _speeds = _drive(
+                traci.getConnection(f"embed-{t_h}"), 100.0, t_h
+            )
+        finally:
+            traci.getConnection(f"embed-{t_h}").close()
+        assert collisions == 0
+        gap_at[t_h] = gaps["f0"]
+    for t_h, gap in gap_at.items():
+        assert gap == pytest.approx(t_h * LEADER_MPS + 5.0, rel=0.10)
+    assert gap_at[3.0] - gap_at[1.2] == pytest.approx(1.8 * LEADER_MPS, rel=0.2)
+
+
+def test_vehicles_leave_the_driver_when_they_arrive(road):
+    """Past the road's end the vehicles are gone; the driver lets them go and goes on."""
+    api = libsumo()
+    api.start(_cmd(road))
+    try:
+        driver = Driver.attach(api)
+        driver.add(["f0", "f1"])
+        last = ()
+        while api.simulation.getMinExpectedNumber() > 0:
+            api.simulationStep()
+            step = driver.step()
+            last = step.ids or last
+            assert np.all(np.isfinite(step.speed_mps))
+        assert driver.step().ids == ()
+    finally:
+        api.close()
+    assert last  # it drove someone until the end
+
+
+def test_the_controller_alone_brakes_for_a_closer_slower_leader():
+    """docs/api.md section 2's example: closing at 5 m/s, 55 m behind, where d_des at equal
+    speeds alone is t_h v + d0 = 55 m: the controller must decelerate (not crash, not cruise)."""
+    from sumo_cavoid.control.interface import Observation, World
+
+    ctl = CavoidController(CavoidConfig(step_s=0.1), ids=("ego",))
+    world = World(
+        time_s=0.0, ids=("ego", "lead"), x_m=np.array([0.0, 60.0]), y_m=np.zeros(2),
+        heading_rad=np.zeros(2), speed_mps=np.array([25.0, 20.0]), accel_mps2=np.zeros(2),
+        lane=np.zeros(2, int), lane_pos_m=np.array([0.0, 60.0]), length_m=np.array([5.0, 5.0]),
+        width_m=np.array([1.8, 1.8]),
+    )  # fmt: skip
+    obs = Observation(
+        time_s=0.0, step_s=0.1, mu=0.9, ids=("ego",), index=np.array([0]), world=world,
+        set_speed_mps=np.array([30.0]), leader_gap_m=np.array([55.0]),
+        leader_speed_mps=np.array([20.0]),
+    )  # fmt: skip
+    command = ctl.step(obs)
+    assert command.log["target"][0] == "lead"
+    assert command.log["gap_m"][0] == pytest.approx(55.0, abs=1.0)  # 60 m less its 5 m length
+    assert command.accel_mps2[0] < 0.0
