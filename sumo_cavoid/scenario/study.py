@@ -42,6 +42,8 @@ TOOL_OPTIONS = frozenset((
     "--collision.action", "--collision.mingap-factor", "--collision.check-junctions",
     "--tripinfo-output", "--log", "--log-file", "-l", "--step-length", "--end", "-c",
     "--configuration-file", "-n", "--net-file", "-r", "--route-files", "-a", "--additional-files",
+    "--device.ssm.probability", "--device.ssm.deterministic", "--device.ssm.file",
+    "--device.ssm.measures", "--device.ssm.thresholds",
 ))  # fmt: skip
 
 
@@ -83,11 +85,33 @@ class Measures:
     """The study's ``[measures]`` table."""
 
     ttc_threshold_s: float = 3.0  # TET and TIT count time below this time to collision
+    drac_threshold_mps2: float = 3.35  # DRAC exposure counts time beyond this (Archer, 2005)
     hard_brake_mps2: float = 4.0  # a hard-braking event: deceleration beyond this
     leader_range_m: float = 200.0  # how far ahead a vehicle's leader is looked for
+    ssm: float = 0.0  # share of the vehicles carrying SUMO's SSM device ("none" 0, "all" 1)
 
     def problems(self) -> list[tuple[str, str]]:
-        return config.positive(self, "ttc_threshold_s", "hard_brake_mps2", "leader_range_m")
+        out = config.positive(
+            self, "ttc_threshold_s", "drac_threshold_mps2", "hard_brake_mps2", "leader_range_m"
+        )
+        return out + config.within(self, "ssm", 0.0, 1.0)
+
+
+SSM_WORDS = {"none": 0.0, "all": 1.0}
+
+
+def _measures(table: Any) -> Measures:
+    """``[measures]``, with ``ssm`` given as "none", "all" or a share."""
+    if isinstance(table, dict) and "ssm" in table:
+        ssm = table["ssm"]
+        if isinstance(ssm, str) and ssm in SSM_WORDS:
+            table = table | {"ssm": SSM_WORDS[ssm]}
+        elif isinstance(ssm, bool) or not isinstance(ssm, int | float):
+            raise ConfigError(
+                "measures.ssm",
+                f'must be "none", "all" or a share between 0 and 1, got {config.shown(str(ssm))}',
+            )
+    return config.build(Measures, table, "measures")
 
 
 @dataclass(frozen=True)
@@ -186,7 +210,7 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
             f"{control.controller!r} drives a fixed set of vehicles (it has no reindex); a "
             "study takes vehicles on as SUMO inserts them",
         )
-    measures = config.build(Measures, data.get("measures"), "measures")
+    measures = _measures(data.get("measures"))
     planner, actuation = controller_params(data.get("controller"))
     sensors = config.build(SensorParams, data.get("sensors"), "sensors")
 

@@ -9,7 +9,9 @@ the chosen vehicles are switched to.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 import tempfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -17,13 +19,15 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from sumo_cavoid.control.interface import World
-from sumo_cavoid.scenario.model import SUMO_MODELS
+from sumo_cavoid.scenario.model import SUMO_MODELS, ScenarioError
 from sumo_cavoid.scenario.study import DEFAULT_VTYPE, Study
 from sumo_cavoid.sim import Backend, Simulation, _labels, libsumo, sumo_binary, sumo_home
 from sumo_cavoid.sim import protocol as tc
 
 TRIPINFO_FILE = "tripinfo.xml"
 LOG_FILE = "sumo.log"
+SSM_FILE = "ssm.xml"
+SSM_PET_THRESHOLD_S = 2.0  # SUMO's default: a merging or crossing conflict within 2 s
 MODEL_TYPES_FILE = "model_types.add.xml"
 # A study's controlled vehicles (docs/studies.md section 5): the safe-speed bit (1) is off, so a
 # controller's rear-end collisions are real; the right-of-way (8) and red-light (16) bits stay
@@ -75,8 +79,15 @@ def command(study: Study, work_dir: Path, extra_additional: Path | None = None) 
     if study.end_s is not None:
         cmd += ["--end", f"{study.end_s:g}"]
     cmd += [*TOOL_OPTIONS, "--tripinfo-output", str(work_dir / TRIPINFO_FILE),
-            "--log", str(work_dir / LOG_FILE), *study.options]  # fmt: skip
-    return cmd
+            "--log", str(work_dir / LOG_FILE)]  # fmt: skip
+    m = study.measures
+    if m.ssm > 0:  # SUMO's SSM device on a share of the vehicles, drawn by SUMO itself
+        thresholds = f"{m.ttc_threshold_s:g} {m.drac_threshold_mps2:g} {SSM_PET_THRESHOLD_S:g}"
+        cmd += ["--device.ssm.probability", f"{m.ssm:g}", "--device.ssm.deterministic", "true",
+                "--device.ssm.measures", "TTC DRAC PET", "--device.ssm.thresholds", thresholds,
+                "--device.ssm.trajectories", "false", "--device.ssm.file",
+                str(work_dir / SSM_FILE)]  # fmt: skip
+    return cmd + list(study.options)
 
 
 def start(study: Study, work_dir: Path, backend: Backend = "libsumo") -> Simulation:
@@ -88,16 +99,53 @@ def start(study: Study, work_dir: Path, backend: Backend = "libsumo") -> Simulat
         extra = work_dir / MODEL_TYPES_FILE
         extra.write_text(model_types_xml(study, vtypes))
     cmd = command(study, work_dir, extra)
-    tmp = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
-    if backend == "traci":
-        import traci as api
+    with _stderr_kept() as said:
+        try:
+            if backend == "traci":
+                import traci as api
 
-        os.environ.setdefault("SUMO_HOME", sumo_home())
-        api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
-    else:
-        api = libsumo()
-        api.start(cmd)
-    return StudySimulation(api, study.step_s, Path(tmp.name) / "ssm.xml", tmp, study.net_file)
+                os.environ.setdefault("SUMO_HOME", sumo_home())
+                api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
+            else:
+                api = libsumo()
+                api.start(cmd)
+        except Exception as e:  # SUMO refused the user's files: its own message is the error
+            errors = [line.strip()[len("Error:"):].strip() for line in said().splitlines()
+                      if line.strip().startswith("Error:")]  # fmt: skip
+            message = "; ".join(errors) or str(e) or type(e).__name__
+            field = "sumo.config" if study.config_file is not None else "sumo"
+            raise ScenarioError(str(study.path), field, f"SUMO cannot load it: {message}") from None
+    tmp = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
+    return StudySimulation(api, study.step_s, work_dir / SSM_FILE, tmp, study.net_file)
+
+
+@contextlib.contextmanager
+def _stderr_kept():
+    """Catch what is written on the process's standard error (SUMO writes its load errors there
+    itself, beside this process's Python) while the block runs; a failed load gives its text to
+    the one-line error instead, and a good one passes it on (warnings are never silenced)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as caught:
+        os.dup2(caught.fileno(), 2)
+        failed = False
+
+        def said() -> str:
+            os.dup2(saved, 2)
+            caught.seek(0)
+            return caught.read().decode(errors="replace")
+
+        try:
+            yield said
+        except BaseException:
+            failed = True
+            raise
+        finally:
+            text = said()
+            os.close(saved)
+            if text and not failed:
+                sys.stderr.write(text)
+                sys.stderr.flush()
 
 
 class StudySimulation(Simulation):

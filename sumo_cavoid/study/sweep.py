@@ -36,8 +36,9 @@ _T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
 
 def flat_row(summary: Mapping[str, Any]) -> dict[str, Any]:
     """A study summary as one ``summary.csv`` row: ``by_class`` as ``CLASS.FIELD`` columns, the
-    collision list left out (it is in the run's summary.json)."""
-    row = {k: v for k, v in summary.items() if k not in ("by_class", "collision_list")}
+    collision list and the headway histogram left out (they are in the run's summary.json)."""
+    left_out = ("by_class", "collision_list", "headway_histogram")
+    row = {k: v for k, v in summary.items() if k not in left_out}
     for cls, fields in (summary.get("by_class") or {}).items():
         row.update({f"{cls}.{k}": v for k, v in fields.items()})
     return row

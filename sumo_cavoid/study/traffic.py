@@ -26,6 +26,16 @@ CLASSES = ("controlled", "other")
 COLLISIONS_LISTED = 1000  # the summary lists at most this many collisions (all are counted)
 
 
+HEADWAY_BIN_S = 0.1  # the time-headway histogram's bins: fixed, so runs pool and compare
+HEADWAY_MAX_S = 10.0  # longer headways fall into one overflow bin
+HEADWAY_BINS = round(HEADWAY_MAX_S / HEADWAY_BIN_S)
+HEADWAY_MIN_SPEED_MPS = 1.0  # a queue's crawling or stopped followers have no useful headway
+HEADWAY_PERCENTILES = (10, 50, 90)
+# SUMO's SSM encounter types (MSDevice_SSM::EncounterType)
+SSM_MERGING = frozenset(range(5, 9))
+SSM_CROSSING = frozenset(range(9, 12))
+
+
 @dataclass
 class _Sums:
     vehicles: int = 0
@@ -37,11 +47,15 @@ class _Sums:
     tet_s: float = 0.0
     tit_s2: float = 0.0
     min_ttc_s: float = math.inf
+    max_drac_mps2: float = 0.0
+    drac_exposure_s: float = 0.0
     hard_brakes: int = 0
     lane_changes: int = 0
     trips: int = 0
     travel_time_s: float = 0.0
     delay_s: float = 0.0
+    headway: np.ndarray = field(default_factory=lambda: np.zeros(HEADWAY_BINS + 1, dtype=np.int64))
+    ssm: dict[str, Any] | None = None  # conflicts by kind, and the extremes (None: no device)
 
 
 @dataclass
@@ -54,59 +68,78 @@ class Measures:
     collision_list: list[dict[str, Any]] = field(default_factory=list)
     collisions: int = 0
     teleports: int = 0
-    _braking: set[str] = field(default_factory=set)  # on the road and braking hard now
-    _lane: dict[str, str] = field(default_factory=dict)  # lane of every vehicle on the road
+    _last: tuple[Any, np.ndarray, np.ndarray] | None = None  # world, lane ids, braking hard
 
     def __call__(self, step: StudyStep) -> None:
         m, world, dt = self.study.measures, step.world, self.study.step_s
         is_ctl = step.controlled
-        ids = world.ids
         for vid in step.departed:
-            if vid in world.id_set:
-                self.sums["controlled" if is_ctl[world.row(vid)] else "other"].vehicles += 1
-        self.controlled_ids.update(np.asarray(ids, dtype=object)[is_ctl].tolist())
+            row = world.row(vid)
+            if row >= 0:
+                self.sums["controlled" if is_ctl[row] else "other"].vehicles += 1
+                if is_ctl[row]:
+                    self.controlled_ids.add(vid)
         for vid in step.arrived:
             self.sums["controlled" if vid in self.controlled_ids else "other"].arrived += 1
-            self._braking.discard(vid)
-            self._lane.pop(vid, None)
         self.teleports += step.teleports
         for c in step.collisions:
-            self.collisions += 1
-            follower = "controlled" if c.collider in self.controlled_ids else "other"
-            leader = "controlled" if c.victim in self.controlled_ids else "other"
-            self.sums[follower].collisions_as_follower += 1
-            self.sums[leader].collisions_as_leader += 1
-            if len(self.collision_list) < COLLISIONS_LISTED:
-                self.collision_list.append({
-                    "time_s": round(c.time_s, 6), "follower": c.collider, "leader": c.victim,
-                    "kind": c.kind, "follower_class": follower, "leader_class": leader,
-                })  # fmt: skip
-        closing = world.speed_mps - step.leader_speed_mps
+            self._collision(c)
+        v, gap = world.speed_mps, step.leader_gap_m
+        closing = v - step.leader_speed_mps
         with np.errstate(divide="ignore", invalid="ignore"):
-            ttc = np.where(closing > 0, np.maximum(step.leader_gap_m, 0.0) / closing, np.inf)
+            ttc = np.where(closing > 0, np.maximum(gap, 0.0) / closing, np.inf)
+            drac = np.where((closing > 0) & (gap > 0), closing * closing / (2.0 * gap), 0.0)
+            headway = np.where(v >= HEADWAY_MIN_SPEED_MPS, gap / v, np.nan)
         ttc = np.where(np.isnan(ttc), np.inf, ttc)
+        drac = np.where(np.isnan(drac), 0.0, drac)
+        followed = ~np.isnan(headway)
+        bins = np.clip(headway[followed] / HEADWAY_BIN_S, 0, HEADWAY_BINS).astype(np.int64)
         hard = world.accel_mps2 < -m.hard_brake_mps2
-        lanes = world.lane_id
-        changed = np.zeros(len(ids), dtype=bool)
-        for k, vid in enumerate(ids):  # a change of lane within one edge is a lane change
-            before = self._lane.get(vid)
-            if before is not None and before != lanes[k]:
-                changed[k] = before.rpartition("_")[0] == lanes[k].rpartition("_")[0]
-            self._lane[vid] = lanes[k]
-        was = np.array([vid in self._braking for vid in ids], dtype=bool)
-        began_mask = hard & ~was
-        self._braking = {vid for vid, h in zip(ids, hard.tolist(), strict=True) if h}
+        lanes = np.asarray(world.lane_id, dtype=object)
+        began, changed = hard, np.zeros(len(lanes), dtype=bool)
+        if self._last is not None:  # compare with the same vehicles' previous step
+            before, before_lanes, before_hard = self._last
+            if world.ids == before.ids:
+                prev = np.arange(len(lanes))
+            else:
+                prev = before.index(world.ids)
+            seen = prev >= 0
+            was = np.zeros(len(lanes), dtype=bool)
+            was[seen] = before_hard[prev[seen]]
+            began = hard & ~was
+            moved = np.flatnonzero(seen & (lanes != before_lanes[np.maximum(prev, 0)]))
+            for k in moved.tolist():  # a change of lane within one edge is a lane change
+                changed[k] = before_lanes[prev[k]].rpartition("_")[0] == lanes[k].rpartition("_")[0]
+        self._last = (world, lanes, hard)
         for name, mask in (("controlled", is_ctl), ("other", ~is_ctl)):
             s = self.sums[name]
-            s.distance_m += float(world.speed_mps[mask].sum()) * dt
+            s.distance_m += float(v[mask].sum()) * dt
             s.time_s += float(np.count_nonzero(mask)) * dt
-            below = ttc[mask][ttc[mask] < m.ttc_threshold_s]
+            t = ttc[mask]
+            below = t[t < m.ttc_threshold_s]
             s.tet_s += below.size * dt
             s.tit_s2 += float((m.ttc_threshold_s - below).sum()) * dt
-            if np.isfinite(ttc[mask]).any():
-                s.min_ttc_s = min(s.min_ttc_s, float(ttc[mask].min()))
-            s.hard_brakes += int(np.count_nonzero(began_mask & mask))
+            if t.size:
+                s.min_ttc_s = min(s.min_ttc_s, float(t.min()))
+            d = drac[mask]
+            if d.size:
+                s.max_drac_mps2 = max(s.max_drac_mps2, float(d.max()))
+                s.drac_exposure_s += float(np.count_nonzero(d > m.drac_threshold_mps2)) * dt
+            s.headway += np.bincount(bins[mask[followed]], minlength=HEADWAY_BINS + 1)
+            s.hard_brakes += int(np.count_nonzero(began & mask))
             s.lane_changes += int(np.count_nonzero(changed & mask))
+
+    def _collision(self, c) -> None:
+        self.collisions += 1
+        follower = "controlled" if c.collider in self.controlled_ids else "other"
+        leader = "controlled" if c.victim in self.controlled_ids else "other"
+        self.sums[follower].collisions_as_follower += 1
+        self.sums[leader].collisions_as_leader += 1
+        if len(self.collision_list) < COLLISIONS_LISTED:
+            self.collision_list.append({
+                "time_s": round(c.time_s, 6), "follower": c.collider, "leader": c.victim,
+                "kind": c.kind, "follower_class": follower, "leader_class": leader,
+            })  # fmt: skip
 
     def read_tripinfo(self, path: Path) -> None:
         """Travel times and delays of the vehicles that arrived (SUMO's tripinfo output)."""
@@ -120,6 +153,35 @@ class Measures:
                     s.travel_time_s += float(el.get("duration", "nan"))
                     s.delay_s += float(el.get("timeLoss", "nan"))
                     el.clear()
+        except ET.ParseError:  # a run cut short leaves the file unfinished
+            pass
+
+    def read_ssm(self, path: Path) -> None:
+        """The conflicts SUMO's SSM device logged, by the class of the equipped vehicle (its
+        ``ego``): all of them, the merging and the crossing ones, and their extremes."""
+        for s in self.sums.values():
+            s.ssm = {"conflicts": 0, "merging": 0, "crossing": 0, "min_ttc_s": math.inf,
+                     "max_drac_mps2": 0.0, "min_pet_s": math.inf}  # fmt: skip
+        if not path.exists():
+            return
+        try:
+            for _, el in ET.iterparse(path):
+                if el.tag != "conflict":
+                    continue
+                ssm = self.sums["controlled" if el.get("ego") in self.controlled_ids else "other"]
+                ssm = ssm.ssm
+                ssm["conflicts"] += 1
+                kinds = _ssm_types(el)
+                ssm["merging"] += bool(kinds & SSM_MERGING)
+                ssm["crossing"] += bool(kinds & SSM_CROSSING)
+                for tag, key, better in (("minTTC", "min_ttc_s", min),
+                                         ("maxDRAC", "max_drac_mps2", max),
+                                         ("PET", "min_pet_s", min)):  # fmt: skip
+                    found = el.find(tag)
+                    value = None if found is None else found.get("value")
+                    if value not in (None, "NA", ""):
+                        ssm[key] = better(ssm[key], float(value))
+                el.clear()
         except ET.ParseError:  # a run cut short leaves the file unfinished
             pass
 
@@ -143,14 +205,50 @@ class Measures:
             "vkm": round(total["vkm"], 6),
             "lane_changes": total["lane_changes"],
             "ttc_threshold_s": self.study.measures.ttc_threshold_s,
+            "drac_threshold_mps2": self.study.measures.drac_threshold_mps2,
             "by_class": by_class,
+            "headway_histogram": {
+                "bin_s": HEADWAY_BIN_S,
+                "max_s": HEADWAY_MAX_S,
+                "min_speed_mps": HEADWAY_MIN_SPEED_MPS,
+                **{name: self.sums[name].headway.tolist() for name in CLASSES},
+            },
             "collision_list": self.collision_list,
         }
 
 
+def _ssm_types(conflict: ET.Element) -> set[int]:
+    """The encounter types of an SSM conflict: at its extremes, and over its span if logged."""
+    texts = [conflict.find(tag) for tag in ("minTTC", "maxDRAC", "PET")]
+    values = [el.get("type", "") for el in texts if el is not None]
+    span = conflict.find("typeSpan")
+    values += (span.get("values", "") if span is not None else "").split()
+    return {int(float(v)) for v in values if v not in ("", "NA")}
+
+
+def headway_percentile(counts: np.ndarray, p: float) -> float | None:
+    """The ``p``-th percentile of a headway histogram, linear within its bin (None: no sample,
+    or it lies in the overflow bin beyond ``HEADWAY_MAX_S``)."""
+    total = int(counts.sum())
+    if total == 0:
+        return None
+    target = p / 100.0 * total
+    cum = np.cumsum(counts)
+    k = int(np.searchsorted(cum, target, side="left"))
+    if k >= HEADWAY_BINS:
+        return None
+    below = cum[k] - counts[k]
+    return (k + (target - below) / counts[k]) * HEADWAY_BIN_S
+
+
+def _rounded(x: float, digits: int = 6) -> float | None:
+    return round(x, digits) if math.isfinite(x) else None
+
+
 def _class_summary(s: _Sums) -> dict[str, Any]:
     vkm = s.distance_m / 1000.0
-    return {
+    ssm = s.ssm
+    out = {
         "vehicles": s.vehicles,
         "arrived": s.arrived,
         "vkm": round(vkm, 6),
@@ -158,8 +256,15 @@ def _class_summary(s: _Sums) -> dict[str, Any]:
         "collisions_as_leader": s.collisions_as_leader,
         "tet_s": round(s.tet_s, 6),
         "tit_s2": round(s.tit_s2, 6),
-        "ssm_conflicts": None,  # SUMO's SSM device is not on
-        "min_ttc_s": round(s.min_ttc_s, 6) if math.isfinite(s.min_ttc_s) else None,
+        "min_ttc_s": _rounded(s.min_ttc_s),
+        "max_drac_mps2": round(s.max_drac_mps2, 6),
+        "drac_exposure_s": round(s.drac_exposure_s, 6),
+        "ssm_conflicts": None if ssm is None else ssm["conflicts"],
+        "ssm_merging_conflicts": None if ssm is None else ssm["merging"],
+        "ssm_crossing_conflicts": None if ssm is None else ssm["crossing"],
+        "ssm_min_ttc_s": None if ssm is None else _rounded(ssm["min_ttc_s"]),
+        "ssm_max_drac_mps2": None if ssm is None else round(ssm["max_drac_mps2"], 6),
+        "ssm_min_pet_s": None if ssm is None else _rounded(ssm["min_pet_s"]),
         "hard_brakes": s.hard_brakes,
         "hard_brakes_per_1000_vkm": round(s.hard_brakes / vkm * 1000.0, 6) if vkm > 0 else None,
         "lane_changes": s.lane_changes,
@@ -167,6 +272,10 @@ def _class_summary(s: _Sums) -> dict[str, Any]:
         "mean_travel_time_s": round(s.travel_time_s / s.trips, 6) if s.trips else None,
         "mean_delay_s": round(s.delay_s / s.trips, 6) if s.trips else None,
     }
+    for p in HEADWAY_PERCENTILES:
+        h = headway_percentile(s.headway, p)
+        out[f"headway_p{p}_s"] = None if h is None else round(h, 6)
+    return out
 
 
 def run_study(
@@ -177,9 +286,9 @@ def run_study(
     on_step=None,
 ) -> tuple[dict[str, Any], StudyRun]:
     """Run a study and publish ``out_dir/NAME/``: ``summary.json``, ``study.json`` (the study
-    with every default filled in, and the tool's version), SUMO's ``tripinfo.xml`` and
-    ``sumo.log``. Returns the summary and how the run went."""
-    from sumo_cavoid.sim.study import TRIPINFO_FILE
+    with every default filled in, and the tool's version), SUMO's ``tripinfo.xml``, ``sumo.log``
+    and, with the SSM device on, ``ssm.xml``. Returns the summary and how the run went."""
+    from sumo_cavoid.sim.study import SSM_FILE, TRIPINFO_FILE
     from sumo_cavoid.study.results import publish_dir, write_json
 
     done: dict[str, Any] = {}
@@ -189,6 +298,8 @@ def run_study(
         outcome = run.run(study, tmp, measures, backend=backend, progress=progress,
                           on_step=on_step)  # fmt: skip
         measures.read_tripinfo(tmp / TRIPINFO_FILE)
+        if study.measures.ssm > 0:
+            measures.read_ssm(tmp / SSM_FILE)
         summary = measures.summary() | {
             "end_s": round(outcome.end_s, 6), "wall_s": round(outcome.wall_s, 3),
         }  # fmt: skip
