@@ -50,3 +50,16 @@ class ExplodingLater:
         if obs.time_s > 0.25:  # steps at 0.0, 0.1, 0.2, 0.3 s: half a step from either
             raise RuntimeError("boom")
         return Command(np.zeros(self.n))
+
+
+class KillsItself:
+    """SIGKILLs its own process in its first step: no cleanup of any kind runs after it."""
+
+    def __init__(self, scenario, ids) -> None:
+        pass
+
+    def step(self, obs: Observation) -> Command:
+        import os
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)

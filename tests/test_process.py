@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from sumo_cavoid.run.process import run_isolated
 
@@ -28,3 +29,46 @@ def test_a_dying_job_fails_alone_on_at_most_n_processes():
     # two workers, one replaced after the death: at most three processes, none of them this one
     pids = {by_job[x].result[1] for x in (1, 2, 3, 4)}
     assert os.getpid() not in pids and len(pids) <= 3
+
+
+def makes_temporaries_and_dies(kill: bool):
+    """Makes a temporary folder as SUMO's launch does; SIGKILLs its own process when ``kill``."""
+    import signal
+    import tempfile
+
+    folder = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
+    (Path(folder.name) / "ssm.xml").write_text("<SSMLog/>")
+    if kill:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return folder.name  # its folder lives on until the worker collects it
+
+
+def test_a_worker_killed_with_sigkill_leaves_no_temporary_folder(tmp_path, monkeypatch):
+    import signal
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the parent's, and so the workers'
+    ends = []
+    run_isolated(makes_temporaries_and_dies, [False, True, False], 1, ends.append)
+    by_job = {e.job: e for e in ends}
+    assert by_job[True].error == f"worker died: exit code {-signal.SIGKILL}"
+    assert by_job[False].ok and Path(by_job[False].result).is_relative_to(tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_workers_folder_of_a_killed_runner_is_removed_by_the_next(tmp_path, monkeypatch):
+    import subprocess
+    import sys
+    import tempfile
+
+    from sumo_cavoid.run.process import SCRATCH_PREFIX
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    dead = tmp_path / f"{SCRATCH_PREFIX}{int(gone.stdout)}-abc"
+    (dead / "w1" / "sumo_cavoid-x").mkdir(parents=True)
+    running = tmp_path / f"{SCRATCH_PREFIX}{os.getppid()}-abc"  # a runner that still runs
+    running.mkdir()
+    run_isolated(job, [1], 1, lambda end: None)
+    assert list(tmp_path.iterdir()) == [running]

@@ -346,3 +346,18 @@ def test_a_port_where_no_scheduler_answers_fails_within_the_timeout(tmp_path, ca
     assert str(e.value) == (
         f"{address}: --scheduler: cannot connect: no Dask scheduler answered within 1 s"
     )
+
+
+@pytest.mark.sumo
+def test_a_worker_killed_with_sigkill_leaves_no_sumo_temporary_folder(tmp_path, monkeypatch):
+    """SUMO's route and SSM files of the killed run are in a folder the batch removes."""
+    import tempfile
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # the batch's, and so its workers'
+    g = grid(tmp_path, ["sumo:ACC", "tests.plugins:KillsItself"], seeds=[0])
+    table = batch.run_batch(batch.expand(g), tmp_path / "out", workers=1)
+    assert list(table["status"]) == ["ok", "failed"]
+    assert table["error"].iloc[1] == f"worker died: exit code {-signal.SIGKILL}"
+    assert list(tmp.iterdir()) == []

@@ -12,6 +12,12 @@ answers it, by ending the workers and reporting the jobs they held as abandoned.
 with its parent whatever ends the parent (``kill -9`` included): on Linux the kernel kills it
 (``PR_SET_PDEATHSIG``); elsewhere it notices that its parent changed (``getppid``) within a
 second, and between jobs it sees its pipe close. Either way it leaves without a traceback.
+
+A worker killed outright cannot remove its temporary files (SUMO's route and SSM files, in
+``tempfile`` folders). So each worker's ``tempfile.tempdir`` (and ``TMPDIR``) is a folder of its
+own inside one the parent made (``sumo_cavoid-workers-PID-*`` in the parent's temporary folder):
+the parent removes a worker's folder when the worker ends, and the whole folder at the end; one
+left by a parent that was itself killed is removed by the next runner on the same machine.
 """
 
 from __future__ import annotations
@@ -19,14 +25,17 @@ from __future__ import annotations
 import ctypes
 import multiprocessing
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from multiprocessing import connection as mp_connection
+from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 J = TypeVar("J")
@@ -58,6 +67,10 @@ class _Reply:
 class _Worker:
     process: Any  # multiprocessing's SpawnProcess
     pipe: mp_connection.Connection  # the parent's end; the child holds the only other one
+    tmp: str  # its tempfile.tempdir, which the parent removes when it ends
+
+
+SCRATCH_PREFIX = "sumo_cavoid-workers-"  # + the parent's pid + "-": the workers' temporary files
 
 
 def run_isolated(
@@ -78,10 +91,12 @@ def run_isolated(
     waiting = deque(jobs)
     idle: list[_Worker] = []
     busy: dict[mp_connection.Connection, tuple[_Worker, J]] = {}
+    _sweep_scratch()
+    scratch = tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-")
     try:
         while waiting or busy:
             while waiting and len(busy) < workers:
-                worker = idle.pop() if idle else _start(ctx, fn)
+                worker = idle.pop() if idle else _start(ctx, fn, scratch)
                 job = waiting.popleft()
                 try:
                     worker.pipe.send(job)
@@ -109,11 +124,32 @@ def run_isolated(
             _end(worker)
             if on_abandon is not None:
                 on_abandon(job)
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _start(ctx, fn) -> _Worker:
+def _sweep_scratch() -> None:
+    """Remove the workers' folders of runners on this machine that were killed (their pid in
+    the folder's name is no longer running)."""
+    for folder in Path(tempfile.gettempdir()).glob(f"{SCRATCH_PREFIX}*-*"):
+        pid = folder.name[len(SCRATCH_PREFIX) :].split("-", 1)[0]
+        if pid.isdigit() and not _running(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # someone else's: running
+        return True
+    return True
+
+
+def _start(ctx, fn, scratch: str) -> _Worker:
     receive, send = ctx.Pipe()
-    process = ctx.Process(target=_serve, args=(fn, send, os.getpid()), daemon=True)
+    tmp = tempfile.mkdtemp(dir=scratch)
+    process = ctx.Process(target=_serve, args=(fn, send, os.getpid(), tmp), daemon=True)
     if threading.current_thread() is threading.main_thread():
         # SIGINT ignored is inherited through exec; only the main thread may change handlers
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -124,7 +160,7 @@ def _start(ctx, fn) -> _Worker:
     else:
         process.start()
     send.close()  # the child holds the only other end: end of file when it ends
-    return _Worker(process, receive)
+    return _Worker(process, receive, tmp)
 
 
 def _end(worker: _Worker, done: bool = False) -> None:
@@ -139,6 +175,7 @@ def _end(worker: _Worker, done: bool = False) -> None:
         worker.process.terminate()
     worker.process.join()
     worker.pipe.close()
+    shutil.rmtree(worker.tmp, ignore_errors=True)  # what it could not remove (a kill)
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -164,9 +201,11 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _serve(fn, pipe, parent: int) -> None:
-    """A worker: run the jobs the parent sends, one at a time, until it sends None (or ends)."""
+def _serve(fn, pipe, parent: int, tmp: str) -> None:
+    """A worker: run the jobs the parent sends, one at a time, until it sends None (or ends);
+    its temporary files go to ``tmp``, which the parent removes."""
     _die_with_parent(parent)
+    tempfile.tempdir = os.environ["TMPDIR"] = tmp  # TMPDIR: for the programs it starts too
     while True:
         try:
             job = pipe.recv()
