@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,18 +21,19 @@ import pandas as pd
 from sumo_cavoid import sim
 from sumo_cavoid.control import registry
 from sumo_cavoid.control.interface import Controller, Observation, World, can_reindex
+from sumo_cavoid.run.stream import (
+    BASE_COLUMNS,
+    CONTROL_COLUMNS,
+    EGO_ID,
+    EXTRA_COLUMNS,
+    FrameSink,
+    Sink,
+    StepRows,
+)
 from sumo_cavoid.scenario import SUMO_MODELS, Scenario
 from sumo_cavoid.sim.lanemap import lane_map
 
-EGO_ID = "ego"
-
-# Columns of controlled vehicles, in docs/outputs.md section 1's order, then this package's extras.
-CONTROL_COLUMNS = (
-    "target", "gap_m", "range_rate_mps", "d_des_m", "a_des_mps2", "throttle_pct", "brake_mpa",
-    "ttc_s", "mode",
-)  # fmt: skip
-EXTRA_COLUMNS = ("target_lateral_m", "leader", "leader_gap_m")
-BASE_COLUMNS = ("time_s", "vehicle", "lane", "x_m", "y_m", "speed_mps", "accel_mps2")
+__all__ = ["BASE_COLUMNS", "CONTROL_COLUMNS", "EGO_ID", "EXTRA_COLUMNS", "RunResult", "run"]
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ class RunResult:
     """Everything one run produced, before it is written anywhere."""
 
     scenario: Scenario
-    timeseries: pd.DataFrame
+    timeseries: pd.DataFrame | None  # None: the steps went to the sinks given to run()
     collisions: tuple[sim.Collision, ...]
     ssm: dict[str, float]
     wall_s: float
@@ -53,21 +54,30 @@ def run(
     backend: sim.Backend = "libsumo",
     gui: bool = False,
     progress: Callable[[float], None] | None = None,
+    sinks: Sequence[Sink] | None = None,
 ) -> RunResult:
-    """Run ``scenario`` in SUMO to its end and return the logs (nothing is written to disk)."""
+    """Run ``scenario`` in SUMO to its end, handing every step to each of ``sinks``.
+
+    Without ``sinks`` the time series the scenario's ``[output]`` logs is kept in memory and
+    returned as ``timeseries`` (nothing is written to disk). Each sink is closed once the loop
+    ends, also when it failed.
+    """
     wall = time.perf_counter()
+    memory = FrameSink(scenario) if sinks is None else None
+    sinks = (memory,) if memory is not None else tuple(sinks)
     simulation = sim.start(scenario, backend=backend, gui=gui)
     try:
         try:
-            trace = _loop(simulation, scenario, progress)
+            trace = _loop(simulation, scenario, progress, sinks)
         finally:
             simulation.close()
+            _close(sinks)
         ssm = read_ssm(simulation.ssm_file)
     finally:  # a failed run leaves no temporary files either
         simulation.cleanup()
     return RunResult(
         scenario=scenario,
-        timeseries=_frame(trace.rows),
+        timeseries=memory.frame if memory is not None else None,
         collisions=trace.collisions,
         ssm=ssm,
         wall_s=time.perf_counter() - wall,
@@ -76,11 +86,22 @@ def run(
     )
 
 
+def _close(sinks: Sequence[Sink]) -> None:
+    """Close every sink, even when one fails to (the first error is raised)."""
+    error = None
+    for sink in sinks:
+        try:
+            sink.close()
+        except Exception as e:
+            error = error or e
+    if error is not None:
+        raise error
+
+
 @dataclass(frozen=True)
 class _Trace:
-    """What the loop gathered: one row dict per step, and how the run went."""
+    """How the run went (its steps went to the sinks)."""
 
-    rows: list[dict[str, np.ndarray]]
     collisions: tuple[sim.Collision, ...]
     ended_early: bool
     driven: tuple[str, ...]
@@ -181,16 +202,18 @@ def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
     return groups
 
 
-def _loop(simulation: sim.Simulation, scenario: Scenario, progress) -> _Trace:
+def _loop(simulation: sim.Simulation, scenario: Scenario, progress, sinks) -> _Trace:
     clock = [0.0]  # the run's time, for the note on an error
     try:
-        return _steps(simulation, scenario, progress, clock)
+        return _steps(simulation, scenario, progress, clock, sinks)
     except Exception as e:  # SUMO, or a controller, failed: say when (docs/outputs.md section 5)
         e.add_note(f"at t = {clock[0]:g} s")
         raise
 
 
-def _steps(simulation: sim.Simulation, scenario: Scenario, progress, clock: list[float]) -> _Trace:
+def _steps(
+    simulation: sim.Simulation, scenario: Scenario, progress, clock: list[float], sinks
+) -> _Trace:
     simulation.step()  # SUMO inserts every vehicle departing at t = 0: this state is t = 0
     t0 = simulation.time_s
     profiled = {v.id: v for v in scenario.vehicles if not v.controller}
@@ -199,7 +222,6 @@ def _steps(simulation: sim.Simulation, scenario: Scenario, progress, clock: list
     pending = sorted(
         _LaneChange(t, v.id, int(lane)) for v in scenario.vehicles for t, lane in v.lane_changes
     )
-    rows: list[dict[str, np.ndarray]] = []
     collisions: dict[tuple[str, str], sim.Collision] = {}
     dt = scenario.step_s
     ended_early = False
@@ -230,7 +252,9 @@ def _steps(simulation: sim.Simulation, scenario: Scenario, progress, clock: list
             else:
                 accel, log = None, {"target": np.array(leaders, dtype=object)}
             parts.append(_GroupStep(obs, log, leaders, accel))
-        rows.append(_rows(t, world, parts))
+        rows = _rows(k, t, world, parts)
+        for sink in sinks:
+            sink.step(rows)
         if progress is not None:
             progress(t / scenario.duration_s)
         if k == scenario.steps:
@@ -257,7 +281,7 @@ def _steps(simulation: sim.Simulation, scenario: Scenario, progress, clock: list
                     simulation.time_s - t0, c.collider, c.victim, c.kind
                 )
     driven = tuple(vid for g in groups for vid in g.members if vid in seen)
-    return _Trace(rows, tuple(collisions.values()), ended_early, driven)
+    return _Trace(tuple(collisions.values()), ended_early, driven)
 
 
 def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
@@ -266,8 +290,11 @@ def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
     return np.where(index >= 0, world.speed_mps[index], np.nan)
 
 
-def _rows(t: float, world: World, parts: list[_GroupStep]) -> dict[str, np.ndarray]:
-    """One step's rows: every vehicle, and the control columns of each driven group."""
+def _rows(k: int, t: float, world: World, parts: list[_GroupStep]) -> StepRows:
+    """One step's rows: every vehicle, and the control columns of each driven group.
+
+    Whole-array work only: this runs every step, over every vehicle on the road.
+    """
     n_all = len(world.ids)
     row: dict[str, np.ndarray] = {
         "time_s": np.full(n_all, round(t, 9)),
@@ -281,6 +308,9 @@ def _rows(t: float, world: World, parts: list[_GroupStep]) -> dict[str, np.ndarr
     for name in CONTROL_COLUMNS + EXTRA_COLUMNS:
         dtype = object if name in ("target", "mode", "leader") else float
         row[name] = np.full(n_all, None if dtype is object else np.nan, dtype=dtype)
+    driven = np.zeros(n_all, dtype=bool)
+    controlled = np.zeros(n_all, dtype=bool)
+    leader_speed = np.full(n_all, np.nan)
     for part in parts:
         obs, log, leaders = part.obs, part.log, part.leaders
         # Perceived gap and range rate where the controller logged them; ground truth otherwise.
@@ -292,22 +322,22 @@ def _rows(t: float, world: World, parts: list[_GroupStep]) -> dict[str, np.ndarr
         with np.errstate(divide="ignore", invalid="ignore"):
             ttc = np.where(closing > 0, np.maximum(gap, 0.0) / closing, np.inf)  # <= 0: contact
         ttc = np.where(np.isnan(gap), np.inf, ttc)
+        truth = np.array(leaders, dtype=object)
         control = {**log, "gap_m": gap, "range_rate_mps": rate, "ttc_s": ttc}
-        control.setdefault("target", np.array(leaders, dtype=object))
-        control["leader"] = np.array(leaders, dtype=object)
+        control.setdefault("target", truth)
+        control["leader"] = truth
         control["leader_gap_m"] = obs.leader_gap_m
         for name in CONTROL_COLUMNS + EXTRA_COLUMNS:
             values = control.get(name)
             if values is not None:
                 row[name][obs.index] = np.asarray(values, dtype=row[name].dtype)
-    return row
-
-
-def _frame(rows: list[dict[str, np.ndarray]]) -> pd.DataFrame:
-    columns = BASE_COLUMNS + CONTROL_COLUMNS + EXTRA_COLUMNS
-    if not rows:
-        return pd.DataFrame(columns=list(columns))
-    return pd.DataFrame({c: np.concatenate([r[c] for r in rows]) for c in columns})
+        driven[obs.index] = True
+        controlled[obs.index] = part.accel_mps2 is not None
+        leader_speed[obs.index] = obs.leader_speed_mps
+    ego = world.row(EGO_ID)
+    if ego >= 0:
+        controlled[ego] = True
+    return StepRows(k, round(t, 9), row, driven, controlled, leader_speed, ego)
 
 
 def read_ssm(path: Path) -> dict[str, float]:

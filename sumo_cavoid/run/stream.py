@@ -1,0 +1,201 @@
+"""Where a run's steps go: the time series in memory, or streamed to CSV or Parquet in chunks.
+
+The loop hands every step to each sink as one :class:`StepRows` (every vehicle on the road, in
+SUMO's order). A sink keeps what the scenario's ``[output]`` table asks for (the logged steps and
+vehicles) and writes it in chunks while the run goes, so a run's memory does not grow with its
+duration (docs/outputs.md section 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import pandas as pd
+
+from sumo_cavoid.scenario import Scenario
+
+EGO_ID = "ego"
+
+# Columns of controlled vehicles, in docs/outputs.md section 1's order, then this package's extras.
+CONTROL_COLUMNS = (
+    "target", "gap_m", "range_rate_mps", "d_des_m", "a_des_mps2", "throttle_pct", "brake_mpa",
+    "ttc_s", "mode",
+)  # fmt: skip
+EXTRA_COLUMNS = ("target_lateral_m", "leader", "leader_gap_m")
+BASE_COLUMNS = ("time_s", "vehicle", "lane", "x_m", "y_m", "speed_mps", "accel_mps2")
+COLUMNS = BASE_COLUMNS + CONTROL_COLUMNS + EXTRA_COLUMNS
+TEXT_COLUMNS = frozenset(("vehicle", "target", "mode", "leader"))
+FLOAT_FORMAT = "%.10g"  # CSV numbers: 10 significant digits (docs/outputs.md section 1)
+CHUNK_ROWS = 65_536  # rows gathered before a chunk is written (a Parquet row group)
+
+
+@dataclass(frozen=True)
+class StepRows:
+    """One step of a run: a row per vehicle on the road, and what the summary needs beside.
+
+    ``columns`` are the time series' columns (:data:`COLUMNS`); ``driven`` marks the rows of
+    vehicles a controller or SUMO's model drives (those with control columns), ``controlled``
+    the ego's row and those of vehicles a controller of this package drives; ``leader_speed_mps``
+    is the speed of each driven row's lane leader (NaN: none); ``ego_row`` is -1 once the ego
+    has left.
+    """
+
+    step: int
+    time_s: float
+    columns: dict[str, np.ndarray]
+    driven: np.ndarray
+    controlled: np.ndarray
+    leader_speed_mps: np.ndarray
+    ego_row: int
+
+
+class Sink(Protocol):
+    """Where the loop puts each step; ``close`` is called once after the last one."""
+
+    def step(self, rows: StepRows) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class _Logged:
+    """The rows a scenario's ``[output]`` logs: every ``log_every``-th step, chosen vehicles."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.every = scenario.log_every
+        self.vehicles = scenario.output.vehicles
+        self.listed = None if isinstance(self.vehicles, str) else np.array(self.vehicles, object)
+
+    def select(self, rows: StepRows) -> dict[str, np.ndarray] | None:
+        if rows.step % self.every or self.vehicles == "none":
+            return None
+        if self.vehicles == "all":
+            return rows.columns
+        if self.listed is not None:
+            keep = np.isin(rows.columns["vehicle"], self.listed)
+        else:
+            keep = rows.controlled
+        return {c: v[keep] for c, v in rows.columns.items()}
+
+
+class _Chunked:
+    """Gathers the logged rows and hands them on ``CHUNK_ROWS`` at a time (``_write``)."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.logged = _Logged(scenario)
+        self.parts: list[dict[str, np.ndarray]] = []
+        self.rows = 0
+
+    def step(self, rows: StepRows) -> None:
+        part = self.logged.select(rows)
+        if part is None:
+            return
+        self.parts.append(part)
+        self.rows += len(part["time_s"])
+        if self.rows >= CHUNK_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.parts or not self.started:
+            self._write(self.parts)
+        self.parts, self.rows = [], 0
+
+    started = False
+
+    def _write(self, parts: list[dict[str, np.ndarray]]) -> None:
+        raise NotImplementedError
+
+
+def frame(parts: list[dict[str, np.ndarray]]) -> pd.DataFrame:
+    """The time series of ``parts`` (column dicts) as one frame, columns in order."""
+    if not parts:
+        return pd.DataFrame(columns=list(COLUMNS))
+    return pd.DataFrame({c: np.concatenate([p[c] for p in parts]) for c in COLUMNS})
+
+
+class FrameSink(_Chunked):
+    """The time series kept in memory (``frame`` once closed): for tests and small runs."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        super().__init__(scenario)
+        self.kept: list[dict[str, np.ndarray]] = []
+        self.frame = frame([])
+
+    def _write(self, parts):
+        self.kept += parts
+
+    def close(self) -> None:
+        self.flush()
+        self.frame = frame(self.kept)
+        self.kept = []
+
+
+class CsvSink(_Chunked):
+    """``timeseries.csv`` appended a chunk at a time, as ``DataFrame.to_csv`` writes it whole."""
+
+    def __init__(self, scenario: Scenario, path: Path) -> None:
+        super().__init__(scenario)
+        self.path = path
+        self.file = path.open("w", newline="", encoding="utf-8")
+
+    def _write(self, parts):
+        frame(parts).to_csv(self.file, index=False, header=not self.started,
+                            float_format=FLOAT_FORMAT)  # fmt: skip
+        self.started = True
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            self.file.close()
+
+
+def parquet_schema():
+    import pyarrow as pa
+
+    return pa.schema(
+        [
+            (c, pa.string() if c in TEXT_COLUMNS else pa.int64() if c == "lane" else pa.float64())
+            for c in COLUMNS
+        ]
+    )
+
+
+class ParquetSink(_Chunked):
+    """``timeseries.parquet``: one row group per chunk (pyarrow's ParquetWriter)."""
+
+    def __init__(self, scenario: Scenario, path: Path) -> None:
+        import pyarrow.parquet as pq
+
+        super().__init__(scenario)
+        self.schema = parquet_schema()
+        self.writer = pq.ParquetWriter(path, self.schema, compression="zstd")
+
+    def _write(self, parts):
+        import pyarrow as pa
+
+        arrays = [
+            pa.array(np.concatenate([p[c] for p in parts]) if parts else [], type=f.type,
+                     from_pandas=True)
+            for c, f in zip(COLUMNS, self.schema, strict=True)
+        ]  # fmt: skip
+        self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
+        self.started = True
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            self.writer.close()
+
+
+TIMESERIES = {"csv": "timeseries.csv", "parquet": "timeseries.parquet"}
+
+
+def file_sink(scenario: Scenario, folder: Path) -> CsvSink | ParquetSink:
+    """The sink writing ``scenario``'s time series into ``folder`` in its ``[output] format``."""
+    fmt = scenario.timeseries_format
+    path = folder / TIMESERIES[fmt]
+    return CsvSink(scenario, path) if fmt == "csv" else ParquetSink(scenario, path)
