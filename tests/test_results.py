@@ -115,7 +115,8 @@ def test_rerunning_replaces_the_earlier_run(tmp_path, capsys):
     first = (out / "s" / "timeseries.csv").stat().st_mtime_ns
     assert run_cli("run", str(scenario), "--out", str(out)) == 0
     assert (out / "s" / "timeseries.csv").stat().st_mtime_ns != first
-    assert sorted(p.name for p in (out / "s").iterdir()) == sorted(results.RUN_FILES)
+    assert sorted(p.name for p in (out / "s").iterdir()) == ["run.png", "summary.json",
+                                                              "timeseries.csv"]  # fmt: skip
 
 
 def test_report_marks_damaged_runs_failed(tmp_path, capsys):

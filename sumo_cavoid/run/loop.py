@@ -47,6 +47,7 @@ class RunResult:
     wall_s: float
     ended_early: bool  # the ego left the road (or the network) before duration_s
     driven: tuple[str, ...] = (EGO_ID,)  # every vehicle a controller or SUMO's model drove
+    end_s: float = 0.0  # the time of the last step read
 
 
 def run(
@@ -83,6 +84,7 @@ def run(
         wall_s=time.perf_counter() - wall,
         ended_early=trace.ended_early,
         driven=trace.driven,
+        end_s=trace.end_s,
     )
 
 
@@ -105,6 +107,7 @@ class _Trace:
     collisions: tuple[sim.Collision, ...]
     ended_early: bool
     driven: tuple[str, ...]
+    end_s: float
 
 
 @dataclass(frozen=True)
@@ -225,6 +228,7 @@ def _steps(
     collisions: dict[tuple[str, str], sim.Collision] = {}
     dt = scenario.step_s
     ended_early = False
+    end_s = 0.0
     seen: set[str] = set()
     for k in range(scenario.steps + 1):
         t = clock[0] = k * dt
@@ -253,6 +257,7 @@ def _steps(
                 accel, log = None, {"target": np.array(leaders, dtype=object)}
             parts.append(_GroupStep(obs, log, leaders, accel))
         rows = _rows(k, t, world, parts)
+        end_s = rows.time_s
         for sink in sinks:
             sink.step(rows)
         if progress is not None:
@@ -281,7 +286,7 @@ def _steps(
                     simulation.time_s - t0, c.collider, c.victim, c.kind
                 )
     driven = tuple(vid for g in groups for vid in g.members if vid in seen)
-    return _Trace(tuple(collisions.values()), ended_early, driven)
+    return _Trace(tuple(collisions.values()), ended_early, driven, end_s)
 
 
 def _speeds(world: World, ids: list[str | None]) -> np.ndarray:

@@ -199,3 +199,24 @@ def file_sink(scenario: Scenario, folder: Path) -> CsvSink | ParquetSink:
     fmt = scenario.timeseries_format
     path = folder / TIMESERIES[fmt]
     return CsvSink(scenario, path) if fmt == "csv" else ParquetSink(scenario, path)
+
+
+def timeseries_path(folder: Path) -> Path | None:
+    """A run folder's time series file (CSV or Parquet), or None."""
+    return next((folder / n for n in TIMESERIES.values() if (folder / n).is_file()), None)
+
+
+def read_columns(path: Path) -> list[str]:
+    """The column names of a time series file, read from its header or schema alone."""
+    if path.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        return list(pq.read_schema(path).names)
+    return list(pd.read_csv(path, nrows=0).columns)
+
+
+def read(path: Path, columns: list[str] | None = None) -> pd.DataFrame:
+    """A time series file (CSV or Parquet) as a frame: ``columns`` only, if given."""
+    if path.suffix == ".parquet":
+        return pd.read_parquet(path, columns=columns)
+    return pd.read_csv(path, usecols=columns, low_memory=False)

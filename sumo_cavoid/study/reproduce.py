@@ -3,8 +3,8 @@
 libsumo holds one simulation per process, so runs go to worker processes
 (:func:`sumo_cavoid.run.process.run_isolated`). A worker runs its scenarios one after another,
 each a fresh ``libsumo.start`` closed by ``loop.run`` (as ``sumo-cavoid run`` does in one
-process), writes each run's outputs itself (``results.write_run``: ``NAME/timeseries.csv``,
-``summary.json``, ``run.png``) and sends back only the summary.
+process), writes each run's outputs itself as it goes (``results.run_to_dir``:
+``NAME/timeseries.csv``, ``summary.json``, ``run.png``) and sends back only the summary.
 
 A run that raises is reported with its error and the others still finish; a run whose worker
 dies outright (libsumo aborting the process) fails alone, and a fresh worker takes the rest.
@@ -89,11 +89,10 @@ def _run_one(path: str, out_dir: str) -> RunOutcome:
     name = Path(path).stem
     try:
         from sumo_cavoid import scenario
-        from sumo_cavoid.run import loop
 
         sc = scenario.load(path)
         name = sc.name
-        summary = results.write_run(loop.run(sc), Path(out_dir))
+        summary, _ = results.run_to_dir(sc, Path(out_dir))
     except Exception as e:  # a failed run is reported, the others go on
         return RunOutcome(name, None, f"{type(e).__name__}: {e}", time.perf_counter() - t0)
     return RunOutcome(name, summary, None, time.perf_counter() - t0)

@@ -14,7 +14,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from sumo_cavoid import sim
+from sumo_cavoid.run import loop, stream
 from sumo_cavoid.run.loop import RunResult
+from sumo_cavoid.scenario import Scenario
 from sumo_cavoid.study import metrics
 
 
@@ -49,10 +52,11 @@ def write_json(path: Path, data: Any) -> None:
 
 def write_csv(path: Path, frame: pd.DataFrame) -> None:
     """Write ``frame`` as CSV, atomically (:func:`_replace`)."""
-    _replace(path, lambda tmp: frame.to_csv(tmp, index=False, float_format="%.10g"))
+    _replace(path, lambda tmp: frame.to_csv(tmp, index=False, float_format=stream.FLOAT_FORMAT))
 
 
-RUN_FILES = frozenset(("timeseries.csv", "summary.json", "run.png"))  # what write_run writes
+# what run_to_dir writes (one of the two time series files)
+RUN_FILES = frozenset((*stream.TIMESERIES.values(), "summary.json", "run.png"))
 BATCH_FILES = frozenset(("run.json",))  # a batch's record of what a run ran (study.batch)
 # what a study run writes (study.traffic.run_study): a run directory may hold these too
 STUDY_FILES = frozenset(
@@ -147,14 +151,61 @@ def discard_partial(final: Path) -> None:
                 partial.unlink(missing_ok=True)
 
 
+# what run_figure reads of a time series (the whole file is not needed)
+FIGURE_COLUMNS = ["time_s", "vehicle", "speed_mps", "target", "leader", "leader_gap_m", "gap_m",
+                  "d_des_m", "accel_mps2", "a_des_mps2"]  # fmt: skip
+
+
+def run_to_dir(
+    scenario: Scenario,
+    out_dir: Path,
+    backend: sim.Backend = "libsumo",
+    gui: bool = False,
+    progress: Callable[[float], None] | None = None,
+    figures: bool = True,
+    extra: dict[str, Any] | None = None,
+) -> tuple[dict[str, Any], RunResult]:
+    """Run ``scenario`` and publish ``out_dir/NAME/`` whole (:func:`publish_dir`).
+
+    The time series is streamed into the run's temporary folder while it runs (``[output]``
+    chooses the format, the steps and the vehicles), the summary is reduced as it goes
+    (:class:`metrics.RunSummary`); then ``summary.json``, a JSON file per entry of ``extra``
+    (one of :data:`BATCH_FILES`) and, with ``figures``, ``run.png`` drawn from the written file.
+    Returns the summary and the run's outcome (its ``timeseries`` is None).
+    """
+    done: list[tuple[dict[str, Any], RunResult]] = []
+
+    def fill(tmp: Path) -> None:
+        writer = stream.file_sink(scenario, tmp)
+        reducer = metrics.RunSummary(scenario)
+        result = loop.run(scenario, backend, gui, progress, sinks=(writer, reducer))
+        summary = reducer.figures(
+            result.collisions, result.ssm, result.wall_s, result.ended_early, result.driven
+        )
+        write_json(tmp / "summary.json", summary)
+        for name, data in (extra or {}).items():
+            write_json(tmp / name, data)
+        if figures:
+            from sumo_cavoid.study.figures import run_figure
+
+            ts = stream.read(stream.timeseries_path(tmp), FIGURE_COLUMNS)
+            if (ts["vehicle"] == loop.EGO_ID).any():  # nothing to draw when the ego is not logged
+                run_figure(ts, scenario.name, tmp / "run.png")
+        done.append((summary, result))
+
+    publish_dir(out_dir / scenario.name, fill)
+    return done[0]
+
+
 def write_run(
     result: RunResult,
     out_dir: Path,
     figures: bool = True,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """``out_dir/NAME/{timeseries.csv, summary.json, *.png}``, and a JSON file per entry of
-    ``extra`` (file name -> data, one of :data:`BATCH_FILES`); returns the summary."""
+    """``out_dir/NAME/{timeseries.csv, summary.json, *.png}`` of a run kept in memory, and a
+    JSON file per entry of ``extra`` (file name -> data, one of :data:`BATCH_FILES`); returns
+    the summary. :func:`run_to_dir` runs and writes in one go, streaming."""
     summary = metrics.summary(result)
 
     def fill(tmp: Path) -> None:

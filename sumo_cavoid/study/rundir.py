@@ -1,7 +1,8 @@
 """Reading an output directory: the runs that left files, and the ones that failed.
 
 Everything the report shows comes from the directory's files alone (``NAME/summary.json`` and
-``NAME/timeseries.csv`` of each run, plus ``reproduce.json`` if ``reproduce.run_all`` wrote it),
+``NAME/timeseries.csv`` or ``NAME/timeseries.parquet`` of each run, plus ``reproduce.json`` if
+``reproduce.run_all`` wrote it),
 so ``sumo-cavoid report DIR`` rebuilds exactly what ``sumo-cavoid reproduce`` wrote. A study run
 (docs/studies.md section 5) has no time series: its ``summary.json`` and ``study.json`` (the
 resolved study) are read instead.
@@ -10,16 +11,38 @@ resolved study) are read instead.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from sumo_cavoid.run import stream
 from sumo_cavoid.study.claims import PAPER_RUNS
 
 META_FILE = "reproduce.json"
 STUDY_FILE = "study.json"  # beside a study run's summary.json: the study it ran, resolved
+
+
+class Series(Mapping[str, pd.DataFrame]):
+    """Run name -> time series, each file read when it is first asked for (and kept): a
+    report of a batch reads none of them, the paper's claims read their twelve small ones."""
+
+    def __init__(self, paths: Mapping[str, Path]) -> None:
+        self.paths = dict(paths)
+        self.read: dict[str, pd.DataFrame] = {}
+
+    def __getitem__(self, name: str) -> pd.DataFrame:
+        if name not in self.read:
+            self.read[name] = stream.read(self.paths[name])
+        return self.read[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.paths)
+
+    def __len__(self) -> int:
+        return len(self.paths)
 
 
 @dataclass(frozen=True)
@@ -27,7 +50,7 @@ class RunSet:
     """What an output directory holds: the runs that produced files, and the ones that failed."""
 
     summaries: dict[str, dict[str, Any]]
-    timeseries: dict[str, pd.DataFrame]
+    timeseries: Mapping[str, pd.DataFrame]
     failed: dict[str, str]  # name -> error
     meta: dict[str, Any]  # reproduce.json, or {} when the directory was not made by run_all
     studies: dict[str, dict[str, Any]] = field(default_factory=dict)  # study runs' summaries
@@ -35,7 +58,9 @@ class RunSet:
 
 
 def load_dir(out_dir: Path) -> RunSet:
-    """Read every run under ``out_dir`` (a subdirectory with summary.json and timeseries.csv).
+    """Read every run under ``out_dir`` (a subdirectory with summary.json and a time series).
+
+    A time series is checked here by its header (or Parquet schema) and read when used.
 
     Runs that ``reproduce.json`` lists as failed are reported failed even if an older directory
     of the same name is there: stale results must not stand in for a run that just failed.
@@ -56,13 +81,14 @@ def load_dir(out_dir: Path) -> RunSet:
             if not str(row.status).startswith("ok"):  # an older NAME/ must not stand in for it
                 failed[str(row.scenario)] = str(row.error)
     summaries: dict[str, dict[str, Any]] = {}
-    series: dict[str, pd.DataFrame] = {}
+    series: dict[str, Path] = {}
     studies: dict[str, dict[str, Any]] = {}
     resolved: dict[str, dict[str, Any]] = {}
     for sub in sorted(p for p in out_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
         if sub.name in failed or not (sub / "summary.json").exists():
             continue
-        if (sub / STUDY_FILE).exists() and not (sub / "timeseries.csv").exists():
+        path = stream.timeseries_path(sub)
+        if (sub / STUDY_FILE).exists() and path is None:
             try:
                 summary = json.loads((sub / "summary.json").read_text())
                 study = json.loads((sub / STUDY_FILE).read_text())
@@ -75,23 +101,23 @@ def load_dir(out_dir: Path) -> RunSet:
                 continue
             studies[sub.name], resolved[sub.name] = summary, study
             continue
-        if not (sub / "timeseries.csv").exists():
-            failed[sub.name] = "timeseries.csv missing"
+        if path is None:
+            failed[sub.name] = "no timeseries.csv or timeseries.parquet"
             continue
         try:
             summary = json.loads((sub / "summary.json").read_text())
-            frame = pd.read_csv(sub / "timeseries.csv", low_memory=False)
-        except (ValueError, pd.errors.EmptyDataError) as e:  # a damaged file: that run fails
+            columns = stream.read_columns(path)
+        except (ValueError, OSError, pd.errors.EmptyDataError) as e:  # a damaged file: it fails
             failed[sub.name] = f"unreadable output ({type(e).__name__})"
             continue
-        if not isinstance(summary, dict) or not {"time_s", "vehicle"} <= set(frame.columns):
+        if not isinstance(summary, dict) or not {"time_s", "vehicle"} <= set(columns):
             failed[sub.name] = "unreadable output (not this tool's files)"
             continue
-        summaries[sub.name], series[sub.name] = summary, frame
+        summaries[sub.name], series[sub.name] = summary, path
     for name in meta.get("runs", ()):
         if name not in summaries and name not in failed:
             failed[name] = "no output found"
-    return RunSet(summaries, series, failed, meta, studies, resolved)
+    return RunSet(summaries, Series(series), failed, meta, studies, resolved)
 
 
 def is_paper_set(runs: RunSet) -> bool:
