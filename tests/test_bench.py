@@ -25,7 +25,8 @@ from tests.conftest import straight_scenario
 @pytest.mark.sumo
 def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path, capsys):
     out = run_bench(tmp_path, quick=True)
-    assert {"machine", "controller", "sumo", "solver", "closed_loop", "ratios", "quick"} <= set(out)
+    assert {"machine", "controller", "sumo", "solver", "closed_loop", "ratios", "quick",
+            "long_run", "study", "growth"} <= set(out)  # fmt: skip
     assert out["quick"] is True
     assert out["machine"]["cpu_count"] >= 1 and out["machine"]["numpy"]
     for c in out["controller"].values():
@@ -47,11 +48,48 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert all(0.0 < m["controller_share"] < 1.0 for m in many.values())
     assert set(out["ratios"]["controller_per_acc"]) == set(out["sumo"]) & set(out["controller"])
 
+    for s in out["sumo"].values():  # the SUMO I/O on its own: reading plus writing
+        assert s["setspeed_read_us_per_vehicle_step"] > 0
+        assert s["setspeed_write_us_per_vehicle_step"] > 0
+        assert s["setspeed_io_us_per_vehicle_step"] == pytest.approx(
+            s["setspeed_read_us_per_vehicle_step"] + s["setspeed_write_us_per_vehicle_step"]
+        )
+    long_run = out["long_run"]
+    assert {"sim_s", "vehicles", "controlled", "peak_rss_mb", "rss_growth_mb",
+            "sim_s_per_wall_s"} <= set(long_run)  # fmt: skip
+    assert long_run["sim_s"] == pytest.approx(10.0)  # QUICK's long run, run to its end
+    assert long_run["sim_s_per_wall_s"] == pytest.approx(long_run["sim_s"] / long_run["wall_s"])
+    # a third of the vehicles is drawn (a seeded hash), so some but not all are controlled
+    assert 0 < long_run["controlled"] < long_run["vehicles"]
+    assert long_run["peak_vehicles"] <= long_run["vehicles"]
+    # resident memory: positive, the peak above every sample, growth within the peak
+    assert long_run["peak_rss_mb"] > 0 and long_run["rss_samples"] > 0
+    assert abs(long_run["rss_growth_mb"]) < long_run["peak_rss_mb"]
+    study = out["study"]
+    assert study["sumo_alone_s"] > 0 and study["share0_s"] > 0 and study["share30_s"] > 0
+    for key in ("share0", "share30"):
+        assert study[f"{key}_per_sumo"] == pytest.approx(study[f"{key}_s"] / study["sumo_alone_s"])
+    assert study["share0_controlled"] == 0 and study["share30_vehicles"] > 0
+    growth = out["growth"]
+    g = growth["controller"]  # quick: between its two sizes, 1 and 10
+    assert (g["from_n"], g["to_n"]) == (1, 10)
+    at = out["controller"]
+    assert g["ratio"] == pytest.approx(
+        at["10"]["us_per_vehicle_step"] / at["1"]["us_per_vehicle_step"]
+    )
+    g = growth["closed_loop"]
+    many = out["closed_loop"]["many"]
+    assert (g["from_n"], g["to_n"]) == (2, 3)
+    assert g["ratio"] == pytest.approx(
+        many["3"]["us_per_vehicle_step"] / many["2"]["us_per_vehicle_step"]
+    )
+
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert set(saved) == set(out)
     table = (tmp_path / "bench.md").read_text()
     assert "Controller cost" in table and "simulated seconds per wall second" in table
     assert "evaluations' worth" in table
+    assert "Long run" in table and "Study against SUMO alone" in table
     assert "plan() at most 5 µs per vehicle: not measured" in table  # quick: no 1000 vehicles
     assert "Controller cost" in capsys.readouterr().out
 

@@ -20,6 +20,9 @@ are comparable as ratios on whatever machine runs them:
   every shipped paper scenario through :func:`sumo_cavoid.run.loop.run`, and of one scenario with
   many cavoid-driven vehicles through the same loop (logging included: the path a user's run
   takes).
+- **long run** and **study** (:mod:`sumo_cavoid.bench.traffic`): steady traffic through the
+  study loop with its memory sampled, and the shipped example study's files run as a study
+  (share 0 and 0.3) against SUMO alone on them.
 
 libsumo runs one simulation at a time per process: the SUMO parts start and close their
 simulations one after another. Times are wall-clock (``time.perf_counter``); per-step figures are
@@ -42,7 +45,8 @@ import numpy as np
 from sumo_cavoid.bench.closed_loop import many_closed_loop, paper_closed_loop
 from sumo_cavoid.bench.controller import controller_cost
 from sumo_cavoid.bench.sumo import sumo_cost
-from sumo_cavoid.bench.tables import format_table, ratios
+from sumo_cavoid.bench.tables import format_table, growth, ratios
+from sumo_cavoid.bench.traffic import long_run, study_cost
 from sumo_cavoid.bench.worlds import load_base_scenario
 
 
@@ -61,6 +65,9 @@ class Sizes:
     loop_n: tuple[int, ...] = (100, 1000)
     loop_duration_s: float = 20.0
     warmup_steps: int = 5
+    # long run: (sim s, lanes, road length m, veh/h): about 400 vehicles on the road at once
+    long_run: tuple[float, int, float, float] = (300.0, 4, 6000.0, 7200.0)
+    study_end_s: float = 120.0  # the example study's files, to this time
 
 
 FULL = Sizes()
@@ -73,9 +80,11 @@ QUICK = Sizes(
     solver={"sizes": (1, 10), "repeats": 1, "slsqp_states": 3, "grid_step_mps2": 1e-2},
     paper_duration_s=1.0,
     paper_scenarios=1,
-    loop_n=(3,),
+    loop_n=(2, 3),
     loop_duration_s=0.5,
     warmup_steps=2,
+    long_run=(10.0, 1, 500.0, 1800.0),
+    study_end_s=10.0,
 )
 
 
@@ -96,7 +105,9 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
         ``machine``, ``controller`` (per ``n``: µs per vehicle step, total and by stage),
         ``sumo`` (per ``N``: µs per vehicle step, ACC and setSpeed), ``solver``,
         ``closed_loop`` (``paper`` per scenario and ``many`` per ``n``: simulated s per wall s),
-        ``ratios``, ``quick`` and ``wall_s``.
+        ``long_run`` (steady traffic through the study loop: speed and memory), ``study`` (the
+        example study's files against SUMO alone), ``ratios``, ``growth`` (per-vehicle cost at
+        1000 over that at 100), ``quick`` and ``wall_s``.
     """
     sizes = QUICK if quick else FULL
     wall = time.perf_counter()
@@ -121,7 +132,10 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
         "paper": paper_closed_loop(sizes.paper_duration_s, sizes.paper_scenarios),
         "many": {str(n): many_closed_loop(base, n, sizes.loop_duration_s) for n in sizes.loop_n},
     }
+    out["long_run"] = long_run(*sizes.long_run)
+    out["study"] = study_cost(sizes.study_end_s)
     out["ratios"] = ratios(out)
+    out["growth"] = growth(out)
     out["wall_s"] = time.perf_counter() - wall
     table = format_table(out)
     print(table)

@@ -84,20 +84,29 @@ def sumo_cost(n: int, steps: int, warmup_steps: int) -> dict[str, Any]:
         # One common speed: with SUMO's checks off, different speeds would drive vehicles through
         # each other, and collision handling is not what this measures.
         speeds = np.full(len(ids), SETSPEED_MPS)
-        step_t, io_t = [], []
+        step_t, read_t, write_t = [], [], []
         for k in range(warmup_steps + steps):
             t0 = time.perf_counter()
             world = simulation.world()  # subscriptions, as the loop reads them
-            simulation.set_speeds(ids, speeds)
             t1 = time.perf_counter()
-            simulation.step()
+            simulation.set_speeds(ids, speeds)
             t2 = time.perf_counter()
+            simulation.step()
+            t3 = time.perf_counter()
             if k >= warmup_steps:
-                io_t.append(t1 - t0)
-                step_t.append(t2 - t1)
+                read_t.append(t1 - t0)
+                write_t.append(t2 - t1)
+                step_t.append(t3 - t2)
+    per = 1e6 / n
     out["setspeed_vehicles"] = len(world.ids)
-    out["setspeed_step_us_per_vehicle_step"] = float(np.median(step_t)) * 1e6 / n
-    out["setspeed_io_us_per_vehicle_step"] = float(np.median(io_t)) * 1e6 / n
+    out["setspeed_step_us_per_vehicle_step"] = float(np.median(step_t)) * per
+    # reading the world (one bulk subscription read) and writing speeds (one setSpeed per
+    # vehicle, the call SUMO's API forces), each on its own
+    out["setspeed_read_us_per_vehicle_step"] = float(np.median(read_t)) * per
+    out["setspeed_write_us_per_vehicle_step"] = float(np.median(write_t)) * per
+    out["setspeed_io_us_per_vehicle_step"] = (
+        out["setspeed_read_us_per_vehicle_step"] + out["setspeed_write_us_per_vehicle_step"]
+    )
     out["setspeed_us_per_vehicle_step"] = (
         out["setspeed_step_us_per_vehicle_step"] + out["setspeed_io_us_per_vehicle_step"]
     )

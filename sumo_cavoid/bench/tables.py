@@ -10,6 +10,9 @@ from sumo_cavoid.control.cavoid import STAGES
 
 SOLVER_TARGET_US = 5.0  # plan() per vehicle at 1000 vehicles
 SLSQP_TARGET_RATIO = 100.0  # SLSQP per solve / plan() per vehicle
+GROWTH_SIZES = (100, 1000)  # growth: per-vehicle cost at the second over that at the first
+GROWTH_TARGET = 1.2  # issue 15: at most this
+STUDY_TARGET = 3.0  # issue 14: a share-0.3 study at most this times SUMO alone
 
 
 def ratios(out: dict[str, Any]) -> dict[str, Any]:
@@ -30,6 +33,21 @@ def ratios(out: dict[str, Any]) -> dict[str, Any]:
     if "speedup" in solver:
         r["slsqp_per_plan"] = solver["speedup"]
     return r
+
+
+def growth(out: dict[str, Any]) -> dict[str, Any]:
+    """Per-vehicle cost at 1000 vehicles over that at 100, for the controller alone and the
+    closed loop (when a size is missing, as in a quick run: between the two largest measured)."""
+
+    def of(figures: dict[str, Any]) -> dict[str, Any] | None:
+        sizes = sorted(int(k) for k in figures)
+        pair = GROWTH_SIZES if set(GROWTH_SIZES) <= set(sizes) else tuple(sizes[-2:])
+        if len(pair) < 2:
+            return None
+        small, large = (figures[str(n)]["us_per_vehicle_step"] for n in pair)
+        return {"from_n": pair[0], "to_n": pair[1], "ratio": large / small if small > 0 else None}
+
+    return {"controller": of(out["controller"]), "closed_loop": of(out["closed_loop"]["many"])}
 
 
 def _verdict(x: float | None, ok: Callable[[float], bool]) -> str:
@@ -70,16 +88,17 @@ def format_table(out: dict[str, Any]) -> str:
         "",
         "## SUMO per vehicle per step [µs]",
         "",
-        "| N | ACC (SUMO's model) | setSpeed: SUMO step | setSpeed: subscriptions + setSpeed "
+        "| N | ACC (SUMO's model) | setSpeed: SUMO step | read (subscriptions) | write (setSpeed) "
         "| setSpeed total | controller / ACC | co-sim vehicle / ACC |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     r = out["ratios"]
     for key, s in out["sumo"].items():
         lines.append(
             f"| {s['n']} | {_fmt(s['acc_us_per_vehicle_step'])} | "
             f"{_fmt(s['setspeed_step_us_per_vehicle_step'])} | "
-            f"{_fmt(s['setspeed_io_us_per_vehicle_step'])} | "
+            f"{_fmt(s['setspeed_read_us_per_vehicle_step'])} | "
+            f"{_fmt(s['setspeed_write_us_per_vehicle_step'])} | "
             f"{_fmt(s['setspeed_us_per_vehicle_step'])} | "
             f"{_fmt(r['controller_per_acc'].get(key))} | {_fmt(r['loop_per_acc'].get(key))} |"
         )
@@ -130,5 +149,42 @@ def format_table(out: dict[str, Any]) -> str:
             f"{_fmt(c['wall_s'])} | {_fmt(c['sim_s_per_wall_s'])} | "
             f"{_fmt(100 * c['controller_share'])} % | {c['collisions']} |"
         )
+    lines += _traffic_lines(out)
     lines += ["", f"bench wall time: {_fmt(out['wall_s'])} s"]
     return "\n".join(lines)
+
+
+def _traffic_lines(out: dict[str, Any]) -> list[str]:
+    """Growth, the long run and the study against SUMO alone."""
+    lines = ["", "## Growth, long run, study", ""]
+    for key, label in (("controller", "controller alone"), ("closed_loop", "closed loop")):
+        g = out["growth"].get(key)
+        if g is not None:
+            lines.append(
+                f"Per-vehicle cost at {g['to_n']} over that at {g['from_n']} ({label}): "
+                + _verdict(g["ratio"], lambda x: x <= GROWTH_TARGET)
+                + f" (target at most {GROWTH_TARGET:g} from 100 to 1000)"
+            )
+    lr = out["long_run"]
+    lines += [
+        "",
+        f"Long run (steady traffic, study loop): {_fmt(lr['sim_s'])} sim s, {lr['vehicles']} "
+        f"vehicles ({lr['peak_vehicles']} on the road at most), {lr['controlled']} under cavoid; "
+        f"{_fmt(lr['sim_s_per_wall_s'])} sim s / wall s; peak RSS {_fmt(lr['peak_rss_mb'])} MB, "
+        f"growth from the first to the last tenth {_fmt(lr['rss_growth_mb'])} MB; "
+        f"{lr['collisions']} collisions",
+    ]
+    st = out["study"]
+    if "skipped" in st:
+        lines += ["", f"Study against SUMO alone: skipped ({st['skipped']})"]
+    else:
+        lines += [
+            "",
+            f"Study against SUMO alone (the example study's files to {_fmt(st['end_s'])} s, "
+            f"{st['share30_vehicles']} vehicles): SUMO alone {_fmt(st['sumo_alone_s'])} s, "
+            f"share 0 {_fmt(st['share0_s'])} s ({_fmt(st['share0_per_sumo'])}x), share 0.3 "
+            f"{_fmt(st['share30_s'])} s ({_fmt(st['share30_per_sumo'])}x, "
+            f"{st['share30_controlled']} under cavoid); target at most {STUDY_TARGET:g}x: "
+            + _verdict(st["share30_per_sumo"], lambda x: x <= STUDY_TARGET),
+        ]
+    return lines
