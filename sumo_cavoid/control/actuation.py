@@ -31,12 +31,14 @@ results to the direct formulas.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Literal, Protocol
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from sumo_cavoid.common import config
@@ -373,50 +375,56 @@ class PlantActuator:
         return self.model.speed_mps
 
     def step(self, a_des_mps2: ArrayLike, mode: ArrayLike, mu: ArrayLike) -> ActuationStep:
-        n = self.model.n
-        a_des = np.broadcast_to(np.asarray(a_des_mps2, dtype=float), (n,))
-        mode = np.broadcast_to(np.asarray(mode, dtype=np.int64), (n,))
-        mu = np.broadcast_to(np.asarray(mu, dtype=float), (n,))
-        limit = mu * G_MPS2
-        risk = mode == Mode.RISK
-        # A new mode is a new control task: the integral of the old one would be a wrong bias.
-        self.pid.reset(mode != self.previous_mode)
-        self.previous_mode = mode.copy()
-        any_risk = bool(risk.any())
-        start = self.model.speed_mps.copy()
-        h = self.model.substep_s
-        brake_full = self.tables.vehicle.brake_max_mpa
-        lower = -limit
-        for _ in range(self.substeps):
-            error = a_des - self.measured_accel_mps2
-            compensation = self.pid.step(error, h, self._blocked_up, self._blocked_down)
-            accel_cmd = np.minimum(np.maximum(a_des + compensation, lower), limit)
-            cmd = switch_pedals(
-                a_des + self.pid.integral_mps2,
-                accel_cmd,
-                self.model.speed_mps,
-                mode,
-                self.pedal,
-                self.tables,
-                self.params.hysteresis_mps2,
-            )
-            self.pedal = cmd.pedal
-            self.measured_accel_mps2 = self.model.substep(cmd.throttle_pct, cmd.brake_mpa, mu)
-            # Under RISK the PID's output is not used: hold it at zero (it would only wind up).
-            if any_risk:
-                self.pid.reset(risk)
-            # Saturation seen by the next substep's conditional integration: more command would
-            # change nothing (tyre limit, pedal at its end stop, or a car already stopped).
-            self._blocked_up = (accel_cmd >= limit) | (cmd.throttle_pct >= 100.0)
-            self._blocked_down = (
-                (accel_cmd <= lower) | (cmd.brake_mpa >= brake_full) | (self.model.speed_mps <= 0)
-            )
-        return ActuationStep(
-            accel_mps2=(self.model.speed_mps - start) / self.dt_s,
-            speed_mps=self.model.speed_mps.copy(),
-            throttle_pct=cmd.throttle_pct,
-            brake_mpa=cmd.brake_mpa,
+        n, model, pid = self.model.n, self.model, self.pid
+        a_des, mode, mu = (
+            _vector(a_des_mps2, n, float),
+            _vector(mode, n, np.int64),
+            _vector(mu, n, float),
         )
+        start = model.speed_mps.copy()
+        throttle, brake = np.empty(n), np.empty(n)
+        t_delay, b_delay = model._throttle_delay, model._brake_delay
+        t, b = self.tables.throttle, self.tables.brake
+        _plant_step(
+            a_des, mode, mu, self._constants, t.speed_mps, t.accel_mps2, t._corners,
+            b.speed_mps, b.accel_mps2, b._corners,
+            pid.integral_mps2, pid.previous_error_mps2, self.previous_mode, self.pedal,
+            self.measured_accel_mps2, self._blocked_up, self._blocked_down,
+            model.speed_mps, model.throttle_lag_pct, model.brake_lag_mpa,
+            t_delay.buffer, t_delay.head, b_delay.buffer, b_delay.head, throttle, brake,
+        )  # fmt: skip
+        for delay in (t_delay, b_delay):
+            delay.head = (delay.head + self.substeps) % max(delay.buffer.shape[0], 1)
+        return ActuationStep(
+            accel_mps2=(model.speed_mps - start) / self.dt_s,
+            speed_mps=model.speed_mps.copy(),
+            throttle_pct=throttle,
+            brake_mpa=brake,
+        )
+
+    @functools.cached_property
+    def _constants(self) -> FloatArray:
+        """What :func:`_plant_step` reads as ``k_``, in its order."""
+        p, m, tables = self.pid, self.model, self.tables
+        coast, plant = tables.vehicle, m.params
+        cf, pf = coast.forces, plant.forces
+        return np.array([
+            self.substeps, m.substep_s, p.kp, p.ki, p.kd, p.output_limit_mps2,
+            self.params.hysteresis_mps2, _RISK,
+            cf.drag_n_per_mps2, cf.rolling_n, cf.grade_n, coast.mass_kg, coast.brake_max_mpa,
+            tables.throttle._max_value, tables.brake._max_value,
+            pf.drag_n_per_mps2, pf.rolling_n, pf.grade_n, pf.traction_limit_n, pf.wheel_power_w,
+            plant.brake_gain_npmpa, plant.brake_max_mpa, plant.mass_kg,
+            m._throttle_alpha, m._brake_alpha,
+        ], dtype=float)  # fmt: skip
+
+
+def _vector(x: ArrayLike, n: int, dtype) -> np.ndarray:
+    """``x`` as a contiguous ``(n,)`` array of ``dtype`` (no copy when it already is one)."""
+    x = np.asarray(x, dtype=dtype)
+    if x.shape != (n,):
+        x = np.ascontiguousarray(np.broadcast_to(x, (n,)))
+    return x
 
 
 def make_actuator(
@@ -433,4 +441,144 @@ def make_actuator(
 
 
 # ----------------------------------------------------------------------------------------------
-# Metrics for the run summary
+# The plant actuator's substep loop, compiled: the same formulas as AccelerationPID.step,
+# switch_pedals, CalibrationTable.lookup and LongitudinalModel.substep, element by element, so one
+# vehicle costs microseconds instead of a hundred NumPy calls per step. NaN propagates as in
+# np.minimum/np.maximum.
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _lo(x: float, bound: float) -> float:
+    """np.maximum(x, bound)."""
+    return x if (x >= bound or x != x) else bound
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _hi(x: float, bound: float) -> float:
+    """np.minimum(x, bound)."""
+    return x if (x <= bound or x != x) else bound
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _locate(points, x: float):
+    """_Cells.locate for one value: the cell and the fraction in it (a NaN lands in the last
+    cell, as in np.searchsorted)."""
+    cells = points.size - 1
+    x = _hi(_lo(x, points[0]), points[cells])
+    if x != x:
+        return cells - 1, math.nan
+    lo, hi = 0, points.size  # first index with points[index] > x (searchsorted side="right")
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if points[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    i = min(lo - 1, cells - 1)
+    return i, (x - points[i]) / (points[i + 1] - points[i])  # _Cells.lower and .width
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _table(accel_axis, corners, max_value, speed_cells, j, tv, x):
+    """CalibrationTable.interpolate for one value with its speed located."""
+    i, ta = _locate(accel_axis, x)
+    row = i * speed_cells + j
+    sv = 1.0 - tv
+    value = (1.0 - ta) * (sv * corners[row, 0] + tv * corners[row, 1]) + ta * (
+        sv * corners[row, 2] + tv * corners[row, 3]
+    )
+    return _hi(_lo(value, 0.0), max_value)
+
+
+@_jit
+def _plant_step(
+    a_des, mode, mu, k_, t_speed, t_accel, t_corners, b_speed, b_accel, b_corners,
+    integral, previous_error, previous_mode, pedal, measured, blocked_up, blocked_down,
+    speed, throttle_lag, brake_lag, throttle_buffer, throttle_head, brake_buffer, brake_head,
+    throttle_out, brake_out,
+):  # fmt: skip
+    """One SUMO step of PlantActuator for every vehicle, state updated in place; ``k_`` holds
+    the constants (PlantActuator._constants). One flat array rather than tuples: the
+    dispatcher types an array in C but a tuple in Python, which would cost more than the step."""
+    substeps, h, kp, ki, kd, out_limit, hysteresis, risk_mode = k_[:8]
+    coast_drag, coast_rolling, coast_grade, coast_mass, brake_full, t_max, b_max = k_[8:15]
+    drag, rolling, grade, traction, power, gain, brake_max, mass, t_alpha, b_alpha = k_[15:25]
+    t_steps, b_steps = throttle_buffer.shape[0], brake_buffer.shape[0]
+    t_cells, b_cells = t_speed.size - 1, b_speed.size - 1
+    for k in range(a_des.size):
+        a, risk, limit = a_des[k], mode[k] == int(risk_mode), mu[k] * G_MPS2
+        lower = -limit
+        if mode[k] != previous_mode[k]:  # a new control task: forget the old one's integral
+            integral[k] = 0.0
+            previous_error[k] = math.nan
+            previous_mode[k] = mode[k]
+        for s in range(int(substeps)):
+            # AccelerationPID.step
+            error = a - measured[k]
+            proportional = kp * error
+            candidate = integral[k] + ki * error * h
+            unclipped = proportional + candidate
+            derivative = 0.0
+            if kd != 0.0:
+                rate = (error - previous_error[k]) / h
+                derivative = kd * (0.0 if rate != rate else rate)
+                unclipped = unclipped + derivative
+            previous_error[k] = error
+            hold = (error > 0 and (unclipped > out_limit or blocked_up[k])) or (
+                error < 0 and (unclipped < -out_limit or blocked_down[k])
+            )
+            if not hold:
+                integral[k] = candidate
+            output = proportional + integral[k]
+            if kd != 0.0:
+                output = output + derivative
+            compensation = _hi(_lo(output, -out_limit), out_limit)
+            accel_cmd = _hi(_lo(a + compensation, lower), limit)
+            # switch_pedals
+            v = speed[k]
+            demand = a + integral[k]
+            coast = -(coast_drag * v**2 + coast_rolling + coast_grade) / coast_mass
+            if pedal[k] == 1:
+                braking = not (demand > coast)
+            else:
+                braking = demand < coast - hysteresis
+            braking = braking or risk
+            if braking:
+                throttle = 0.0
+                if risk:
+                    brake = brake_full
+                else:
+                    j, tv = _locate(b_speed, v)
+                    brake = _table(b_accel, b_corners, b_max, b_cells, j, tv, accel_cmd)
+            else:
+                j, tv = _locate(t_speed, v)
+                throttle = _table(t_accel, t_corners, t_max, t_cells, j, tv, accel_cmd)
+                brake = 0.0
+            pedal[k] = 1 if braking else 0
+            # LongitudinalModel.substep
+            throttle_in = _hi(_lo(throttle, 0.0), 100.0)
+            brake_in = _hi(_lo(brake, 0.0), brake_max)
+            if t_steps:
+                row = (throttle_head + s) % t_steps
+                throttle_in, throttle_buffer[row, k] = throttle_buffer[row, k], throttle_in
+            if b_steps:
+                row = (brake_head + s) % b_steps
+                brake_in, brake_buffer[row, k] = brake_buffer[row, k], brake_in
+            throttle_lag[k] += t_alpha * (throttle_in - throttle_lag[k])
+            brake_lag[k] += b_alpha * (brake_in - brake_lag[k])
+            engine = (
+                _hi(_lo(throttle_lag[k], 0.0), 100.0) / 100.0 * _hi(traction, power / _lo(v, 0.1))
+            )
+            force = engine - gain * _hi(_lo(brake_lag[k], 0.0), brake_max)
+            accel = (force - (drag * v**2 + rolling + grade)) / mass
+            accel = _hi(_lo(accel, lower), limit)
+            speed[k] = _lo(v + accel * h, 0.0)
+            measured[k] = (speed[k] - v) / h
+            if risk:  # the PID's output is not used under RISK: held at zero
+                integral[k] = 0.0
+                previous_error[k] = math.nan
+            blocked_up[k] = accel_cmd >= limit or throttle >= 100.0
+            blocked_down[k] = accel_cmd <= lower or brake >= brake_full or speed[k] <= 0
+            throttle_out[k], brake_out[k] = throttle, brake
