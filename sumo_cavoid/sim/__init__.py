@@ -4,8 +4,8 @@ libsumo (default) runs SUMO inside this process and is far faster; TraCI talks t
 through a socket and is what lets a user watch a run in sumo-gui. Both modules share one API, so one
 class serves both: the module is a handle passed in, never a global reached for.
 
-Reads are bulk: every vehicle is subscribed once to the variables the controller needs, and one
-``getAllSubscriptionResults`` per step returns them all.
+Reads are by subscription: every vehicle is subscribed once to the variables the controller
+needs, and one ``getSubscriptionResults`` per vehicle and step returns them.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import itertools
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 from types import ModuleType
 from typing import Literal
@@ -43,6 +44,7 @@ _VARS = (
 SPEED_MODE_UNCHECKED = 32  # all of SUMO's safety checks off: a bad controller really crashes
 LANE_CHANGE_MODE_NONE = 0  # SUMO changes no lane by itself; scripted changes happen as asked
 _labels = itertools.count()
+_NO_LEADER = ("", -1.0)
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,9 @@ class Simulation:
         self._body: dict[str, tuple[float, float, float]] = {}  # length, width, minGap
         self._watched: dict[str, float] = {}  # vehicles whose lane leader is subscribed too
         self.watch_all_m: float | None = None  # a study: every vehicle's leader within this
-        self._results: dict = {}
+        self._results: dict = {}  # the last world()'s subscription results by vehicle
+        self._world_ids: tuple[str, ...] = ()  # and its vehicles, with their minGaps
+        self._min_gap = np.zeros(0)
         self.time_s = float(api.simulation.getTime())
 
     def step(self) -> None:
@@ -80,26 +84,34 @@ class Simulation:
         self.time_s = float(self.api.simulation.getTime())
 
     def world(self) -> World:
-        """Every vehicle's state now, from the subscriptions (new vehicles are subscribed here)."""
+        """Every vehicle's state now, from the subscriptions (new vehicles are subscribed here).
+
+        One ``getSubscriptionResults`` per vehicle (libsumo's ``getAllSubscriptionResults``
+        converts its map of maps more than twice as slowly), columns gathered by C-level
+        iterators, bodies cached as each vehicle appears.
+        """
         vehicle = self.api.vehicle
         ids = tuple(vehicle.getIDList())
         body = self._body
-        for vid in ids:
-            if vid not in body:
-                vehicle.subscribe(vid, _VARS)
-                if vid in self._watched:  # merges into the same subscription
-                    vehicle.subscribeLeader(vid, self._watched[vid])
-                elif self.watch_all_m is not None:
-                    vehicle.subscribeLeader(vid, self.watch_all_m)
-                body[vid] = (vehicle.getLength(vid), vehicle.getWidth(vid), vehicle.getMinGap(vid))
-        res = self._results = vehicle.getAllSubscriptionResults()
-        rows = [res[v] for v in ids]
-        xy = np.array([r[tc.VAR_POSITION] for r in rows], dtype=float).reshape(-1, 2)
-        size = np.array([body[v][:2] for v in ids], dtype=float).reshape(-1, 2)
+        if not body.keys() >= set(ids):
+            self._subscribe_new(ids)
+        rows = list(map(vehicle.getSubscriptionResults, ids))
+        self._results = dict(zip(ids, rows, strict=True))
+        self._world_ids = ids
+        n = len(ids)
 
         def col(var: int) -> np.ndarray:
-            return np.array([r[var] for r in rows], dtype=float)
+            return np.fromiter(map(itemgetter(var), rows), dtype=float, count=n)
 
+        xy = np.fromiter(
+            itertools.chain.from_iterable(map(itemgetter(tc.VAR_POSITION), rows)),
+            dtype=float,
+            count=2 * n,
+        ).reshape(-1, 2)
+        dims = np.fromiter(
+            itertools.chain.from_iterable(map(body.__getitem__, ids)), dtype=float, count=3 * n
+        ).reshape(-1, 3)
+        self._min_gap = dims[:, 2]
         return World(
             time_s=self.time_s,
             ids=ids,
@@ -108,12 +120,23 @@ class Simulation:
             heading_rad=np.radians(90.0 - col(tc.VAR_ANGLE)),
             speed_mps=col(tc.VAR_SPEED),
             accel_mps2=col(tc.VAR_ACCELERATION),
-            lane=col(tc.VAR_LANE_INDEX).astype(int),
+            lane=np.fromiter(map(itemgetter(tc.VAR_LANE_INDEX), rows), dtype=int, count=n),
             lane_pos_m=col(tc.VAR_LANEPOSITION),
-            length_m=size[:, 0],
-            width_m=size[:, 1],
-            lane_id=tuple(r[tc.VAR_LANE_ID] for r in rows),
+            length_m=dims[:, 0].copy(),
+            width_m=dims[:, 1].copy(),
+            lane_id=tuple(map(itemgetter(tc.VAR_LANE_ID), rows)),
         )
+
+    def _subscribe_new(self, ids: tuple[str, ...]) -> None:
+        vehicle, body = self.api.vehicle, self._body
+        for vid in ids:
+            if vid not in body:
+                vehicle.subscribe(vid, _VARS)
+                if vid in self._watched:  # merges into the same subscription
+                    vehicle.subscribeLeader(vid, self._watched[vid])
+                elif self.watch_all_m is not None:
+                    vehicle.subscribeLeader(vid, self.watch_all_m)
+                body[vid] = (vehicle.getLength(vid), vehicle.getWidth(vid), vehicle.getMinGap(vid))
 
     def watch_leaders(self, ids: tuple[str, ...], dist_m: float) -> None:
         """Subscribe these vehicles' lane leaders too (call before their first :meth:`world`)."""
@@ -122,14 +145,18 @@ class Simulation:
     def leaders(self, ids: tuple[str, ...]) -> tuple[list[str | None], np.ndarray]:
         """SUMO's own lane leaders of watched vehicles and the bumper-to-bumper gaps, as read by
         the last :meth:`world` (ground truth for scoring only; NaN: none within range)."""
-        found, gaps = [], np.full(len(ids), np.nan)
-        for k, vid in enumerate(ids):
-            row = self._results[vid]
-            leader, gap = row.get(tc.VAR_LEADER) or ("", -1.0)
-            found.append(leader or None)
-            if leader:
-                gaps[k] = gap + self._body[vid][2]  # SUMO's leader gap excludes the minGap
-        return found, gaps
+        if not ids:
+            return [], np.full(0, np.nan)
+        rows = itemgetter(*ids)(self._results) if len(ids) > 1 else (self._results[ids[0]],)
+        names, raw = zip(*[r.get(tc.VAR_LEADER) or _NO_LEADER for r in rows], strict=True)
+        if ids is self._world_ids or ids == self._world_ids:
+            min_gap = self._min_gap
+        else:
+            min_gap = np.fromiter((self._body[v][2] for v in ids), dtype=float, count=len(ids))
+        found = np.array(names, dtype=object) != ""
+        # SUMO's leader gap excludes the minGap
+        gaps = np.where(found, np.array(raw, dtype=float) + min_gap, np.nan)
+        return [name or None for name in names], gaps
 
     def take_control(self, vid: str) -> None:
         """Switch SUMO's safety guard and lane changing off for a vehicle this package drives."""
