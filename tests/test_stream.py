@@ -15,6 +15,7 @@ import pytest
 from sumo_cavoid import scenario
 from sumo_cavoid.run import loop
 from sumo_cavoid.study import results
+from sumo_cavoid.study.rundir import load_dir
 from tests.conftest import write
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -160,7 +161,7 @@ def test_the_online_summary_equals_figures_from_the_written_file(tmp_path):
         "max_accel_mps2": max(0.0, a.max()),
         "max_jerk_mps3": np.abs(np.diff(a)).max() / dt,
         "target_switches": _switches(list(ego["target"])),
-        "target_agreement": np.mean([t == x for t, x in zip(ego["target"], ego["leader"])]),
+        "target_agreement": np.mean([t == x for t, x in zip(ego["target"], ego["leader"], strict=True)]),
         "final_gap_m": ego["leader_gap_m"].iloc[-1],
         "final_speed_diff_mps": ego["leader_v"].iloc[-1] - ego["speed_mps"].iloc[-1],
         "final_speed_mps": ego["speed_mps"].iloc[-1],
@@ -215,9 +216,7 @@ def test_period_and_vehicles_change_what_is_written(memory, tmp_path):
 
 
 def test_a_run_dir_in_parquet_reads_back_for_the_report(tmp_path):
-    summary, folder = _published(tmp_path, "parquet")
-    from sumo_cavoid.study.rundir import load_dir
-
+    summary, _ = _published(tmp_path, "parquet")
     runs = load_dir(tmp_path / "out")
     assert runs.summaries["s"] == summary
     ts = runs.timeseries["s"]
