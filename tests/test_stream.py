@@ -161,7 +161,7 @@ def test_the_online_summary_equals_figures_from_the_written_file(tmp_path):
         "max_accel_mps2": max(0.0, a.max()),
         "max_jerk_mps3": np.abs(np.diff(a)).max() / dt,
         "target_switches": _switches(list(ego["target"])),
-        "target_agreement": np.mean([t == x for t, x in zip(ego["target"], ego["leader"], strict=True)]),
+        "target_agreement": np.mean(ego["target"].to_numpy() == ego["leader"].to_numpy()),
         "final_gap_m": ego["leader_gap_m"].iloc[-1],
         "final_speed_diff_mps": ego["leader_v"].iloc[-1] - ego["speed_mps"].iloc[-1],
         "final_speed_mps": ego["speed_mps"].iloc[-1],
