@@ -81,6 +81,26 @@ CROSSING = {
         </routes>""",
 }
 
+# two lanes to one: the right lane (mid_0) ends at L, its traffic must change lanes to go on
+LANE_DROP = {
+    "d.nod.xml": """
+        <nodes><node id="A" x="0" y="0"/><node id="L" x="600" y="0" type="priority"/>
+          <node id="B" x="1000" y="0"/></nodes>""",
+    "d.edg.xml": """
+        <edges><edge id="mid" from="A" to="L" numLanes="2" speed="30"/>
+          <edge id="drop" from="L" to="B" numLanes="1" speed="30"/></edges>""",
+    "d.con.xml": """
+        <connections><connection from="mid" to="drop" fromLane="1" toLane="0"/></connections>""",
+    "d.rou.xml": """
+        <routes>
+          <vType id="car" vClass="passenger" length="4.5"/>
+          <flow id="a" type="car" begin="0" end="60" vehsPerHour="1200" from="mid" to="drop"
+                departLane="0" departSpeed="desired"/>
+          <flow id="b" type="car" begin="0" end="60" vehsPerHour="1200" from="mid" to="drop"
+                departLane="1" departSpeed="desired"/>
+        </routes>""",
+}
+
 
 def _build(root: Path, files: dict[str, str], stem: str) -> Path:
     root.mkdir(parents=True, exist_ok=True)
@@ -97,6 +117,11 @@ def _build(root: Path, files: dict[str, str], stem: str) -> Path:
 @pytest.fixture(scope="module")
 def merge(tmp_path_factory) -> Path:
     return _build(tmp_path_factory.mktemp("merge"), MERGE, "m")
+
+
+@pytest.fixture(scope="module")
+def lane_drop(tmp_path_factory) -> Path:
+    return _build(tmp_path_factory.mktemp("lane_drop"), LANE_DROP, "d")
 
 
 @pytest.fixture(scope="module")
@@ -303,3 +328,31 @@ def test_bad_study_files_are_one_line_and_exit_2(merge, tmp_path, capsys, table,
     assert err.count("\n") == 1 and err.startswith(f"error: {path}: ")
     assert message in err
     assert not out.exists()
+
+
+def test_share1_lets_every_vehicle_through_a_lane_drop(lane_drop, tmp_path):
+    # The dropped lane's vehicles stop at its end until SUMO finds them a gap; a controller's
+    # own state of a vehicle held there (its plant's speed) must not outlive the hold.
+    body = """
+        [sumo]
+        net_file = "d.net.xml"
+        route_files = ["d.rou.xml"]
+        end_s = 130.0
+        step_s = 0.1
+        [control]
+        controller = "cavoid"
+        share = {share}
+    """
+    runs = {}
+    for share in (0.0, 1.0):
+        path = _study(lane_drop, f"drop{share:g}", body.format(share=share))
+        runs[share] = traffic.run_study(st.load(path), tmp_path)[0]
+    # 2 x 1200 veh/h for 60 s: 40 vehicles, one every 1.5 s, more than the one lane after the
+    # drop carries, so the right lane queues at its end. The last departs at 60 s and needs
+    # 33 s for 1 km at 30 m/s: by 130 s SUMO alone has them all through, and a share-1 run
+    # may lag it by two vehicles (3 s of the demand), not a queue's worth.
+    alone, cavoid = runs[0.0], runs[1.0]
+    assert alone["arrived"] == alone["vehicles"] == 40
+    assert cavoid["controlled"] == cavoid["vehicles"] == 40
+    assert cavoid["arrived"] >= alone["arrived"] - 2
+    assert cavoid["collisions"] == 0 and cavoid["teleports"] == 0

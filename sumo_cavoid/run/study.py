@@ -93,6 +93,7 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
     simulation.step()
     new_collisions: tuple[sim.Collision, ...] = ()
     teleports = simulation.teleports()
+    held: set[str] = set()  # vehicles SUMO's junction model held back in the last step
     while True:
         world = simulation.world()
         departed, arrived = simulation.departed(), simulation.arrived()
@@ -127,6 +128,8 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
         if group.ids and group.controller is not None:
             ids = group.ids
             speed = world.speed_mps[index]
+            if held:
+                _restart(group.controller, ids, np.array([v in held for v in ids]), speed)
             limits = np.array([body[v] for v in ids], dtype=float).reshape(-1, 3)
             obs = Observation(
                 time_s=simulation.time_s, step_s=dt, mu=study.mu, ids=ids, index=index,
@@ -138,6 +141,7 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             v_next = np.maximum(speed + accel * dt, 0.0)
             caps = simulation.junction_caps(ids, world, index, limits[:, 1], limits[:, 2])
             simulation.set_speeds(ids, np.minimum(v_next, caps))
+            held = {ids[k] for k in np.flatnonzero(caps < v_next).tolist()}
         simulation.step()
         if on_step is not None:
             on_step()
@@ -150,3 +154,12 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
                 fresh.append(c)
         new_collisions = tuple(fresh)
     return tuple(order), simulation.time_s
+
+
+def _restart(controller, ids: tuple[str, ...], held: np.ndarray, speed_mps: np.ndarray) -> None:
+    """Vehicles whose command SUMO's junction model cut short start afresh at the speed they
+    have: a controller's own state of them (a plant's speed, its filters) followed the command
+    it gave, not the speed SUMO let them have (docs/studies.md section 5)."""
+    keep = tuple(v for v, h in zip(ids, held.tolist(), strict=True) if not h)
+    controller.reindex(keep, speed_mps[~held])
+    controller.reindex(ids, speed_mps)

@@ -103,11 +103,11 @@ class Measures:
                 prev = np.arange(len(lanes))
             else:
                 prev = before.index(world.ids)
-            seen = prev >= 0
+            seen = np.flatnonzero(prev >= 0)
             was = np.zeros(len(lanes), dtype=bool)
             was[seen] = before_hard[prev[seen]]
             began = hard & ~was
-            moved = np.flatnonzero(seen & (lanes != before_lanes[np.maximum(prev, 0)]))
+            moved = seen[lanes[seen] != before_lanes[prev[seen]]]
             for k in moved.tolist():  # a change of lane within one edge is a lane change
                 changed[k] = before_lanes[prev[k]].rpartition("_")[0] == lanes[k].rpartition("_")[0]
         self._last = (world, lanes, hard)
