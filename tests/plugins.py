@@ -63,3 +63,33 @@ class KillsItself:
         import signal
 
         os.kill(os.getpid(), signal.SIGKILL)
+
+
+KILL_ONCE_DIR = "SUMO_CAVOID_TEST_KILL_ONCE_DIR"
+
+
+class KillsItsWorkerOnce:
+    """Holds its speed. In its fifth step, the first run of it anywhere (the one that creates
+    ``$KILL_ONCE_DIR/killed``, holding its pid) SIGKILLs its own process; every later run goes
+    to its end and leaves ``ran-PID-NAME``: a worker lost mid-run, then the run done again."""
+
+    def __init__(self, scenario, ids) -> None:
+        self.n, self.k, self.name = len(ids), 0, scenario.name
+
+    def step(self, obs: Observation) -> Command:
+        import os
+        import signal
+        from pathlib import Path
+
+        self.k += 1
+        if self.k == 5:
+            folder = Path(os.environ[KILL_ONCE_DIR])
+            try:
+                fd = os.open(folder / "killed", os.O_WRONLY | os.O_CREAT | os.O_EXCL)
+            except FileExistsError:
+                (folder / f"ran-{os.getpid()}-{self.name}").touch()
+            else:
+                os.write(fd, str(os.getpid()).encode())
+                os.close(fd)
+                os.kill(os.getpid(), signal.SIGKILL)
+        return Command(np.zeros(self.n))

@@ -240,3 +240,49 @@ def test_an_interrupted_batch_keeps_its_finished_runs_and_stops_the_others(tmp_p
         lambda: not subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True).stdout,
         10.0, "every process of the batch to end",
     )  # fmt: skip
+
+
+@pytest.mark.sumo
+def test_a_dask_worker_killed_mid_run_is_retried_and_the_summary_equals_a_local_batch(
+    tmp_path, monkeypatch
+):
+    """One of two workers SIGKILLs itself in a run (once: a marker file): the scheduler runs it
+    again on a worker that lives, and summary.csv is the local batch's (wall times aside); the
+    killed run's temporary files and partial outputs are gone."""
+    distributed = pytest.importorskip("distributed")
+    import tempfile
+
+    from tests.plugins import KILL_ONCE_DIR
+
+    marks, tmp = tmp_path / "marks", tmp_path / "tmp"
+    marks.mkdir(), tmp.mkdir()
+    monkeypatch.setenv(KILL_ONCE_DIR, str(marks))
+    monkeypatch.setenv("TMPDIR", str(tmp))  # the workers' temporary folder
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # and this process's
+    base = straight_scenario(tmp_path, "base", duration_s=3.0, controller="sumo:ACC")
+    g = grid_file(
+        tmp_path, base, '"ego.controller" = ["sumo:ACC", "tests.plugins:KillsItsWorkerOnce"]',
+        "seeds = [0, 1]",
+    )  # fmt: skip
+    jobs = batch.expand(g)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        dask = batch.run_batch(jobs, tmp_path / "dask", scheduler=cluster.scheduler_address)
+    killed = int((marks / "killed").read_text())
+    ran = sorted(int(p.name.split("-")[1]) for p in marks.glob("ran-*"))
+    assert len(ran) == 2 and killed not in ran  # both plug-in runs ended, elsewhere
+    assert list(dask["status"]) == ["ok"] * 4, dask["error"].tolist()
+    local = batch.run_batch(jobs, tmp_path / "local", workers=2)  # the marker is there: no kill
+    assert list(local["status"]) == ["ok"] * 4 and len(list(marks.glob("ran-*"))) == 4
+
+    def table(folder: str) -> pd.DataFrame:
+        frame = pd.read_csv(tmp_path / folder / "summary.csv")
+        return frame.drop(columns=[c for c in frame.columns if "wall" in c])
+
+    assert len(table("dask")) == 4
+    pd.testing.assert_frame_equal(table("dask"), table("local"))
+    assert sorted(p.name for p in (tmp_path / "dask").iterdir()) == sorted(
+        [*(j.name for j in jobs), "summary.csv"]
+    )
+    assert list(tmp.glob("sumo_cavoid-*")) == []

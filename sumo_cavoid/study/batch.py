@@ -40,10 +40,11 @@ import os
 import re
 import shutil
 import socket
+import tempfile
 import threading
 import tomllib
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -59,6 +60,7 @@ from sumo_cavoid.scenario.study import Study
 
 GRID_KEYS = ("scenarios", "seeds", "grid")
 RUN_META = "run.json"  # beside a run's summary.json: what it ran (digest) and with what (version)
+SCRATCH = ".sumo-cavoid-scratch"  # in DIR during a Dask batch: its runs' temporary files
 _LIBSUMO_LOCK = threading.Lock()
 
 
@@ -205,12 +207,13 @@ def expand(grid_file: Path) -> list[Job]:
     return jobs
 
 
-def run_job(job: Job, out_dir: str) -> dict[str, Any]:
-    """Run one job and write its outputs (in a worker process); returns its summary row."""
+def run_job(job: Job, out_dir: str, scratch: str | None = None) -> dict[str, Any]:
+    """Run one job and write its outputs (in a worker process); returns its summary row.
+    Its temporary files go under ``scratch`` when given (:func:`_temporaries_in`)."""
     from sumo_cavoid.run import loop
     from sumo_cavoid.study import results
 
-    with _LIBSUMO_LOCK:
+    with _LIBSUMO_LOCK, _temporaries_in(scratch):
         try:
             if job.kind == "study":
                 summary = _run_study(job, Path(out_dir))
@@ -225,6 +228,24 @@ def run_job(job: Job, out_dir: str) -> dict[str, Any]:
             return {**failed_row(job, f"{type(e).__name__}: {e}"),
                     "traceback": traceback.format_exc()}  # fmt: skip
     return _row(job, summary)
+
+
+@contextlib.contextmanager
+def _temporaries_in(scratch: str | None) -> Iterator[None]:
+    """``tempfile``'s folder is a new one inside ``scratch`` for the block: where SUMO's route
+    and SSM files go on a Dask worker. A worker killed mid-run cannot remove them; the batch
+    removes ``scratch`` as it ends. (Local workers get theirs from :mod:`sumo_cavoid.run.process`.)
+    """
+    if scratch is None:
+        yield
+        return
+    Path(scratch).mkdir(exist_ok=True)
+    before, tempfile.tempdir = tempfile.tempdir, tempfile.mkdtemp(dir=scratch)
+    try:
+        yield
+    finally:
+        shutil.rmtree(tempfile.tempdir, ignore_errors=True)
+        tempfile.tempdir = before
 
 
 def _run_study(job: Job, out_dir: Path) -> dict[str, Any]:
@@ -290,6 +311,7 @@ def _discard_partials(out_dir: Path, jobs: list[Job]) -> None:
     for job in jobs:
         discard_partial(out_dir / job.name)
     discard_partial(out_dir / "summary.csv")
+    shutil.rmtree(out_dir / SCRATCH, ignore_errors=True)
 
 
 def _table(rows: list[dict[str, Any]]) -> pd.DataFrame:
@@ -348,6 +370,8 @@ def run_batch(
             else:
                 _run_local(todo, out_dir, workers or os.cpu_count() or 1, take)
         finally:
+            # a worker killed mid-run (or mid-publish) cannot clean up after itself
+            _discard_partials(out_dir, jobs)
             # Written also after an interrupt: what finished is kept and listed, the rest is
             # missing.
             ordered = [rows[j.name] for j in jobs if j.name in rows]
@@ -423,13 +447,22 @@ def _ask_identity(scheduler: str, timeout_s: float) -> None:
 
 
 def _run_dask(jobs: list[Job], out_dir: Path, client, take) -> None:
+    """Run ``jobs`` on the Dask cluster of ``client``. A run whose worker dies is run again on
+    another by the scheduler (up to its ``distributed.scheduler.allowed-failures`` deaths, 3 by
+    default); after that it fails with ``KilledWorker`` and the batch goes on."""
     from distributed import as_completed
 
-    futures = [client.submit(run_job, job, str(out_dir), key=f"run-{job.name}", pure=False)
-               for job in jobs]  # fmt: skip
+    scratch = str(out_dir / SCRATCH)
+    futures = [
+        client.submit(run_job, job, str(out_dir), scratch, key=f"run-{job.name}", pure=False)
+        for job in jobs
+    ]
     by_key = {f.key: j for f, j in zip(futures, jobs, strict=True)}
-    for fut in as_completed(futures):
-        try:
-            take(fut.result())
-        except Exception as e:  # a lost worker fails that run only
-            take(failed_row(by_key[fut.key], f"{type(e).__name__}: {e}"))
+    try:
+        for fut in as_completed(futures):
+            try:
+                take(fut.result())
+            except Exception as e:  # a lost worker fails that run only
+                take(failed_row(by_key[fut.key], f"{type(e).__name__}: {e}"))
+    finally:  # after an interrupt: no run starts that nobody waits for
+        client.cancel(futures)
