@@ -44,6 +44,7 @@ import numpy as np
 
 from sumo_cavoid.bench.closed_loop import many_closed_loop, paper_closed_loop
 from sumo_cavoid.bench.controller import controller_cost
+from sumo_cavoid.bench.plot import PLOT_FILE, scaling_plot
 from sumo_cavoid.bench.sumo import sumo_cost
 from sumo_cavoid.bench.tables import format_table, growth, ratios
 from sumo_cavoid.bench.traffic import long_run, study_cost
@@ -94,8 +95,9 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
     Parameters
     ----------
     out_dir
-        When given, ``out_dir/bench.json`` (all figures) and ``out_dir/bench.md`` (the table) are
-        written, each atomically.
+        When given, ``out_dir/bench.json`` (all figures), ``out_dir/bench.md`` (the table) and
+        ``out_dir/bench_scaling.png`` (cost per vehicle against vehicles) are written, each
+        atomically.
     quick
         Tiny sizes and repeats (seconds, not minutes): for the smoke test, not for figures.
 
@@ -144,6 +146,7 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
 
         write_json(Path(out_dir) / "bench.json", _finite(out))
         write_text(Path(out_dir) / "bench.md", table + "\n")
+        scaling_plot(out, Path(out_dir) / PLOT_FILE)
     return out
 
 

@@ -150,6 +150,7 @@ def format_table(out: dict[str, Any]) -> str:
             f"{_fmt(100 * c['controller_share'])} % | {c['collisions']} |"
         )
     lines += _traffic_lines(out)
+    lines += ["", "![cost per vehicle step against vehicles](bench_scaling.png)"]
     lines += ["", f"bench wall time: {_fmt(out['wall_s'])} s"]
     return "\n".join(lines)
 

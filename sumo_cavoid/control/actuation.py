@@ -13,7 +13,7 @@ acceleration ``a_des`` reaches the road through one of three actuators, chosen p
 In every mode ``Mode.RISK`` means full braking: full brake pressure with the throttle at its
 minimum for the plant, ``-mu g`` for the lag and ideal actuators.
 
-Pure NumPy, vectorised over the ``n`` controlled vehicles: no Python loop over vehicles. The plant
+Vectorised over the ``n`` controlled vehicles: no Python loop over vehicles. The plant
 actuator runs its PID, switching and model at a substep (10 ms by default, a powertrain ECU's
 rate) inside each SUMO step, for two reasons: the actuators' dead times (30-50 ms) are shorter
 than a 0.1 s SUMO step and would round away; and with the paper's ``kp = 4`` a loop closed only
@@ -21,11 +21,12 @@ every 0.1 s around the 0.2 s brake lag has its discrete pole near -0.8 (each ste
 last, slowly damped), whereas at 10 ms it is a continuous-like loop with a phase margin of about
 55 degrees (crossover ~19 rad/s against the brake lag, dead time and one substep of measurement).
 
-The substep loop is the hot path of a closed-loop run (10 passes per SUMO step), so its arrays
-are small and its cost is the number of NumPy calls, not arithmetic: the tables' cells and corner
-values are precomputed, both tables share one speed location, a pedal nobody uses is not looked
-up, and ``np.minimum``/``np.maximum`` replace ``np.clip``. Each of these gives bit-identical
-results to the direct formulas.
+The substep loop is the hot path of a closed-loop run (10 passes per SUMO step) on arrays of a
+few elements, where NumPy's cost is its number of calls, not arithmetic; so
+:meth:`PlantActuator.step` runs it compiled (``_plant_step``, Numba), element by element with
+the same formulas as the NumPy building blocks (:class:`AccelerationPID`, :func:`switch_pedals`,
+``CalibrationTable.lookup``, ``LongitudinalModel.substep``), which remain the reference it is
+tested against (docs/performance.md section 1).
 """
 
 from __future__ import annotations

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -213,6 +214,13 @@ class FollowProblem:
         return (gap - s1).min(axis=-1)
 
 
+@functools.lru_cache(maxsize=8)
+def _horizon_sums(horizon_s: float, dt_s: float) -> tuple[float, float]:
+    """``sum t_i`` and ``sum t_i^2 / 2`` over the horizon (computed once per horizon)."""
+    t = horizon_times(horizon_s, dt_s)
+    return t.sum(), (0.5 * t * t).sum()
+
+
 def equilibrium_offset(v1_mps: ArrayLike, d_des_m: ArrayLike, params: PlannerParams) -> FloatArray:
     """``x0 = n (d_des - c)``: how far below d_des the centre c of S_j sits (docs/method.md
     section 4).
@@ -225,11 +233,11 @@ def equilibrium_offset(v1_mps: ArrayLike, d_des_m: ArrayLike, params: PlannerPar
     (S_j is convex there); ``R >= 1/4`` (crawling, below about 1 m/s) has no root and gives
     ``x0 = 0``, the steepest S_j. ``v = max(v1, v_eps)``, as in J1; R is floored at R_FLOOR.
     """
-    t = horizon_times(params.horizon_s, params.dt_s)
+    t_sum, half_t2_sum = _horizon_sums(params.horizon_s, params.dt_s)
     v = np.maximum(np.asarray(v1_mps, dtype=float), params.v_eps_mps)
     denom = SIGMOID_SLOPE_PER_M * params.k_s * np.asarray(d_des_m, dtype=float) * v**3
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = 2.0 * params.k_v * t.sum() / (denom * (0.5 * t * t).sum())
+        r = 2.0 * params.k_v * t_sum / (denom * half_t2_sum)
     r = np.clip(np.where(np.isnan(r), 0.25, r), R_FLOOR, 0.25)
     return np.log(((1.0 - 2.0 * r) + np.sqrt(1.0 - 4.0 * r)) / (2.0 * r))
 
@@ -375,6 +383,8 @@ def solver_inputs(
 def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> FloatArray:
     if value is None:
         return np.full(shape, fill)
+    if type(value) is np.ndarray and value.shape == shape and value.dtype == np.float64:
+        return value  # the common case: nothing to convert or broadcast (and never written)
     return np.broadcast_to(np.asarray(value, dtype=float), shape)  # read only, never written
 
 
@@ -553,7 +563,9 @@ def follow_plan(
     ok = ~(a_feas < -mg) & ~(r.risk_latched & (a_feas < -decel_mps2))
     sol = np.full(v1.size, np.nan)
     jsol = np.full(v1.size, np.nan)
-    if np.any(ok):
+    if ok.all():
+        sol, jsol = solver.solve(x, c, lo, top)
+    elif ok.any():
         okk = np.flatnonzero(ok)
         sol[okk], jsol[okk] = solver.solve(x[okk], c, lo[okk], top[okk])
     sol = np.where(ok, sol, -mg)
@@ -665,14 +677,18 @@ def plan(
         active = np.zeros(n, dtype=bool)
         d_des = np.full(n, np.nan)
         cruise = ~r.has_target
-        accel[cruise] = cruise_accel(r, lim, a_hi, c_lo, params)[cruise]
+        if cruise.any():
+            accel[cruise] = cruise_accel(r, lim, a_hi, c_lo, params)[cruise]
         risk = r.has_target & (r.contact | ~r.ego_ok)  # no prediction from these readings
         # a target lost while braking for it (a dropout, a car no longer seen after contact)
         # does not end full braking, standstill does
         risk |= r.risk_latched & ~r.has_target & (r.v1_mps > STANDSTILL_MPS)
         idx = np.flatnonzero(r.has_target & ~risk)
-        if idx.size:
+        if idx.size == n:  # every vehicle follows a target: no gather
+            f = follow_plan(r, a_hi, c_lo, lim.decel_mps2, params)
+        elif idx.size:
             f = follow_plan(r.take(idx), a_hi[idx], c_lo[idx], lim.decel_mps2[idx], params)
+        if idx.size:
             accel[idx] = f.accel_mps2
             cost[idx] = f.cost
             mode[idx] = f.mode

@@ -286,9 +286,9 @@ class LongitudinalModel:
     ) -> FloatArray:
         """One substep: :meth:`step` with ``dt_s = substep_s``, for inputs of shape ``(n,)``.
 
-        The plant actuator calls this 10 times per SUMO step for every vehicle, so it skips the
-        checks and broadcasts :meth:`step` makes; the pedal values are still clipped to their
-        ranges. The result equals ``step(throttle_pct, brake_mpa, mu, substep_s)``.
+        Without the checks and broadcasts :meth:`step` makes; the pedal values are still clipped
+        to their ranges. The result equals ``step(throttle_pct, brake_mpa, mu, substep_s)``. The
+        plant actuator's compiled loop does the same per element (tests/test_plant_compiled.py).
         """
         start = self.speed_mps
         self._advance(self._throttle_range(throttle_pct), self._brake_range(brake_mpa), mu)

@@ -45,6 +45,10 @@ SPEED_MODE_UNCHECKED = 32  # all of SUMO's safety checks off: a bad controller r
 LANE_CHANGE_MODE_NONE = 0  # SUMO changes no lane by itself; scripted changes happen as asked
 _labels = itertools.count()
 _NO_LEADER = ("", -1.0)
+_POSITION = itemgetter(tc.VAR_POSITION)
+_SCALARS = itemgetter(tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_INDEX,
+                      tc.VAR_LANEPOSITION)  # fmt: skip
+_LANE_ID = itemgetter(tc.VAR_LANE_ID)
 
 
 @dataclass(frozen=True)
@@ -87,8 +91,8 @@ class Simulation:
         """Every vehicle's state now, from the subscriptions (new vehicles are subscribed here).
 
         One ``getSubscriptionResults`` per vehicle (libsumo's ``getAllSubscriptionResults``
-        converts its map of maps more than twice as slowly), columns gathered by C-level
-        iterators, bodies cached as each vehicle appears.
+        grows faster than linearly: twice as slow at 3000 vehicles), the columns gathered by
+        ``itemgetter`` into three arrays, bodies cached as each vehicle appears.
         """
         vehicle = self.api.vehicle
         ids = tuple(vehicle.getIDList())
@@ -98,33 +102,24 @@ class Simulation:
         rows = list(map(vehicle.getSubscriptionResults, ids))
         self._results = dict(zip(ids, rows, strict=True))
         self._world_ids = ids
-        n = len(ids)
-
-        def col(var: int) -> np.ndarray:
-            return np.fromiter(map(itemgetter(var), rows), dtype=float, count=n)
-
-        xy = np.fromiter(
-            itertools.chain.from_iterable(map(itemgetter(tc.VAR_POSITION), rows)),
-            dtype=float,
-            count=2 * n,
-        ).reshape(-1, 2)
-        dims = np.fromiter(
-            itertools.chain.from_iterable(map(body.__getitem__, ids)), dtype=float, count=3 * n
-        ).reshape(-1, 3)
+        # three conversions of lists of tuples, whatever the number of vehicles
+        xy = np.array(list(map(_POSITION, rows)), dtype=float).reshape(-1, 2)
+        values = np.array(list(map(_SCALARS, rows)), dtype=float).reshape(-1, 5)
+        dims = np.array(list(map(body.__getitem__, ids)), dtype=float).reshape(-1, 3)
         self._min_gap = dims[:, 2]
         return World(
             time_s=self.time_s,
             ids=ids,
             x_m=xy[:, 0],
             y_m=xy[:, 1],
-            heading_rad=np.radians(90.0 - col(tc.VAR_ANGLE)),
-            speed_mps=col(tc.VAR_SPEED),
-            accel_mps2=col(tc.VAR_ACCELERATION),
-            lane=np.fromiter(map(itemgetter(tc.VAR_LANE_INDEX), rows), dtype=int, count=n),
-            lane_pos_m=col(tc.VAR_LANEPOSITION),
+            heading_rad=np.radians(90.0 - values[:, 0]),
+            speed_mps=values[:, 1],
+            accel_mps2=values[:, 2],
+            lane=values[:, 3].astype(int),
+            lane_pos_m=values[:, 4],
             length_m=dims[:, 0].copy(),
             width_m=dims[:, 1].copy(),
-            lane_id=tuple(map(itemgetter(tc.VAR_LANE_ID), rows)),
+            lane_id=tuple(map(_LANE_ID, rows)),
         )
 
     def _subscribe_new(self, ids: tuple[str, ...]) -> None:
@@ -145,15 +140,14 @@ class Simulation:
     def leaders(self, ids: tuple[str, ...]) -> tuple[list[str | None], np.ndarray]:
         """SUMO's own lane leaders of watched vehicles and the bumper-to-bumper gaps, as read by
         the last :meth:`world` (ground truth for scoring only; NaN: none within range)."""
-        if not ids:
-            return [], np.full(0, np.nan)
-        rows = itemgetter(*ids)(self._results) if len(ids) > 1 else (self._results[ids[0]],)
-        names, raw = zip(*[r.get(tc.VAR_LEADER) or _NO_LEADER for r in rows], strict=True)
+        results = self._results
+        pairs = [results[v].get(tc.VAR_LEADER) or _NO_LEADER for v in ids]
         if ids is self._world_ids or ids == self._world_ids:
             min_gap = self._min_gap
         else:
-            min_gap = np.fromiter((self._body[v][2] for v in ids), dtype=float, count=len(ids))
-        found = np.array(names, dtype=object) != ""
+            min_gap = np.array([self._body[v][2] for v in ids], dtype=float)
+        names, raw = zip(*pairs, strict=True) if pairs else ((), ())
+        found = np.fromiter(map(bool, names), dtype=bool, count=len(names))
         # SUMO's leader gap excludes the minGap
         gaps = np.where(found, np.array(raw, dtype=float) + min_gap, np.nan)
         return [name or None for name in names], gaps
