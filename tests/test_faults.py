@@ -55,8 +55,39 @@ class KillsSumo:
         return Command(np.zeros(self.n))
 
 
+def lock_out(folder: str) -> None:
+    """Make ``folder`` unwritable: read-only for a user; immutable for root, whom permissions do
+    not stop (``chattr +i``, where the file system has the attribute)."""
+    if os.geteuid() == 0:
+        subprocess.run(["chattr", "+i", folder], check=True, capture_output=True)
+    else:
+        os.chmod(folder, 0o500)
+
+
+def let_in(folder: str) -> None:
+    if os.geteuid() == 0:
+        subprocess.run(["chattr", "-i", folder], check=True, capture_output=True)
+    os.chmod(folder, 0o700)
+
+
+def _can_lock_out(tmp_path: Path) -> bool:
+    probe = tmp_path / "probe"
+    probe.mkdir()
+    try:
+        lock_out(str(probe))
+    except (OSError, subprocess.CalledProcessError):  # no chattr, or not on this file system
+        return False
+    try:
+        (probe / "x").touch()
+        return False
+    except PermissionError:
+        return True
+    finally:
+        let_in(str(probe))
+
+
 class LocksOut:
-    """Holds its speed; at step FAULT_STEP it makes ``$CHMOD_DIR`` read-only."""
+    """Holds its speed; at step FAULT_STEP it makes ``$CHMOD_DIR`` unwritable."""
 
     def __init__(self, scenario, ids) -> None:
         self.n, self.k = len(ids), 0
@@ -64,7 +95,7 @@ class LocksOut:
     def step(self, obs: Observation) -> Command:
         self.k += 1
         if self.k == FAULT_STEP:
-            os.chmod(os.environ[CHMOD_DIR], 0o500)
+            lock_out(os.environ[CHMOD_DIR])
         return Command(np.zeros(self.n))
 
 
@@ -202,8 +233,11 @@ def test_write_text_and_csv_leave_no_partial_file(tmp_path, monkeypatch):
     assert _left(tmp_path) == []
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
 def test_the_output_folder_made_unwritable_mid_run(tmp_path, monkeypatch, capsys):
+    from sumo_cavoid.study import lock
+
+    if not _can_lock_out(tmp_path):
+        pytest.skip("root, and chattr +i is not available here: root may write anywhere")
     path = _scenario(tmp_path, controller="tests.test_faults:LocksOut")
     out = tmp_path / "out"
     out.mkdir()
@@ -211,10 +245,14 @@ def test_the_output_folder_made_unwritable_mid_run(tmp_path, monkeypatch, capsys
     try:
         status, stdout, stderr = _run_cli(path, out, capsys)
     finally:
-        os.chmod(out, 0o700)
+        let_in(str(out))
     assert status == 1 and stdout == ""
-    assert stderr.count("\n") == 1 and "Permission denied" in stderr, stderr
-    assert _left(out) == []
+    why = os.strerror(errno.EPERM if os.geteuid() == 0 else errno.EACCES)
+    assert stderr.count("\n") == 1 and why in stderr, stderr
+    # nothing of the run; the lock file it could not remove is held by nobody: stale
+    assert _left(out) == [lock.LOCK_FILE]
+    with lock.hold(out, "run") as stale:
+        assert stale["pid"] == os.getpid() and stale["command"] == "run"
 
 
 def test_sumo_killed_leaves_no_process_or_connection(tmp_path):
