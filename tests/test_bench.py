@@ -90,6 +90,8 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert "Controller cost" in table and "simulated seconds per wall second" in table
     assert "evaluations' worth" in table
     assert "Long run" in table and "Study against SUMO alone" in table
+    assert "(bench_scaling.png)" in table  # the plot written beside it
+    assert (tmp_path / "bench_scaling.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "plan() at most 5 µs per vehicle: not measured" in table  # quick: no 1000 vehicles
     assert "Controller cost" in capsys.readouterr().out
 
