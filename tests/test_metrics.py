@@ -41,8 +41,7 @@ EGO = {
 }
 
 
-def test_summary_figures_by_hand(tmp_path):
-    s = metrics.summary(result_of(tmp_path, EGO, lead_speed=10.0))
+def check_hand_figures(s: dict) -> None:
     assert s["min_gap_m"] == 26.3
     # closing 10, 10, 9, 8, 8 m/s: TTC 3.0, 2.9, 3.11, 3.39, 3.29 s
     assert s["min_ttc_s"] == pytest.approx(2.9)
@@ -59,8 +58,28 @@ def test_summary_figures_by_hand(tmp_path):
     assert s["comfort_exceed_share"] == pytest.approx(3 / 5)
     # a_des at step k is realised over step k and reported at k + 1: here exactly
     assert s["rms_accel_error_mps2"] == pytest.approx(0.0)
-    assert s["pedal_switches"] is None  # no pedals logged
     assert s["collisions"] == 0 and s["first_collision_s"] is None
+
+
+def test_summary_figures_by_hand(tmp_path):
+    s = metrics.summary(result_of(tmp_path, EGO, lead_speed=10.0))
+    check_hand_figures(s)
+    assert s["pedal_switches"] is None  # no pedals logged
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3])
+def test_figures_do_not_depend_on_how_the_steps_are_chunked(tmp_path, monkeypatch, chunk):
+    """Reduced a few steps at a time, what crosses a chunk's start (the last target, the last
+    pedal, the step before for jerk and for a_des) still counts."""
+    monkeypatch.setattr(metrics, "CHUNK_STEPS", chunk)
+    # throttle, brake, neither (keeps the brake), throttle, brake: 3 switches
+    ego = {**EGO, "throttle_pct": [10.0, 0.0, 0.0, 5.0, np.nan],
+           "brake_mpa": [0.0, 1.0, 0.0, 0.0, 2.0]}  # fmt: skip
+    s = metrics.summary(result_of(tmp_path, ego, lead_speed=10.0, driven=("ego", "lead")))
+    check_hand_figures(s)
+    assert s["pedal_switches"] == 3
+    assert s["fleet_vehicles"] == 2 and s["fleet_tet_s"] == pytest.approx(0.1)
+    assert s["fleet_min_ttc_s"] == pytest.approx(2.9) and s["fleet_max_decel_mps2"] == 10.0
 
 
 def test_contact_gives_zero_ttc_and_the_first_collision_time(tmp_path):

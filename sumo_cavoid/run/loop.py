@@ -68,11 +68,13 @@ def run(
     sinks = (memory,) if memory is not None else tuple(sinks)
     simulation = sim.start(scenario, backend=backend, gui=gui)
     try:
+        done = False
         try:
             trace = _loop(simulation, scenario, progress, sinks)
+            done = True
         finally:
             simulation.close()
-            _close(sinks)
+            _close(sinks, raises=done)  # a failed run's own error is the one that counts
         ssm = read_ssm(simulation.ssm_file)
     finally:  # a failed run leaves no temporary files either
         simulation.cleanup()
@@ -88,15 +90,15 @@ def run(
     )
 
 
-def _close(sinks: Sequence[Sink]) -> None:
-    """Close every sink, even when one fails to (the first error is raised)."""
+def _close(sinks: Sequence[Sink], raises: bool) -> None:
+    """Close every sink, even when one fails to; with ``raises``, the first error is raised."""
     error = None
     for sink in sinks:
         try:
             sink.close()
         except Exception as e:
             error = error or e
-    if error is not None:
+    if error is not None and raises:
         raise error
 
 
