@@ -169,6 +169,18 @@ class TargetTracker:
         self._lateral = np.full(self.n, np.nan)
         self._target_speed = np.full(self.n, np.nan)
         self._unseen_s = np.zeros(self.n)
+        # the last object ids, as an array and sorted: the same world gives the same ids
+        self._ids_of: tuple[str, ...] | None = None
+        self._ids: tuple[NDArray[np.str_], NDArray[np.intp], NDArray[np.str_]] | None = None
+
+    def _object_ids(self, object_ids: Sequence[str]):
+        """The ids as an array, its sort order and the sorted array (cached while unchanged)."""
+        key = object_ids if isinstance(object_ids, tuple) else tuple(object_ids)
+        if self._ids is None or key != self._ids_of:
+            ids = np.asarray(key, dtype=str) if key else np.zeros(0, dtype=str)
+            order = np.argsort(ids, kind="stable")
+            self._ids_of, self._ids = key, (ids, order, ids[order])
+        return self._ids
 
     def reset(self, mask: ArrayLike | None = None) -> None:
         """Forget the targets of the egos in ``mask`` (all if None)."""
@@ -179,16 +191,17 @@ class TargetTracker:
             arr[sel] = np.nan
         self._unseen_s[sel] = 0.0
 
-    def _previous_column(self, m: int, ids: NDArray[np.str_] | None) -> NDArray[np.int64]:
-        """This step's column of each ego's previous target (-1: none or no longer present)."""
-        if ids is None:
+    def _previous_column(self, m: int, known) -> NDArray[np.int64]:
+        """This step's column of each ego's previous target (-1: none or no longer present);
+        ``known`` is :meth:`_object_ids`' triple, or None without ids."""
+        if known is None:
             return np.where(self._index < m, self._index, -1)
         if m == 0:
             return np.full(self.n, -1, dtype=np.int64)
         # Look the previous ids up in this step's ids: a sorted search, no loop over vehicles.
-        order = np.argsort(ids, kind="stable")
-        pos = np.minimum(np.searchsorted(ids[order], self._id), m - 1)
-        present = (ids[order][pos] == self._id) & (self._id != "")
+        _, order, ordered = known
+        pos = np.minimum(np.searchsorted(ordered, self._id), m - 1)
+        present = (ordered[pos] == self._id) & (self._id != "")
         return np.where(present, order[pos], -1).astype(np.int64)
 
     def update(
@@ -227,7 +240,8 @@ class TargetTracker:
         n, m = detections.shape
         if n != self.n:
             raise ValueError(f"detections have {n} egos, tracker has {self.n}")
-        ids = None if object_ids is None else np.asarray(list(object_ids), dtype=str)
+        known = None if object_ids is None else self._object_ids(object_ids)
+        ids = None if known is None else known[0]
         if ids is not None and ids.shape != (m,):
             raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
 
@@ -247,7 +261,7 @@ class TargetTracker:
         cand = np.flatnonzero(candidate_mask(along_f, lat_f, ok, w))
 
         # The held target's predicted gap: a candidate only if it is not seen this step.
-        prev = self._previous_column(m, ids)
+        prev = self._previous_column(m, known)
         has_prev = prev >= 0
         prev_seen = np.zeros(n, dtype=bool)
         prev_seen[i[ok & (j == prev[i])]] = True

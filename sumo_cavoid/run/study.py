@@ -94,6 +94,8 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
     new_collisions: tuple[sim.Collision, ...] = ()
     teleports = simulation.teleports()
     held: set[str] = set()  # vehicles SUMO's junction model held back in the last step
+    limits_of: tuple[str, ...] | None = None  # the group's ids that ``limits`` is for
+    limits = np.zeros((0, 3))
     while True:
         world = simulation.world()
         departed, arrived = simulation.departed(), simulation.arrived()
@@ -101,8 +103,10 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
         for vid in departed:
             if vid not in world.id_set:  # came and went within one step
                 continue
+            if study.control.share == 0:
+                break
             vtype, vmax, decel, emergency = simulation.vehicle_type(vid)
-            if study.control.share > 0 and study.chosen(vid, vtype):
+            if study.chosen(vid, vtype):
                 group.members[vid] = vmax
                 body[vid] = (vmax, decel, emergency)
                 joining.add(vid)
@@ -116,8 +120,9 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
         controlled = np.zeros(len(world.ids), dtype=bool)
         controlled[index] = True
         leaders, gaps = simulation.leaders(world.ids)
+        leader_speed = _speeds(world, leaders)
         observe(StudyStep(
-            simulation.time_s, world, controlled, leaders, gaps, _speeds(world, leaders),
+            simulation.time_s, world, controlled, leaders, gaps, leader_speed,
             departed, arrived, teleports, new_collisions,
         ))  # fmt: skip
         done = simulation.time_s >= end_s - 1e-9 if end_s is not None else False
@@ -130,12 +135,13 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             speed = world.speed_mps[index]
             if held:
                 _restart(group.controller, ids, np.array([v in held for v in ids]), speed)
-            limits = np.array([body[v] for v in ids], dtype=float).reshape(-1, 3)
+            if limits_of is not ids:  # the group changed: its types' limits, in its order
+                limits = np.array([body[v] for v in ids], dtype=float).reshape(-1, 3)
+                limits_of = ids
             obs = Observation(
                 time_s=simulation.time_s, step_s=dt, mu=study.mu, ids=ids, index=index,
                 world=world, set_speed_mps=simulation.desired_speeds(ids, limits[:, 0]),
-                leader_gap_m=gaps[index],
-                leader_speed_mps=_speeds(world, [leaders[i] for i in index]),
+                leader_gap_m=gaps[index], leader_speed_mps=leader_speed[index],
             )  # fmt: skip
             accel = np.asarray(group.controller.step(obs).accel_mps2, dtype=float)
             v_next = np.maximum(speed + accel * dt, 0.0)

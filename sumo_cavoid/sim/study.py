@@ -199,13 +199,13 @@ class StudySimulation(Simulation):
         vehicle, dt = self.api.vehicle, self.step_s
         out = np.full(len(ids), np.inf)
         speed = world.speed_mps[index]
-        for k, vid in enumerate(ids):
-            v, b, row = float(speed[k]), float(decel_mps2[k]), int(index[k])
-            reach = v * v / (2.0 * b) + v * dt + 10.0  # what lies further ahead can wait
-            dist = self.lane_length_m(world.lane_id[row]) - float(world.lane_pos_m[row])
-            if dist > reach:
-                continue
-            lane_id, stop_at = world.lane_id[row], None
+        lanes = [world.lane_id[row] for row in index.tolist()]
+        ahead = np.fromiter(map(self.lane_length_m, lanes), float, len(lanes))
+        ahead -= world.lane_pos_m[index]
+        reach = speed * speed / (2.0 * decel_mps2) + speed * dt + 10.0  # the rest can wait
+        for k in np.flatnonzero(ahead <= reach).tolist():
+            vid, v, b = ids[k], float(speed[k]), float(decel_mps2[k])
+            dist, lane_id, stop_at = float(ahead[k]), lanes[k], None
             if not lane_id.startswith(":"):  # on an edge, not inside a junction
                 route, at = self._route.get(vid, ()), vehicle.getRouteIndex(vid)
                 if 0 <= at < len(route) - 1 and not self._lane_leads_to(lane_id, route[at + 1]):
@@ -213,7 +213,7 @@ class StudySimulation(Simulation):
             # the links ahead along the vehicle's best lanes, with SUMO's verdict for it
             links = () if stop_at is not None else vehicle.getNextLinks(vid)
             for lane, _prio, is_open, _foe, _via, state, _dir, length in links:
-                if dist > reach:
+                if dist > reach[k]:
                     break
                 if not is_open or (state in "yY" and v * v / (2.0 * b) <= dist):
                     stop_at = dist

@@ -58,6 +58,20 @@ class _Sums:
     ssm: dict[str, Any] | None = None  # conflicts by kind, and the extremes (None: no device)
 
 
+_STEP_SUMS = ("distance_m", "time_s", "tet_s", "tit_s2", "drac_exposure_s")
+_STEP_COUNTS = ("hard_brakes", "lane_changes")
+
+
+def _accumulators() -> dict[str, np.ndarray]:
+    """Running sums and extremes of every step, per class (index 0 controlled, 1 other)."""
+    acc = {k: np.zeros(2) for k in _STEP_SUMS}
+    acc |= {k: np.zeros(2, dtype=np.int64) for k in _STEP_COUNTS}
+    acc["min_ttc_s"] = np.full(2, np.inf)
+    acc["max_drac_mps2"] = np.zeros(2)
+    acc["headway"] = np.zeros((2, HEADWAY_BINS + 1), dtype=np.int64)
+    return acc
+
+
 @dataclass
 class Measures:
     """Fed one :class:`StudyStep` per step (``__call__``); :meth:`summary` at the end."""
@@ -69,6 +83,7 @@ class Measures:
     collisions: int = 0
     teleports: int = 0
     _last: tuple[Any, np.ndarray, np.ndarray] | None = None  # world, lane ids, braking hard
+    _acc: dict[str, np.ndarray] = field(default_factory=lambda: _accumulators())
 
     def __call__(self, step: StudyStep) -> None:
         m, world, dt = self.study.measures, step.world, self.study.step_s
@@ -84,50 +99,51 @@ class Measures:
         self.teleports += step.teleports
         for c in step.collisions:
             self._collision(c)
+        self._reduce(step, m, dt)
+
+    def _reduce(self, step: StudyStep, m, dt: float) -> None:
+        """The step's running sums, both classes at once (index 0 controlled, 1 other)."""
+        world, acc = step.world, self._acc
+        cls = (~step.controlled).astype(np.intp)
         v, gap = world.speed_mps, step.leader_gap_m
+        acc["distance_m"] += np.bincount(cls, weights=v, minlength=2) * dt
+        acc["time_s"] += np.bincount(cls, minlength=2) * dt
         closing = v - step.leader_speed_mps
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ttc = np.where(closing > 0, np.maximum(gap, 0.0) / closing, np.inf)
-            drac = np.where((closing > 0) & (gap > 0), closing * closing / (2.0 * gap), 0.0)
-            headway = np.where(v >= HEADWAY_MIN_SPEED_MPS, gap / v, np.nan)
-        ttc = np.where(np.isnan(ttc), np.inf, ttc)
-        drac = np.where(np.isnan(drac), 0.0, drac)
-        followed = ~np.isnan(headway)
-        bins = np.clip(headway[followed] / HEADWAY_BIN_S, 0, HEADWAY_BINS).astype(np.int64)
+        near = np.flatnonzero(closing > 0)  # closing in on a leader (NaN: no leader)
+        if near.size:
+            cc, cl, g = cls[near], closing[near], np.maximum(gap[near], 0.0)
+            ttc = g / cl
+            below = ttc < m.ttc_threshold_s
+            acc["tet_s"] += np.bincount(cc[below], minlength=2) * dt
+            acc["tit_s2"] += np.bincount(cc[below], m.ttc_threshold_s - ttc[below], 2) * dt
+            np.minimum.at(acc["min_ttc_s"], cc, ttc)
+            apart = g > 0  # in contact, DRAC has no value
+            drac = cl[apart] ** 2 / (2.0 * g[apart])
+            np.maximum.at(acc["max_drac_mps2"], cc[apart], drac)
+            beyond = cc[apart][drac > m.drac_threshold_mps2]
+            acc["drac_exposure_s"] += np.bincount(beyond, minlength=2) * dt
+        moving = np.flatnonzero((v >= HEADWAY_MIN_SPEED_MPS) & (gap >= 0))  # NaN: no leader
+        if moving.size:
+            bins = np.minimum(gap[moving] / v[moving] / HEADWAY_BIN_S, HEADWAY_BINS)
+            flat = cls[moving] * (HEADWAY_BINS + 1) + bins.astype(np.intp)
+            acc["headway"] += np.bincount(flat, minlength=2 * (HEADWAY_BINS + 1)).reshape(2, -1)
         hard = world.accel_mps2 < -m.hard_brake_mps2
         lanes = np.asarray(world.lane_id, dtype=object)
-        began, changed = hard, np.zeros(len(lanes), dtype=bool)
+        began = hard
         if self._last is not None:  # compare with the same vehicles' previous step
             before, before_lanes, before_hard = self._last
-            if world.ids == before.ids:
-                prev = np.arange(len(lanes))
-            else:
-                prev = before.index(world.ids)
+            prev = np.arange(len(lanes)) if world.ids == before.ids else before.index(world.ids)
             seen = np.flatnonzero(prev >= 0)
             was = np.zeros(len(lanes), dtype=bool)
             was[seen] = before_hard[prev[seen]]
             began = hard & ~was
-            moved = seen[lanes[seen] != before_lanes[prev[seen]]]
-            for k in moved.tolist():  # a change of lane within one edge is a lane change
-                changed[k] = before_lanes[prev[k]].rpartition("_")[0] == lanes[k].rpartition("_")[0]
+            for k in seen[lanes[seen] != before_lanes[prev[seen]]].tolist():
+                # a change of lane within one edge is a lane change
+                if before_lanes[prev[k]].rpartition("_")[0] == lanes[k].rpartition("_")[0]:
+                    acc["lane_changes"][cls[k]] += 1
         self._last = (world, lanes, hard)
-        for name, mask in (("controlled", is_ctl), ("other", ~is_ctl)):
-            s = self.sums[name]
-            s.distance_m += float(v[mask].sum()) * dt
-            s.time_s += float(np.count_nonzero(mask)) * dt
-            t = ttc[mask]
-            below = t[t < m.ttc_threshold_s]
-            s.tet_s += below.size * dt
-            s.tit_s2 += float((m.ttc_threshold_s - below).sum()) * dt
-            if t.size:
-                s.min_ttc_s = min(s.min_ttc_s, float(t.min()))
-            d = drac[mask]
-            if d.size:
-                s.max_drac_mps2 = max(s.max_drac_mps2, float(d.max()))
-                s.drac_exposure_s += float(np.count_nonzero(d > m.drac_threshold_mps2)) * dt
-            s.headway += np.bincount(bins[mask[followed]], minlength=HEADWAY_BINS + 1)
-            s.hard_brakes += int(np.count_nonzero(began & mask))
-            s.lane_changes += int(np.count_nonzero(changed & mask))
+        if began.any():
+            acc["hard_brakes"] += np.bincount(cls[began], minlength=2)
 
     def _collision(self, c) -> None:
         self.collisions += 1
@@ -187,6 +203,13 @@ class Measures:
 
     def summary(self) -> dict[str, Any]:
         """The ``summary.json`` figures (docs/studies.md section 5)."""
+        for k, name in enumerate(CLASSES):
+            s = self.sums[name]
+            for key in (*_STEP_SUMS, "min_ttc_s", "max_drac_mps2"):
+                setattr(s, key, float(self._acc[key][k]))
+            for key in _STEP_COUNTS:
+                setattr(s, key, int(self._acc[key][k]))
+            s.headway = self._acc["headway"][k].copy()
         by_class = {name: _class_summary(self.sums[name]) for name in CLASSES}
         total = {
             k: by_class["controlled"][k] + by_class["other"][k]
