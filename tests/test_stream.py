@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sumo_cavoid import scenario
+from sumo_cavoid import cli, scenario
 from sumo_cavoid.run import loop
 from sumo_cavoid.study import results
 from sumo_cavoid.study.rundir import load_dir
@@ -218,9 +218,20 @@ def test_period_and_vehicles_change_what_is_written(memory, tmp_path):
 def test_a_run_dir_in_parquet_reads_back_for_the_report(tmp_path):
     summary, _ = _published(tmp_path, "parquet")
     runs = load_dir(tmp_path / "out")
-    assert runs.summaries["s"] == summary
+    assert runs.summaries["s"] == summary and not runs.failed
     ts = runs.timeseries["s"]
     assert {"time_s", "vehicle", "speed_mps"} <= set(ts.columns) and len(ts) > 600
+    assert cli.main(["report", str(tmp_path / "out")]) == 0
+    table = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert list(table["scenario"]) == ["s"] and list(table["status"]) == ["ok"]
+    assert table.loc[0, "min_gap_m"] == pytest.approx(summary["min_gap_m"])
+
+
+def test_a_damaged_parquet_file_fails_its_run_in_the_report(tmp_path):
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "summary.json").write_text("{}")
+    (tmp_path / "bad" / "timeseries.parquet").write_bytes(b"PAR1 not really")
+    assert load_dir(tmp_path).failed["bad"].startswith("unreadable output")
 
 
 # The same steady traffic, 200 s and 2000 s: an ego and its leader, ten Krauss cars in the
@@ -252,7 +263,7 @@ period_s = 10.0
 CHILD = """\
 import sys
 from pathlib import Path
-from sumo_cavoid import scenario
+from sumo_cavoid import cli, scenario
 from sumo_cavoid.study import results
 
 results.run_to_dir(scenario.load(sys.argv[1]), Path(sys.argv[2]), figures=False)

@@ -176,7 +176,7 @@ def claims(
     Parameters
     ----------
     summaries : mapping of run name -> summary dict (``summary.json``)
-    timeseries : mapping of run name -> time series (``timeseries.csv``)
+    timeseries : mapping of run name -> time series (``timeseries.csv`` or ``.parquet``)
         Runs missing from either (a failed run) make the claims that need them fail, with
         "missing" in the measured text: a claim is never passed on absent evidence.
 

@@ -1,8 +1,8 @@
 """Figures as PNG: one overview per run, and the paper's figure layouts for the reproduction.
 
-The paper-layout functions take time series (``timeseries.csv`` frames, docs/outputs.md section 1)
-keyed by a legend label, so they neither know scenario names nor read files; ``report`` picks the
-runs. A run that is missing (it failed) is passed as ``None`` and drawn as an empty panel that
+The paper-layout functions take time series (frames of ``timeseries.csv`` or ``.parquet``,
+docs/outputs.md section 1) keyed by a legend label, so they neither know scenario names nor read
+files; ``report`` picks the runs. A run that is missing (it failed) is passed as ``None`` and drawn as an empty panel that
 says so, so a figure never silently drops a case. Every PNG is written to a temporary name and
 renamed, so a reader never sees half a file.
 """

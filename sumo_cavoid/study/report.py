@@ -36,8 +36,8 @@ def write_report(out_dir: Path) -> list[Claim]:
     Parameters
     ----------
     out_dir : Path
-        A directory with one ``NAME/`` per run (``summary.json``, ``timeseries.csv``), as
-        ``reproduce.run_all`` or ``sumo-cavoid run`` write it.
+        A directory with one ``NAME/`` per run (``summary.json``, ``timeseries.csv`` or
+        ``timeseries.parquet``), as ``reproduce.run_all`` or ``sumo-cavoid run`` write it.
 
     Returns
     -------
