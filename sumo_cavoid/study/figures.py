@@ -2,9 +2,9 @@
 
 The paper-layout functions take time series (frames of ``timeseries.csv`` or ``.parquet``,
 docs/outputs.md section 1) keyed by a legend label, so they neither know scenario names nor read
-files; ``report`` picks the runs. A run that is missing (it failed) is passed as ``None`` and drawn as an empty panel that
-says so, so a figure never silently drops a case. Every PNG is written to a temporary name and
-renamed, so a reader never sees half a file.
+files; ``report`` picks the runs. A run that is missing (it failed) is passed as ``None`` and
+drawn as an empty panel that says so, so a figure never silently drops a case. Every PNG is
+written to a temporary name and renamed, so a reader never sees half a file.
 """
 
 from __future__ import annotations
