@@ -286,3 +286,29 @@ def test_a_dask_worker_killed_mid_run_is_retried_and_the_summary_equals_a_local_
         [*(j.name for j in jobs), "summary.csv"]
     )
     assert list(tmp.glob("sumo_cavoid-*")) == []
+
+
+@pytest.mark.sumo
+def test_a_run_whose_dask_workers_all_die_is_recorded_as_failed(tmp_path, monkeypatch):
+    """A scheduler that allows no worker deaths per run (allowed-failures = 0): the run that
+    kills its worker every time fails with KilledWorker, and the batch goes on."""
+    distributed = pytest.importorskip("distributed")
+    import dask
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    base = straight_scenario(tmp_path, "base", duration_s=3.0, controller="sumo:ACC")
+    g = grid_file(tmp_path, base, '"ego.controller" = ["sumo:ACC", "tests.plugins:KillsItself"]')
+    jobs = batch.expand(g)
+    with (
+        dask.config.set({"distributed.scheduler.allowed-failures": 0}),
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+    ):
+        table = batch.run_batch(jobs, tmp_path / "out", scheduler=cluster.scheduler_address)
+    assert list(table["status"]) == ["ok", "failed"]
+    assert table["error"].iloc[1].startswith("KilledWorker: "), table["error"].iloc[1]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [jobs[0].name, "summary.csv"]
+    assert list(tmp.glob("sumo_cavoid-*")) == []

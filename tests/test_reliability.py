@@ -84,9 +84,13 @@ def grid(tmp_path: Path, controllers: list[str], seeds=(0, 1), base_fields=None)
 def test_a_batch_killed_with_sigkill_takes_its_workers_and_resumes_exactly_the_rest(
     tmp_path, monkeypatch, capsys
 ):
-    hold = tmp_path / "hold"
-    hold.mkdir()
+    import tempfile
+
+    hold, tmp = tmp_path / "hold", tmp_path / "tmp"
+    hold.mkdir(), tmp.mkdir()
     monkeypatch.setenv(HOLD_DIR, str(hold))
+    monkeypatch.setenv("TMPDIR", str(tmp))  # the killed batch's temporary folder
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # and the resuming one's
     g = grid(tmp_path, ["sumo:ACC", "tests.test_reliability:Holding", "never_brake"])
     jobs = batch.expand(g)
     names = [j.name for j in jobs]
@@ -116,6 +120,7 @@ def test_a_batch_killed_with_sigkill_takes_its_workers_and_resumes_exactly_the_r
     assert "Traceback" not in err and "BrokenPipeError" not in err, err
     assert not (out / "summary.csv").exists()  # the batch never got to write it
     assert (out / lock.LOCK_FILE).exists()  # left by the dead batch: stale
+    assert len(list(tmp.glob("sumo_cavoid-workers-*/*/sumo_cavoid-*"))) == 2  # its runs' SUMO files
     # what a kill in the middle of publishing a run (or the table) leaves behind
     (out / f".{rest[0]}.tmp-k9").mkdir()
     (out / f".{rest[0]}.tmp-k9" / "summary.json").write_text("{}")
@@ -136,8 +141,9 @@ def test_a_batch_killed_with_sigkill_takes_its_workers_and_resumes_exactly_the_r
     assert list(table["status"]) == ["ok"] * 6
     assert list(table["resumed"]) == [True, True, False, False, False, False]
     assert {n: (out / n / "summary.json").stat().st_mtime_ns for n in acc} == done
-    # nothing else: no lock, no temporary file or directory
+    # nothing else: no lock, no temporary file or directory, here or in the temporary folder
     assert sorted(p.name for p in out.iterdir()) == sorted([*names, "summary.csv"])
+    assert list(tmp.iterdir()) == []
     for n in names:
         assert sorted(p.name for p in (out / n).iterdir()) == [
             "run.json", "summary.json", "timeseries.csv"
