@@ -85,8 +85,9 @@ class _Chunked:
 
     def __init__(self, scenario: Scenario) -> None:
         self.logged = _Logged(scenario)
-        self.parts: list[dict[str, np.ndarray]] = []
+        self.parts: list[dict[str, np.ndarray]] = []  # references to the steps' own arrays
         self.rows = 0
+        self.started = False  # a first chunk (and a CSV header) was written
 
     def step(self, rows: StepRows) -> None:
         part = self.logged.select(rows)
@@ -98,11 +99,10 @@ class _Chunked:
             self.flush()
 
     def flush(self) -> None:
+        """Write what was gathered; the first flush writes even nothing (a header, a schema)."""
         if self.parts or not self.started:
             self._write(self.parts)
         self.parts, self.rows = [], 0
-
-    started = False
 
     def _write(self, parts: list[dict[str, np.ndarray]]) -> None:
         raise NotImplementedError

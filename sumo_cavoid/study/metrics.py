@@ -249,6 +249,8 @@ def summary(result: RunResult) -> dict[str, Any]:
     """The summary.json figures of a run kept in memory: its time series fed to
     :class:`RunSummary` step by step (the figures of the vehicles and steps it logged)."""
     ts = result.timeseries
+    if ts is None:
+        raise ValueError("this run's steps went to its sinks; a RunSummary among them has them")
     reducer = RunSummary(result.scenario)
     lead_v = _leader_speed(ts)
     vehicles = ts["vehicle"].to_numpy(dtype=object)
