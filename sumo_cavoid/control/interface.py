@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 if TYPE_CHECKING:  # the interface imports without Numba
-    from sumo_cavoid.control.lanemap import LaneMap
+    from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,8 @@ class Observation:
     set_speed_mps: np.ndarray  # v_des of each controlled vehicle
     leader_gap_m: np.ndarray  # SUMO's lane leader (ground truth; NaN: none within range)
     leader_speed_mps: np.ndarray
-    lane_map: LaneMap | None = None  # the route's lanes (``World.lane_id`` finds a vehicle's)
+    # the route's lanes (``World.lane_id`` finds a vehicle's); a study's: each vehicle's own route
+    lane_map: LaneMap | BoundLaneMap | None = None
 
     @property
     def speed_mps(self) -> np.ndarray:

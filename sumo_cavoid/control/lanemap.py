@@ -273,3 +273,39 @@ class LaneMap:
             np.asarray(range_m, dtype=float),
             COARSE_EVERY,
         )
+
+
+ROUTE_SEP = "\0"  # between a route's key and a lane id in a map of several routes
+
+
+def route_lanes(lanes_by_route: Sequence[Sequence[Lane]]) -> LaneMap:
+    """One map of several routes' lanes: each route's lanes under their own ids
+    (``"KEY\\0LANE"``, the route's position as key), so a lane two routes leave by different
+    edges has each route's successor. :class:`BoundLaneMap` reads it for one step's egos."""
+    keyed = [
+        Lane(f"{r}{ROUTE_SEP}{lane.id}", lane.shape_m, lane.width_m, lane.length_m,
+             f"{r}{ROUTE_SEP}{lane.next_id}" if lane.next_id else "")
+        for r, lanes in enumerate(lanes_by_route) for lane in lanes
+    ]  # fmt: skip
+    return LaneMap.from_lanes(keyed)
+
+
+@dataclass(frozen=True, eq=False)
+class BoundLaneMap:
+    """A map of several routes (:func:`route_lanes`) bound to the egos of one observation, in
+    their order: ``lookup`` finds each ego's lane on its own route's chains."""
+
+    lane_map: LaneMap
+    routes: tuple[int, ...]  # each ego's route key
+
+    def lookup(self, lane_ids: Sequence[str]) -> NDArray[np.int64]:
+        index = self.lane_map._index
+        return np.array(
+            [index.get(f"{r}{ROUTE_SEP}{lane}", -1)
+             for r, lane in zip(self.routes, lane_ids, strict=True)],
+            dtype=np.int64,
+        )  # fmt: skip
+
+    def place(self, *args, **kwargs):
+        """:meth:`LaneMap.place`."""
+        return self.lane_map.place(*args, **kwargs)

@@ -20,9 +20,11 @@ import numpy as np
 from sumo_cavoid import sim
 from sumo_cavoid.control import registry
 from sumo_cavoid.control.interface import Observation, World
+from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap
 from sumo_cavoid.run.loop import _Group, _speeds
 from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import Study
+from sumo_cavoid.sim import lanemap as sim_lanemap
 from sumo_cavoid.sim import study as sim_study
 
 
@@ -96,6 +98,7 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
     held: set[str] = set()  # vehicles SUMO's junction model held back in the last step
     limits_of: tuple[str, ...] | None = None  # the group's ids that ``limits`` is for
     limits = np.zeros((0, 3))
+    lanes = _RouteMaps(simulation, study) if study.control.compensation == "map" else None
     while True:
         world = simulation.world()
         departed, arrived = simulation.departed(), simulation.arrived()
@@ -142,6 +145,7 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
                 time_s=simulation.time_s, step_s=dt, mu=study.mu, ids=ids, index=index,
                 world=world, set_speed_mps=simulation.desired_speeds(ids, limits[:, 0]),
                 leader_gap_m=gaps[index], leader_speed_mps=leader_speed[index],
+                lane_map=None if lanes is None else lanes.of(ids),
             )  # fmt: skip
             accel = np.asarray(group.controller.step(obs).accel_mps2, dtype=float)
             v_next = np.maximum(speed + accel * dt, 0.0)
@@ -160,6 +164,31 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
                 fresh.append(c)
         new_collisions = tuple(fresh)
     return tuple(order), simulation.time_s
+
+
+class _RouteMaps:
+    """The lane map of the controlled vehicles' routes ("map" compensation): one map of every
+    route met so far, bound to the group's vehicles in their order (docs/studies.md section 5)."""
+
+    def __init__(self, simulation: sim_study.StudySimulation, study: Study) -> None:
+        self.simulation, self.net = simulation, study.net_file
+        self.routes: dict[tuple[str, ...], int] = {}
+        self.map: LaneMap | None = None
+        self.mapped = 0  # routes on ``map``
+        self.bound: BoundLaneMap | None = None
+        self.bound_of: tuple[str, ...] | None = None
+
+    def of(self, ids: tuple[str, ...]) -> BoundLaneMap:
+        if self.bound is None or self.bound_of is not ids:  # the group changed
+            keys = []
+            for vid in ids:
+                route = self.simulation.route_of(vid)
+                keys.append(self.routes.setdefault(route, len(self.routes)))
+            if self.map is None or len(self.routes) > self.mapped:  # a route not met before
+                self.map = sim_lanemap.routes_lane_map(self.net, tuple(self.routes))
+                self.mapped = len(self.routes)
+            self.bound, self.bound_of = BoundLaneMap(self.map, tuple(keys)), ids
+        return self.bound
 
 
 def _restart(controller, ids: tuple[str, ...], held: np.ndarray, speed_mps: np.ndarray) -> None:

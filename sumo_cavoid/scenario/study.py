@@ -68,7 +68,7 @@ class Control:
     share: float = 0.0
     vtypes: tuple[str, ...] = ()  # vType ids, vTypeDistribution ids or vClasses; (): any
     seed: int = 0
-    compensation: Literal["map", "exact", "paper", "none"] = "exact"  # no lane map off a route
+    compensation: Literal["map", "exact", "paper", "none"] = "map"  # along each vehicle's route
     actuation: Literal["plant", "lag", "ideal"] = "plant"
     lane_width_m: float = 3.2  # SUMO's default lane width: the target corridor's width
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sumo_cavoid.control.lanemap import Lane, LaneMap
+from sumo_cavoid.control.lanemap import Lane, LaneMap, route_lanes
 
 
 @functools.lru_cache(maxsize=4)
@@ -73,6 +73,19 @@ def lanes_of_route(net, route: tuple[str, ...]) -> list[Lane]:
 @functools.lru_cache(maxsize=16)
 def _cached(path: str, mtime_ns: int, route: tuple[str, ...]) -> LaneMap:
     return LaneMap.from_lanes(lanes_of_route(_read(path, mtime_ns), route))
+
+
+@functools.lru_cache(maxsize=256)
+def _route_lanes(path: str, mtime_ns: int, route: tuple[str, ...]) -> tuple[Lane, ...]:
+    return tuple(lanes_of_route(_read(path, mtime_ns), route))
+
+
+def routes_lane_map(net_path: Path, routes: tuple[tuple[str, ...], ...]) -> LaneMap:
+    """One map of several routes on ``net_path`` (``control.lanemap.route_lanes``): route
+    ``k`` of ``routes`` has key ``k``."""
+    net_path = Path(net_path).resolve()
+    stamp = net_path.stat().st_mtime_ns
+    return route_lanes([_route_lanes(str(net_path), stamp, tuple(r)) for r in routes])
 
 
 def lane_map(net_path: Path, route: tuple[str, ...]) -> LaneMap:

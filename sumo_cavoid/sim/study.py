@@ -167,6 +167,10 @@ class StudySimulation(Simulation):
     def let_go(self, vid: str) -> None:
         self._route.pop(vid, None)
 
+    def route_of(self, vid: str) -> tuple[str, ...]:
+        """A controlled vehicle's route, as it was when it was taken on."""
+        return self._route.get(vid, ())
+
     def _lane_leads_to(self, lane: str, edge: str) -> bool:
         key = (lane, edge)
         if key not in self._leads_to:

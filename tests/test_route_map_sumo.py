@@ -1,0 +1,122 @@
+"""A study's lane map follows each vehicle's own route (docs/studies.md section 5): on a
+junction netconvert builds, one lane leads on by a turn for one route and straight on for
+another, and a car just past the junction is on the path of the route that turns."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import pytest
+
+from sumo_cavoid.control.lanemap import BoundLaneMap
+from sumo_cavoid.sim.lanemap import _read, routes_lane_map
+
+pytestmark = pytest.mark.sumo
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_study_sumo import _build  # noqa: E402
+
+# A 200 m approach to junction B, then a left turn north (BN) or straight on east (BE).
+TURN = {
+    "t.nod.xml": """
+        <nodes><node id="A" x="0" y="0"/><node id="B" x="200" y="0" type="priority"/>
+          <node id="N" x="200" y="200"/><node id="E" x="400" y="0"/></nodes>""",
+    "t.edg.xml": """
+        <edges><edge id="AB" from="A" to="B" numLanes="1" speed="15"/>
+          <edge id="BN" from="B" to="N" numLanes="1" speed="15"/>
+          <edge id="BE" from="B" to="E" numLanes="1" speed="15"/></edges>""",
+}
+TURNING, STRAIGHT = ("AB", "BN"), ("AB", "BE")
+
+
+@pytest.fixture(scope="module")
+def turn(tmp_path_factory) -> Path:
+    return _build(tmp_path_factory.mktemp("turn"), TURN, "t") / "t.net.xml"
+
+
+def _point(net, lane_id: str, pos_m: float) -> np.ndarray:
+    """The point ``pos_m`` along a lane's centre line (by its shape's arc)."""
+    shape = np.asarray(net.getLane(lane_id).getShape(), dtype=float)
+    seg = np.hypot(*np.diff(shape, axis=0).T)
+    arc = np.concatenate(([0.0], np.cumsum(seg)))
+    return np.array([np.interp(pos_m, arc, shape[:, d]) for d in (0, 1)])
+
+
+def test_a_car_past_the_junction_is_on_the_turning_routes_path(turn):
+    net = _read(str(turn), turn.stat().st_mtime_ns)
+    lane_map = routes_lane_map(turn, (TURNING, STRAIGHT))
+    approach = net.getLane("AB_0")
+    ego_pos = approach.getLength() - 20.0  # 20 m before the stop line
+    front = _point(net, "AB_0", ego_pos)
+    car = _point(net, "BN_0", 10.0)  # 10 m into the road north
+    conn = next(c for c in approach.getOutgoing() if c.getTo().getID() == "BN")
+    internal = net.getLane(conn.getViaLaneID())
+    shape = np.asarray(internal.getShape(), dtype=float)
+    turn_arc = float(np.hypot(*np.diff(shape, axis=0).T).sum())
+    rho = np.hypot(*(car - front))
+    for routes, on_path in (((0,), True), ((1,), False)):
+        bound = BoundLaneMap(lane_map, routes)
+        lane = bound.lookup(["AB_0"])
+        assert lane[0] >= 0
+        along, lateral, _ = bound.place(lane, [ego_pos], [0], [car[0]], [car[1]], [rho])
+        if on_path:  # by hand: the rest of the approach, the turn's arc, 10 m of the road north
+            assert along[0] == pytest.approx(20.0 + turn_arc + 10.0, abs=0.5)
+            assert abs(lateral[0]) < 0.5
+        else:  # straight on, the car is far off the path (or beside none of it)
+            assert not abs(lateral[0]) < 5.0
+    # the straight line ahead (what the yaw-rate modes see at zero curvature) misses it
+    assert abs(car[1] - front[1]) > 5.0
+
+
+class Recorder:
+    """Holds its speed and records, for each of its vehicles, whether the observation's lane
+    map knows the lane it is on (a lane of its route, or a junction lane between them)."""
+
+    seen: ClassVar[list[tuple[str, str, bool]]] = []
+
+    def __init__(self, scenario, ids) -> None:
+        self.n = len(ids)
+
+    def step(self, obs):
+        from sumo_cavoid.control.interface import Command
+
+        lanes = [obs.world.lane_id[r] for r in obs.index]
+        found = obs.lane_map.lookup(lanes) >= 0
+        Recorder.seen += list(zip(obs.ids, lanes, found.tolist(), strict=True))
+        return Command(np.zeros(self.n))
+
+    def reindex(self, ids, speed_mps) -> None:
+        self.n = len(ids)
+
+
+def test_a_study_hands_each_vehicle_its_own_routes_map(turn, tmp_path):
+    root = turn.parent
+    (root / "t.rou.xml").write_text(
+        '<routes><vType id="car" length="4.5"/>'
+        '<route id="tn" edges="AB BN"/><route id="te" edges="AB BE"/>'
+        '<flow id="n" type="car" begin="0" end="30" period="6" route="tn" departSpeed="max"/>'
+        '<flow id="e" type="car" begin="3" end="30" period="6" route="te" departSpeed="max"/>'
+        "</routes>"
+    )
+    (root / "turn.toml").write_text(
+        'name = "turn"\n[sumo]\nnet_file = "t.net.xml"\nroute_files = ["t.rou.xml"]\n'
+        'end_s = 60.0\nstep_s = 0.1\n[control]\ncontroller = "test_route_map_sumo:Recorder"\n'
+        "share = 1.0\n"
+    )
+    from sumo_cavoid.scenario import study as st
+    from sumo_cavoid.study import traffic
+
+    Recorder.seen = []
+    study = st.load(root / "turn.toml")
+    assert study.control.compensation == "map"  # the default
+    traffic.run_study(study, tmp_path)
+    lanes = {(vid[0], lane) for vid, lane, _ in Recorder.seen}
+    assert {("n", "BN_0"), ("e", "BE_0"), ("n", "AB_0"), ("e", "AB_0")} <= lanes
+    assert any(lane.startswith(":B_") for _, lane in lanes)  # through the junction
+    assert all(found for _, _, found in Recorder.seen)
+    # and no vehicle's lane is looked up on the other route's chain
+    for route, other in (("n", "BE_0"), ("e", "BN_0")):
+        assert (route, other) not in lanes
