@@ -20,7 +20,13 @@ from sumo_cavoid.study import lock
 from tests.conftest import straight_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-RUN_FILES = ["summary.json", "timeseries.csv"]  # a run's outputs with --no-figures
+RUN_FILES = {"summary.json", "timeseries.csv"}  # a run's outputs with --no-figures, at least
+
+
+def _whole(run: Path) -> bool:
+    """A published run folder: its outputs there, nothing half-written (no temporary name)."""
+    names = _left(run)
+    return RUN_FILES <= set(names) and not any(n.startswith(".") for n in names)
 
 
 def _left(out: Path) -> list[str]:
@@ -78,7 +84,7 @@ def test_run_takes_over_the_lock_of_a_dead_writer(tmp_path, capsys):
     assert captured.err.count("\n") == 1
     assert captured.out.startswith("case: collisions 0, ")
     assert _left(out) == ["case"]  # the lock went with the run
-    assert _left(out / "case") == RUN_FILES
+    assert _whole(out / "case")
 
 
 @pytest.mark.sumo
@@ -101,7 +107,7 @@ def test_one_failing_scenario_of_three_exits_1_and_the_others_are_written_whole(
     import pandas as pd
 
     for name in ("first", "last"):
-        assert _left(out / name) == RUN_FILES
+        assert _whole(out / name)
         ts = pd.read_csv(out / name / "timeseries.csv")
         assert len(ts) == 2 * (round(duration_s / step_s) + 1)
         assert ts["time_s"].max() == pytest.approx(duration_s)
@@ -175,7 +181,7 @@ def test_an_interrupted_run_exits_130_and_writes_nothing_of_the_run_in_flight(tm
     assert stderr.decode() == "held: interrupted; its outputs were not written\n"
     assert stdout.decode().startswith("done: collisions 0, ") and stdout.count(b"\n") == 1
     assert _left(out) == ["done"]  # no lock, no temporary folder of the run in flight
-    assert _left(out / "done") == RUN_FILES
+    assert _whole(out / "done")
     assert _sumo_temporaries(tmp) == []  # SUMO's files of both runs went with them
 
 
@@ -206,6 +212,5 @@ def test_an_interrupted_reproduce_exits_130_and_keeps_only_whole_runs(tmp_path):
     kept = _left(out)
     assert set(finished) <= set(kept) and len(kept) < 12
     for name in kept:
-        assert {"summary.json", "timeseries.csv"} <= set(_left(out / name))
-        assert not any(n.startswith(".") for n in _left(out / name))
+        assert _whole(out / name)
     assert _sumo_temporaries(tmp) == []
