@@ -1,17 +1,34 @@
-"""The paper's predictive planner: objective (eqs. 15-19), constraints (eqs. 20-22), modes."""
+"""The paper's predictive planner: objective (eqs. 15-19), constraints (eqs. 20-22), modes.
+
+The parts are written in NumPy (the reference statement, each tested on its own); :func:`plan`
+runs the same decisions compiled with Numba (``_plan_kernel``), one call per step.
+"""
 
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from sumo_cavoid.common.units import G_MPS2
 from sumo_cavoid.control import solver
-from sumo_cavoid.control.comfort import ComfortLimits, comfort_limits
+from sumo_cavoid.control.comfort import (
+    ACCEL_HIGH_MPS2,
+    ACCEL_LOW_MPS2,
+    DECEL_HIGH_MPS2,
+    DECEL_LOW_MPS2,
+    HIGH_SPEED_MPS,
+    JERK_HIGH_MPS3,
+    JERK_LOW_MPS3,
+    LOW_SPEED_MPS,
+    ComfortLimits,
+    comfort_limits,
+)
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.prediction import (
@@ -32,6 +49,7 @@ _EXP_CAP = solver.EXP_CAP
 # value, and any reading is held to a physically plausible range.
 MU_FALLBACK = 0.5
 MU_RANGE = (0.05, 1.5)
+_MU_LO, _MU_HI = MU_RANGE
 STANDSTILL_MPS = 0.2  # ego and target both slower than this: held at standstill (see follow_plan)
 LEADER_ACCEL_LIMIT_MPS2 = 2.0 * G_MPS2  # a measured leader acceleration beyond this is noise
 # The comfort profile's stopping taper (docs/method.md section 4): near standstill at most
@@ -619,7 +637,10 @@ def plan(
     cruises toward ``v_des`` with ``a = cruise_gain (v_des - v)`` held to the ISO 15622
     acceleration/deceleration limits (and the jerk limit when ``comfort = "iso15622"``),
     Mode.CRUISE. The parts are
-    :func:`sanitise_readings`, :func:`cruise_accel` and :func:`follow_plan`.
+    :func:`sanitise_readings`, :func:`cruise_accel` and :func:`follow_plan`; this function runs
+    them compiled, element by element, in one call (with one vehicle NumPy's per-call cost was
+    most of a step's), and ``_plan_numpy`` composes them in NumPy as the reference it is tested
+    against (docs/performance.md section 1).
 
     Parameters
     ----------
@@ -654,6 +675,74 @@ def plan(
     - mu non-finite: ``MU_FALLBACK``; every mu is held to ``MU_RANGE``;
     - leader or previous acceleration non-finite: 0, and no jerk limit, respectively.
     """
+    v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
+    shape = np.broadcast_shapes(
+        v1.shape,
+        np.shape(set_speed_mps),
+        np.shape(gap_m),
+        np.shape(leader_speed_mps),
+        np.shape(mu),
+    )
+    inputs = [
+        np.ascontiguousarray(_as_array(value, shape, fill).ravel())
+        for value, fill in (
+            (v1, 0.0), (set_speed_mps, 0.0), (gap_m, np.nan), (leader_speed_mps, 0.0),
+            (mu, MU_FALLBACK), (leader_accel_mps2, 0.0), (prev_accel_mps2, np.nan),
+            (risk_latched, 0.0),
+        )
+    ]  # fmt: skip
+    n = inputs[0].size
+    k_, c = _plan_constants(params, params.dt_s if dt_s is None else float(dt_s))
+    out = PlanResult(
+        accel_mps2=np.empty(n),
+        cost=np.empty(n),
+        mode=np.empty(n, dtype=np.int8),
+        constraint_active=np.empty(n, dtype=bool),
+        d_des_m=np.empty(n),
+    )
+    _plan_kernel(*inputs, k_, c, out.accel_mps2, out.cost, out.mode, out.constraint_active,
+                 out.d_des_m)  # fmt: skip
+    return out
+
+
+@functools.lru_cache(maxsize=32)
+def _plan_constants(params: PlannerParams, jerk_dt_s: float) -> tuple[FloatArray, solver.Constants]:
+    """What :func:`_plan_kernel` reads: its parameter array and the solver's constants."""
+    t_sum, half_t2_sum = _horizon_sums(params.horizon_s, params.dt_s)
+    p = params
+    k_ = np.array([
+        p.t_h_s, p.d0_m, p.k_buffer_s, p.d_min_m, p.d_max_m, p.k_s, p.v_eps_mps,
+        p.v_max_factor, p.cruise_gain_per_s, p.dt_s, p.gap_recovery_s, p.d_s_m, p.s_min_m,
+        jerk_dt_s, t_sum, half_t2_sum, p.k_v,
+        p.leader_model == "constant_accel", p.comfort == "iso15622",
+        p.sigmoid_centre == "s_min", p.standstill_hold,
+    ], dtype=float)  # fmt: skip
+    c = solver.Constants(
+        dt_s=float(p.dt_s),
+        n_steps=round(p.horizon_s / p.dt_s),  # as prediction.horizon_times
+        slope_per_m=SIGMOID_SLOPE_PER_M,
+        k_v=float(p.k_v),
+        v_eps_mps=float(p.v_eps_mps),
+        gap_recovery_s=float(p.gap_recovery_s),
+    )
+    return k_, c
+
+
+def _plan_numpy(
+    ego_speed_mps: ArrayLike,
+    set_speed_mps: ArrayLike,
+    gap_m: ArrayLike,
+    leader_speed_mps: ArrayLike,
+    mu: ArrayLike,
+    params: PlannerParams,
+    leader_accel_mps2: ArrayLike | None = None,
+    prev_accel_mps2: ArrayLike | None = None,
+    dt_s: float | None = None,
+    risk_latched: ArrayLike | None = None,
+) -> PlanResult:
+    """:func:`plan` written with NumPy from its parts (:func:`sanitise_readings`,
+    :func:`cruise_accel`, :func:`follow_plan`): the reference the compiled plan() is tested
+    against (tests/test_planner_compiled.py)."""
     # absurd but finite readings (1e308) overflow intermediate products to inf; the fallbacks
     # and the final clip below handle them, so the warnings would only be noise
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -702,3 +791,133 @@ def plan(
     return PlanResult(
         accel_mps2=accel, cost=cost, mode=mode, constraint_active=active, d_des_m=d_des
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# plan() compiled: the same formulas as sanitise_readings, _accel_limits, cruise_accel and
+# follow_plan (the NumPy reference, _plan_numpy), element by element, in one call per step.
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+_CRUISE, _FOLLOW, _RISK = Mode.CRUISE.value, Mode.FOLLOW.value, Mode.RISK.value
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _lo(x, bound):
+    """np.maximum(x, bound)."""
+    return x if (x >= bound or x != x) else bound
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _hi(x, bound):
+    """np.minimum(x, bound)."""
+    return x if (x <= bound or x != x) else bound
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _clip(x, low, high):
+    """np.clip(x, low, high)."""
+    return _hi(_lo(x, low), high)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _comfort(v, low, high):
+    """comfort._interp for one finite speed (np.interp between LOW and HIGH_SPEED_MPS)."""
+    if v >= HIGH_SPEED_MPS:
+        return high
+    if v <= LOW_SPEED_MPS:
+        return low
+    slope = (high - low) / (HIGH_SPEED_MPS - LOW_SPEED_MPS)
+    return slope * (v - LOW_SPEED_MPS) + low
+
+
+@_jit
+def _plan_kernel(v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_, c,
+                 accel, cost, mode, active, d_des):  # fmt: skip
+    """plan() for every vehicle into the output arrays; ``k_`` holds the parameters
+    (_plan_constants)."""
+    t_h, d0, k_buf, d_min, d_max, k_s, v_eps, v_max_f, gain, dt_p = k_[:10]
+    tau_r, d_s, s_min, jerk_dt, t_sum, half_t2_sum, k_v = k_[10:17]
+    const_accel, iso, centre_s_min, hold = k_[17] != 0, k_[18] != 0, k_[19] != 0, k_[20] != 0
+    size = 2 * c.n_steps + 2
+    pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
+    w = solver.work(c.n_steps)
+    x = np.zeros(solver.N_FIELDS)
+    for k in range(v1_in.size):
+        # sanitise_readings
+        v1, v_des, s0, v2 = v1_in[k], vdes_in[k], s0_in[k], v2_in[k]
+        ego_ok = math.isfinite(v1)
+        v1 = _lo(v1, 0.0) if ego_ok else 0.0
+        v_des = _lo(v_des, 0.0) if math.isfinite(v_des) else v1
+        mu = mu_in[k] if math.isfinite(mu_in[k]) else MU_FALLBACK
+        mu_g = _clip(mu, _MU_LO, _MU_HI) * G_MPS2
+        has_target = not math.isnan(s0) and s0 != math.inf
+        v2 = _lo(v2, 0.0) if math.isfinite(v2) else 0.0
+        a2 = a2_in[k] if math.isfinite(a2_in[k]) else 0.0
+        a2 = _clip(a2, -LEADER_ACCEL_LIMIT_MPS2, LEADER_ACCEL_LIMIT_MPS2)
+        prev = _clip(prev_in[k], -mu_g, mu_g) if math.isfinite(prev_in[k]) else math.nan
+        contact = has_target and not (s0 > 0)
+        latched = latched_in[k] == 1.0
+        # _accel_limits
+        lim_accel = _comfort(v1, ACCEL_LOW_MPS2, ACCEL_HIGH_MPS2)
+        lim_decel = _comfort(v1, DECEL_LOW_MPS2, DECEL_HIGH_MPS2)
+        a_hi, c_lo = mu_g, -mu_g
+        if iso:
+            jerk = _comfort(v1, JERK_LOW_MPS3, JERK_HIGH_MPS3) * jerk_dt
+            a_hi = _hi(a_hi, lim_accel)
+            c_lo = _lo(c_lo, -_hi(lim_decel, STOP_DECEL_MPS2 + v1 / STOP_TAPER_S))
+            if math.isfinite(prev):
+                a_hi = _hi(a_hi, prev + jerk)
+                c_lo = _lo(c_lo, prev - jerk)
+            c_lo = _hi(c_lo, a_hi)
+        a, j, m, act, dd = 0.0, math.nan, _CRUISE, False, math.nan
+        if not has_target:  # cruise_accel
+            if ego_ok:
+                a = _clip(_clip(gain * (v_des - v1), -lim_decel, lim_accel), c_lo, a_hi)
+            else:
+                a = _clip(0.0, c_lo, a_hi)
+        risk = has_target and (contact or not ego_ok)
+        risk = risk or (latched and not has_target and v1 > STANDSTILL_MPS)
+        if has_target and not risk:  # follow_plan, solver_inputs, distance_reference
+            dd = _clip(t_h * v1 + d0 - k_buf * (v2 - v1), d_min, d_max)
+            if centre_s_min:
+                centre = s_min
+            else:  # equilibrium_offset
+                v = _lo(v1, v_eps)
+                r = 2.0 * k_v * t_sum / (SIGMOID_SLOPE_PER_M * k_s * dd * v**3 * half_t2_sum)
+                r = _clip(0.25 if math.isnan(r) else r, R_FLOOR, 0.25)
+                x0 = math.log(((1.0 - 2.0 * r) + math.sqrt(1.0 - 4.0 * r)) / (2.0 * r))
+                centre = dd - x0 / SIGMOID_SLOPE_PER_M
+            deficit = _lo(dd - s0, 0.0)
+            x[solver.V1], x[solver.VC], x[solver.S0] = v1, _lo(v_max_f * v_des, v1), s0
+            x[solver.V2], x[solver.A2] = v2, a2 if const_accel else 0.0
+            x[solver.W_S], x[solver.CTR], x[solver.DEF] = k_s * dd, centre, deficit
+            x[solver.RATE] = _hi(v1 - v2, deficit / tau_r) if tau_r > 0 else 0.0 * deficit
+            a_feas = solver.max_accel_within_reach(x, c, d_s)
+            v_max = v_max_f * v_des  # follow_interval
+            if v1 <= v_max:
+                hi_v = (v_max - v1) / dt_p
+            else:
+                hi_v = _lo(gain * (v_max - v1), -lim_decel)
+            top = _hi(_lo(_hi(a_hi, hi_v), -mu_g), a_feas)
+            lo = _lo(_hi(c_lo, top), -mu_g)
+            ok = not (a_feas < -mu_g) and not (latched and a_feas < -lim_decel)
+            solver.set_vehicle(x, c, w)
+            if ok:
+                a, j = solver._minimise(x, c, w, lo, top, pts, q1, q2)
+                solver.set_vehicle(x, c, w)  # as solver.cost, from a fresh scratch
+            else:
+                a = -mu_g
+            held = hold and ok and v1 <= STANDSTILL_MPS and v2 <= STANDSTILL_MPS and a > 0.0
+            if held:
+                a = 0.0
+            if not ok or held:
+                j = solver.evaluate_into(x, a, c, False, w)[2]
+            tol = 1e-9 * (1.0 + abs(a))
+            at_end = abs(a - top) <= tol or abs(a - lo) <= tol
+            m = _FOLLOW if ok else _RISK
+            act = not ok or at_end or held
+        if risk:
+            a, m, act = -mu_g, _RISK, True
+        # last line of defence: whatever happened above, the command is finite and in range
+        accel[k] = _clip(0.0 if math.isnan(a) else a, -mu_g, a_hi)
+        cost[k], mode[k], active[k], d_des[k] = j, m, act, dd
