@@ -10,10 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 
 from sumo_cavoid import cli, scenario
-from sumo_cavoid.run import loop
+from sumo_cavoid.run import loop, stream
 from sumo_cavoid.study import results
 from sumo_cavoid.study.rundir import load_dir
 from tests.conftest import write
@@ -86,7 +87,8 @@ def test_the_run_has_what_the_comparison_needs(memory):
     assert len(ts) > 600
 
 
-def test_streamed_csv_is_the_in_memory_frame_row_for_row(memory, tmp_path):
+def test_streamed_csv_is_the_in_memory_frame_row_for_row(memory, tmp_path, monkeypatch):
+    monkeypatch.setattr(stream, "CHUNK_ROWS", 97)  # appended in many chunks
     _, folder = _published(tmp_path, "csv")
     assert sorted(p.name for p in folder.iterdir()) == ["summary.json", "timeseries.csv"]
     # the same text as the whole frame written at once, as write_run writes it
@@ -97,8 +99,10 @@ def test_streamed_csv_is_the_in_memory_frame_row_for_row(memory, tmp_path):
     assert len(back) == len(memory.timeseries)
 
 
-def test_streamed_parquet_is_the_in_memory_frame_row_for_row(memory, tmp_path):
+def test_streamed_parquet_is_the_in_memory_frame_row_for_row(memory, tmp_path, monkeypatch):
+    monkeypatch.setattr(stream, "CHUNK_ROWS", 97)
     _, folder = _published(tmp_path, "parquet")
+    assert pq.ParquetFile(folder / "timeseries.parquet").num_row_groups > 5
     assert sorted(p.name for p in folder.iterdir()) == ["summary.json", "timeseries.parquet"]
     back = pd.read_parquet(folder / "timeseries.parquet")
     ts = memory.timeseries

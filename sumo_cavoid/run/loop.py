@@ -74,7 +74,7 @@ def run(
             done = True
         finally:
             simulation.close()
-            _close(sinks, raises=done)  # a failed run's own error is the one that counts
+            _close(sinks, done)
         ssm = read_ssm(simulation.ssm_file)
     finally:  # a failed run leaves no temporary files either
         simulation.cleanup()
@@ -90,15 +90,16 @@ def run(
     )
 
 
-def _close(sinks: Sequence[Sink], raises: bool) -> None:
-    """Close every sink, even when one fails to; with ``raises``, the first error is raised."""
+def _close(sinks: Sequence[Sink], ok: bool) -> None:
+    """Close every sink, even when one fails to; after a run that went well (``ok``) the first
+    error is raised, after a failed one the run's own error is the one that counts."""
     error = None
     for sink in sinks:
         try:
-            sink.close()
+            sink.close(ok)
         except Exception as e:
             error = error or e
-    if error is not None and raises:
+    if error is not None and ok:
         raise error
 
 

@@ -8,6 +8,7 @@ duration (docs/outputs.md section 1).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -53,11 +54,12 @@ class StepRows:
 
 
 class Sink(Protocol):
-    """Where the loop puts each step; ``close`` is called once after the last one."""
+    """Where the loop puts each step; ``close`` is called once after the last one, with
+    ``ok`` False when the run failed (a sink then writes nothing more)."""
 
     def step(self, rows: StepRows) -> None: ...
 
-    def close(self) -> None: ...
+    def close(self, ok: bool = True) -> None: ...
 
 
 class _Logged:
@@ -126,30 +128,40 @@ class FrameSink(_Chunked):
     def _write(self, parts):
         self.kept += parts
 
-    def close(self) -> None:
-        self.flush()
-        self.frame = frame(self.kept)
+    def close(self, ok: bool = True) -> None:
+        if ok:
+            self.flush()
+            self.frame = frame(self.kept)
         self.kept = []
 
 
 class CsvSink(_Chunked):
-    """``timeseries.csv`` appended a chunk at a time, as ``DataFrame.to_csv`` writes it whole."""
+    """``timeseries.csv`` appended a chunk at a time, as ``DataFrame.to_csv`` writes it whole.
 
-    def __init__(self, scenario: Scenario, path: Path) -> None:
+    The file is made in ``folder()`` when the first chunk is written: a run shorter than a
+    chunk makes nothing until it has ended.
+    """
+
+    def __init__(self, scenario: Scenario, folder: Callable[[], Path]) -> None:
         super().__init__(scenario)
-        self.path = path
-        self.file = path.open("w", newline="", encoding="utf-8")
+        self.folder = folder
+        self.file = None
 
     def _write(self, parts):
+        if self.file is None:
+            path = self.folder() / TIMESERIES["csv"]
+            self.file = path.open("w", newline="", encoding="utf-8")
         frame(parts).to_csv(self.file, index=False, header=not self.started,
                             float_format=FLOAT_FORMAT)  # fmt: skip
         self.started = True
 
-    def close(self) -> None:
+    def close(self, ok: bool = True) -> None:
         try:
-            self.flush()
+            if ok:
+                self.flush()
         finally:
-            self.file.close()
+            if self.file is not None:
+                self.file.close()
 
 
 def parquet_schema():
@@ -164,17 +176,22 @@ def parquet_schema():
 
 
 class ParquetSink(_Chunked):
-    """``timeseries.parquet``: one row group per chunk (pyarrow's ParquetWriter)."""
+    """``timeseries.parquet``: one row group per chunk (pyarrow's ParquetWriter), the file made
+    in ``folder()`` when the first one is written."""
 
-    def __init__(self, scenario: Scenario, path: Path) -> None:
-        import pyarrow.parquet as pq
-
+    def __init__(self, scenario: Scenario, folder: Callable[[], Path]) -> None:
         super().__init__(scenario)
+        self.folder = folder
         self.schema = parquet_schema()
-        self.writer = pq.ParquetWriter(path, self.schema, compression="zstd")
+        self.writer = None
 
     def _write(self, parts):
         import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        if self.writer is None:
+            path = self.folder() / TIMESERIES["parquet"]
+            self.writer = pq.ParquetWriter(path, self.schema, compression="zstd")
 
         arrays = [
             pa.array(np.concatenate([p[c] for p in parts]) if parts else [], type=f.type,
@@ -184,21 +201,23 @@ class ParquetSink(_Chunked):
         self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
         self.started = True
 
-    def close(self) -> None:
+    def close(self, ok: bool = True) -> None:
         try:
-            self.flush()
+            if ok:
+                self.flush()
         finally:
-            self.writer.close()
+            if self.writer is not None:
+                self.writer.close()
 
 
 TIMESERIES = {"csv": "timeseries.csv", "parquet": "timeseries.parquet"}
 
 
-def file_sink(scenario: Scenario, folder: Path) -> CsvSink | ParquetSink:
-    """The sink writing ``scenario``'s time series into ``folder`` in its ``[output] format``."""
-    fmt = scenario.timeseries_format
-    path = folder / TIMESERIES[fmt]
-    return CsvSink(scenario, path) if fmt == "csv" else ParquetSink(scenario, path)
+def file_sink(scenario: Scenario, folder: Callable[[], Path]) -> CsvSink | ParquetSink:
+    """The sink writing ``scenario``'s time series in its ``[output] format`` into ``folder()``
+    (called when the first chunk is written)."""
+    sink = CsvSink if scenario.timeseries_format == "csv" else ParquetSink
+    return sink(scenario, folder)
 
 
 def timeseries_path(folder: Path) -> Path | None:

@@ -125,7 +125,7 @@ class RunSummary:
             if self._fleet_rows >= CHUNK_STEPS * 8:
                 self._reduce_fleet()
 
-    def close(self) -> None:
+    def close(self, ok: bool = True) -> None:
         self._reduce_ego()
         self._reduce_fleet()
 

@@ -113,18 +113,39 @@ def _umask() -> int:
 _UMASK = _umask()  # read once: setting it to read it is not thread-safe
 
 
-def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
+class Staging:
+    """The temporary sibling of a run folder ``final``, made when it is first called for."""
+
+    def __init__(self, final: Path) -> None:
+        self.final = final
+        self.path: Path | None = None
+
+    def __call__(self) -> Path:
+        if self.path is None:
+            self.final.parent.mkdir(parents=True, exist_ok=True)
+            prefix = f".{self.final.name}.tmp-"
+            self.path = Path(tempfile.mkdtemp(prefix=prefix, dir=self.final.parent))
+        return self.path
+
+    def discard(self) -> None:
+        if self.path is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+
+
+def publish_dir(final: Path, fill: Callable[[Path], None], staged: Staging | None = None) -> Path:
     """Fill a temporary sibling of ``final`` with ``fill(tmp)``, then move it into place.
 
-    An existing ``final`` is replaced only if it is a run directory (:func:`run_dir_problem`):
-    nothing the user put there is lost.
+    ``staged`` is that sibling when part of it was written before (a streamed run's time
+    series). An existing ``final`` is replaced only if it is a run directory
+    (:func:`run_dir_problem`): nothing the user put there is lost.
     """
+    staged = staged or Staging(final)
     problem = run_dir_problem(final)
     if problem:
+        staged.discard()
         raise FileExistsError(problem)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.tmp-", dir=final.parent))
     try:
+        tmp = staged()
         fill(tmp)
         os.chmod(tmp, 0o777 & ~_UMASK)  # mkdtemp's 0700 would hide the results from others
         if final.exists():
@@ -135,7 +156,7 @@ def publish_dir(final: Path, fill: Callable[[Path], None]) -> Path:
         else:
             os.replace(tmp, final)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        staged.discard()
         raise
     return final
 
@@ -173,15 +194,25 @@ def run_to_dir(
     (one of :data:`BATCH_FILES`) and, with ``figures``, ``run.png`` drawn from the written file.
     Returns the summary and the run's outcome (its ``timeseries`` is None).
     """
-    done: list[tuple[dict[str, Any], RunResult]] = []
+    final = out_dir / scenario.name
+    problem = run_dir_problem(final)
+    if problem:
+        raise FileExistsError(problem)
+    # made when the first chunk is written: a run shorter than a chunk makes nothing in
+    # out_dir until it has ended (an interrupted one leaves nothing there)
+    staged = Staging(final)
+    reducer = metrics.RunSummary(scenario)
+    try:
+        sinks = (stream.file_sink(scenario, staged), reducer)
+        result = loop.run(scenario, backend, gui, progress, sinks=sinks)
+    except BaseException:
+        staged.discard()
+        raise
+    summary = reducer.figures(
+        result.collisions, result.ssm, result.wall_s, result.ended_early, result.driven
+    )
 
     def fill(tmp: Path) -> None:
-        writer = stream.file_sink(scenario, tmp)
-        reducer = metrics.RunSummary(scenario)
-        result = loop.run(scenario, backend, gui, progress, sinks=(writer, reducer))
-        summary = reducer.figures(
-            result.collisions, result.ssm, result.wall_s, result.ended_early, result.driven
-        )
         write_json(tmp / "summary.json", summary)
         for name, data in (extra or {}).items():
             write_json(tmp / name, data)
@@ -191,10 +222,9 @@ def run_to_dir(
             ts = stream.read(stream.timeseries_path(tmp), FIGURE_COLUMNS)
             if (ts["vehicle"] == loop.EGO_ID).any():  # nothing to draw when the ego is not logged
                 run_figure(ts, scenario.name, tmp / "run.png")
-        done.append((summary, result))
 
-    publish_dir(out_dir / scenario.name, fill)
-    return done[0]
+    publish_dir(final, fill, staged)
+    return summary, result
 
 
 def write_run(
