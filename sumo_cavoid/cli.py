@@ -256,8 +256,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _fail(problem)
     out = bench.run_bench(Path(args.out) if args.out else None, quick=args.quick)
     if args.docs:
+        from sumo_cavoid.bench.plot import PLOT_FILE, scaling_plot
+
         docblock.replace_block(Path(args.docs), "bench", bench.format_table(out))
-        print(f"{args.docs}: benchmark tables rewritten")
+        scaling_plot(out, Path(args.docs).with_name(PLOT_FILE))
+        print(f"{args.docs}: benchmark tables and {PLOT_FILE} rewritten")
     return EXIT_OK
 
 
