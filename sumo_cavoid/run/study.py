@@ -119,7 +119,7 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             if group.members.pop(vid, None) is not None:
                 body.pop(vid, None)
                 simulation.let_go(vid)
-        index = world.index(group.ids)
+        index = world.index(group.ids) if group.ids else np.zeros(0, dtype=int)
         controlled = np.zeros(len(world.ids), dtype=bool)
         controlled[index] = True
         leaders, gaps = simulation.leaders(world.ids)
