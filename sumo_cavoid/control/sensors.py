@@ -19,6 +19,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from sumo_cavoid.common import config
@@ -262,6 +263,164 @@ def radar(
     -------
     Detections
     """
+    ego_xy = np.asarray(ego_xy, dtype=float).reshape(-1, 2)
+    obj_xy = np.asarray(obj_xy, dtype=float).reshape(-1, 2)
+    n, m = ego_xy.shape[0], obj_xy.shape[0]
+    ex = np.full(n, -1, dtype=np.intp) if exclude is None else np.asarray(exclude, dtype=np.intp)
+    return radar_arrays(
+        np.ascontiguousarray(ego_xy[:, 0]), np.ascontiguousarray(ego_xy[:, 1]),
+        _floats(ego_heading_rad, n), _floats(ego_speed_mps, n),
+        np.ascontiguousarray(obj_xy[:, 0]), np.ascontiguousarray(obj_xy[:, 1]),
+        _floats(obj_heading_rad, m), _floats(obj_speed_mps, m), _floats(obj_length_m, m),
+        _floats(obj_width_m, m), params, rng, ex.reshape(n),
+    )  # fmt: skip
+
+
+def _floats(values: ArrayLike, size: int) -> NDArray[np.float64]:
+    return np.ascontiguousarray(np.asarray(values, dtype=float).reshape(size))
+
+
+def radar_arrays(
+    ego_x: NDArray[np.float64],
+    ego_y: NDArray[np.float64],
+    ego_heading_rad: NDArray[np.float64],
+    ego_speed_mps: NDArray[np.float64],
+    obj_x: NDArray[np.float64],
+    obj_y: NDArray[np.float64],
+    obj_heading_rad: NDArray[np.float64],
+    obj_speed_mps: NDArray[np.float64],
+    obj_length_m: NDArray[np.float64],
+    obj_width_m: NDArray[np.float64],
+    params: SensorParams,
+    rng: np.random.Generator,
+    exclude: NDArray[np.intp],
+) -> Detections:
+    """:func:`radar` on flat float64 arrays (``exclude`` -1 where an ego is not an object), the
+    compiled path: the pairs and their geometry in two calls of Numba kernels, noise (when
+    switched on) drawn from ``rng`` in between, in the same order as :func:`_radar_numpy`."""
+    n, m = ego_x.size, obj_x.size
+    reach = params.radar_range_m + obj_length_m + obj_width_m / 2.0
+    if n * m < _DENSE_PAIRS:
+        i, j = _dense_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)
+    else:
+        i, j = _gated_pairs(np.column_stack((ego_x, ego_y)), np.column_stack((obj_x, obj_y)), reach)
+        keep = j != exclude[i]
+        i, j = i[keep], j[keep]
+    k = i.size
+    noise = np.zeros((4, 0))
+    if (
+        params.range_noise_m
+        or params.bearing_noise_deg
+        or params.range_rate_noise_mps
+        or (params.dropout)
+    ):  # one draw per pair and switched-on term: range, bearing, rate, dropout
+        noise = np.zeros((4, k))
+        if params.range_noise_m > 0.0:
+            noise[0] = params.range_noise_m * rng.standard_normal(k)
+        if params.bearing_noise_deg > 0.0:
+            noise[1] = math.radians(params.bearing_noise_deg) * rng.standard_normal(k)
+        if params.range_rate_noise_mps > 0.0:
+            noise[2] = params.range_rate_noise_mps * rng.standard_normal(k)
+        noise[3] = rng.random(k) if params.dropout > 0.0 else 1.0
+    ego, obj, rho, theta, rate = _scan_kernel(
+        i, j, ego_x, ego_y, ego_heading_rad, ego_speed_mps, obj_x, obj_y, obj_heading_rad,
+        obj_speed_mps, obj_length_m, obj_width_m, params.radar_range_m,
+        math.radians(params.radar_fov_deg) / 2.0, noise, params.range_noise_m > 0.0,
+        params.dropout,
+    )  # fmt: skip
+    return Detections((n, m), ego, obj, rho, theta, rate)
+
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _dense_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled)
+    """Every (ego, object) pair, row-major, whose front bumpers are within the object's reach
+    (the dense branch of :func:`_gated_pairs`, less each ego's own column)."""
+    n, m = ex.size, ox.size
+    i = np.empty(n * m, dtype=np.intp)
+    j = np.empty(n * m, dtype=np.intp)
+    k = 0
+    for e in range(n):
+        for o in range(m):
+            if o == exclude[e]:
+                continue
+            r = reach[o]
+            if not (np.isfinite(ox[o]) and np.isfinite(oy[o]) and np.isfinite(r)):
+                continue
+            d2 = (ox[o] - ex[e]) ** 2
+            d2 += (oy[o] - ey[e]) ** 2
+            if d2 <= r * r:
+                i[k] = e
+                j[k] = o
+                k += 1
+    return i[:k], j[:k]
+
+
+@_jit
+def _scan_kernel(
+    i, j, ex, ey, h_e, v_e, ox, oy, psi_o, v_o, len_o, width_o, radar_range, half_fov, noise,
+    range_noise, dropout,
+):  # pragma: no cover (compiled)  # fmt: skip
+    """The geometry of :func:`_radar_numpy` pair by pair, the noise added, the seen kept."""
+    k = i.size
+    ego = np.empty(k, dtype=np.intp)
+    obj = np.empty(k, dtype=np.intp)
+    rho_out = np.empty(k)
+    theta_out = np.empty(k)
+    rate_out = np.empty(k)
+    noisy = noise.shape[1] > 0
+    s = 0
+    for p in range(k):
+        e, o = i[p], j[p]
+        px, py, h, v_ego = ex[e], ey[e], h_e[e], v_e[e]
+        qx, qy, psi, length = ox[o], oy[o], psi_o[o], len_o[o]
+        half_w = width_o[o] / 2.0
+        ux, uy = np.cos(psi), np.sin(psi)
+        dx, dy = px - qx, py - qy
+        a = min(max(dx * ux + dy * uy, -length), 0.0)
+        b = min(max(-dx * uy + dy * ux, -half_w), half_w)
+        los_x = qx + a * ux - b * uy - px
+        los_y = qy + a * uy + b * ux - py
+        rho = np.hypot(los_x, los_y)
+        if rho == 0.0:
+            los_x = qx - 0.5 * length * np.cos(psi) - px
+            los_y = qy - 0.5 * length * np.sin(psi) - py
+        bearing = np.pi - np.mod(np.pi - (np.arctan2(los_y, los_x) - h), 2.0 * np.pi)
+        los_norm = np.hypot(los_x, los_y)
+        safe_norm = los_norm if los_norm > 0.0 else 1.0
+        rel_vx = v_o[o] * np.cos(psi) - v_ego * np.cos(h)
+        rel_vy = v_o[o] * np.sin(psi) - v_ego * np.sin(h)
+        rate = (rel_vx * los_x + rel_vy * los_y) / safe_norm
+        seen = rho <= radar_range and abs(bearing) <= half_fov and np.isfinite(rate)
+        if noisy:
+            if range_noise:
+                rho = max(rho + noise[0, p], 0.0)
+            bearing += noise[1, p]
+            rate += noise[2, p]
+            seen = seen and noise[3, p] >= dropout
+        if seen:
+            ego[s], obj[s] = e, o
+            rho_out[s], theta_out[s], rate_out[s] = rho, bearing, rate
+            s += 1
+    return ego[:s], obj[:s], rho_out[:s], theta_out[:s], rate_out[:s]
+
+
+def _radar_numpy(
+    ego_xy: ArrayLike,
+    ego_heading_rad: ArrayLike,
+    ego_speed_mps: ArrayLike,
+    obj_xy: ArrayLike,
+    obj_heading_rad: ArrayLike,
+    obj_speed_mps: ArrayLike,
+    obj_length_m: ArrayLike,
+    obj_width_m: ArrayLike,
+    params: SensorParams,
+    rng: np.random.Generator,
+    exclude: ArrayLike | None = None,
+) -> Detections:
+    """The NumPy reference of :func:`radar` (tests/test_sensors_compiled.py)."""
     ego_xy = np.asarray(ego_xy, dtype=float).reshape(-1, 2)
     obj_xy = np.asarray(obj_xy, dtype=float).reshape(-1, 2)
     n, m = ego_xy.shape[0], obj_xy.shape[0]
