@@ -69,3 +69,31 @@ def test_compiled_radar_sees_nothing_without_objects_or_egos():
     for n, m in [(0, 5), (3, 0)]:
         fast, ref = both(n, m, NOISY)
         assert fast.shape == (n, m) and fast.ego.size == ref.ego.size == 0
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        SensorParams(),
+        SensorParams(yaw_filter_order=1, yaw_rate_noise_radps=0.01),
+        SensorParams(yaw_filter_time_constant_s=0.0, min_speed_for_curvature_mps=0.0),
+    ],
+)
+def test_compiled_curvature_equals_the_numpy_reference(params):
+    n, steps, dt = 7, 60, 0.1
+    rng = np.random.default_rng(3)
+    fast = sensors.CurvatureEstimator(n, params, dt, np.random.default_rng(1))
+    ref = sensors.CurvatureEstimator(n, params, dt, np.random.default_rng(1))
+    omega = rng.uniform(-0.2, 0.2, n)  # each vehicle turns steadily, across +-pi
+    heading = rng.uniform(-np.pi, np.pi, n)
+    speed = np.array([30.0, 20.0, 0.0, 1.0, 25.0, 10.0, 3.0])
+    for k in range(steps):
+        h = np.pi - np.mod(np.pi - (heading + omega * k * dt), 2 * np.pi)
+        v = speed + rng.normal(0.0, 0.5, n)
+        if k % 7 == 3:
+            h[1] = np.nan  # a read fault: the state is kept
+            v[4] = np.nan
+        np.testing.assert_allclose(fast.update(h, v), ref._update_numpy(h, v), rtol=0, atol=1e-9)
+    assert np.any(fast._c != 0.0)
+    for name in ("_heading", "_stages", "_seeded"):
+        np.testing.assert_allclose(getattr(fast.yaw, name), getattr(ref.yaw, name), atol=1e-9)

@@ -23,7 +23,7 @@ from sumo_cavoid.control.lanemap import LaneMap
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.planner import plan
-from sumo_cavoid.control.sensors import CurvatureEstimator, Detections, SensorParams, radar
+from sumo_cavoid.control.sensors import CurvatureEstimator, Detections, SensorParams, radar_arrays
 from sumo_cavoid.control.targeting import Placement, TargetTracker
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
@@ -104,6 +104,8 @@ class CavoidController:
         self.leader_id = np.full(n, None, dtype=object)  # whom the leader estimate is of
         self.leader_speed = np.full(n, np.nan)
         self.leader_accel = np.zeros(n)
+        self._ids_of: tuple[str, ...] | None = None
+        self._ids_none = np.array((None,), dtype=object)
 
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
         """Drive ``ids`` from now on: kept vehicles keep their state (filters, targets, PID,
@@ -135,10 +137,10 @@ class CavoidController:
             heading = heading + c * world.length_m[i] / 2.0
         if timer is not None:
             timer.lap("other")
-        detections = radar(
-            np.column_stack((world.x_m[i], world.y_m[i])), heading, speed,
-            np.column_stack((world.x_m, world.y_m)), world.heading_rad, world.speed_mps,
-            world.length_m, world.width_m, cfg.sensors, self.rng, exclude=i,
+        detections = radar_arrays(
+            world.x_m[i], world.y_m[i], heading, speed, world.x_m, world.y_m, world.heading_rad,
+            world.speed_mps, world.length_m, world.width_m, cfg.sensors, self.rng,
+            np.asarray(i, dtype=np.intp),
         )  # fmt: skip
         if timer is not None:
             timer.lap("radar")
@@ -152,8 +154,7 @@ class CavoidController:
         if timer is not None:
             timer.lap("tracking")
         leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
-        # index -1 (no target) picks the trailing None
-        target = np.array((*world.ids, None), dtype=object)[sel.index]
+        target = self._target_ids(world.ids)[sel.index]
         leader_accel = None  # the paper's constant-speed leader needs no acceleration estimate
         if cfg.planner.leader_model == "constant_accel":
             leader_accel = self._leader_accel(
@@ -161,8 +162,9 @@ class CavoidController:
             )
         if timer is not None:
             timer.lap("other")
+        mu = np.full(self.n, obs.mu)
         result = plan(
-            speed, obs.set_speed_mps, sel.gap_m, leader_speed, np.full(self.n, obs.mu),
+            speed, obs.set_speed_mps, sel.gap_m, leader_speed, mu,
             cfg.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
             dt_s=obs.step_s, risk_latched=self.risk_latched,
         )  # fmt: skip
@@ -170,7 +172,7 @@ class CavoidController:
             timer.lap("planner")
         self.prev_a_des = result.accel_mps2
         self.risk_latched = result.mode == Mode.RISK.value
-        act = self.actuator.step(result.accel_mps2, result.mode, np.full(self.n, obs.mu))
+        act = self.actuator.step(result.accel_mps2, result.mode, mu)
         if timer is not None:
             timer.lap("actuation")
         command = Command(
@@ -190,6 +192,12 @@ class CavoidController:
         if timer is not None:
             timer.lap("other")
         return command
+
+    def _target_ids(self, ids: tuple[str, ...]) -> np.ndarray:
+        """The object ids and a trailing None (index -1: no target), kept while ``ids`` is."""
+        if self._ids_of is not ids and self._ids_of != ids:
+            self._ids_of, self._ids_none = ids, np.array((*ids, None), dtype=object)
+        return self._ids_none
 
     def _placement(
         self,

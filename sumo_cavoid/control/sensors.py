@@ -628,7 +628,24 @@ class CurvatureEstimator:
         self._c = np.zeros(n)
 
     def update(self, heading_rad: ArrayLike, speed_mps: ArrayLike) -> NDArray[np.float64]:
-        """This step's headings and speeds ``(n,)``; returns the curvature [1/m], left positive."""
+        """This step's headings and speeds ``(n,)``; returns the curvature [1/m], left positive.
+
+        One call of a Numba kernel (the yaw-rate sensor's step included); :meth:`_update_numpy`
+        is its NumPy reference."""
+        yaw, n = self.yaw, self._c.size
+        h = np.asarray(heading_rad, dtype=float).reshape(n)
+        v = np.asarray(speed_mps, dtype=float).reshape(n)
+        noise = np.zeros(0)
+        if yaw.params.yaw_rate_noise_radps > 0.0:
+            noise = yaw.params.yaw_rate_noise_radps * yaw.rng.standard_normal(n)
+        _curvature_kernel(
+            h, v, noise, yaw._heading, yaw._stages, yaw._seeded, self._speed, self._seeded,
+            self._c, yaw.alpha, yaw.dt_s, self.params.min_speed_for_curvature_mps,
+        )  # fmt: skip
+        return self._c.copy()
+
+    def _update_numpy(self, heading_rad: ArrayLike, speed_mps: ArrayLike) -> NDArray[np.float64]:
+        """The NumPy reference of :meth:`update` (tests/test_sensors_compiled.py)."""
         omega = self.yaw.update(heading_rad)
         v = np.asarray(speed_mps, dtype=float).reshape(self._c.shape)
         ok = np.isfinite(v)
@@ -654,3 +671,45 @@ def curvature(
     ok &= np.abs(v) > 0.0
     safe_v = np.where(ok, v, 1.0)
     return np.where(ok, omega / safe_v, 0.0)
+
+
+@_jit
+def _cascade_one(stages, e, alpha, u, take, seed):  # pragma: no cover (compiled)
+    """:func:`_cascade` for vehicle ``e``; returns the output section's new value."""
+    raw = u
+    for k in range(stages.shape[0]):
+        y = stages[k, e]
+        if seed:
+            y = raw
+        elif take:
+            y = y + alpha * (u - y)
+        stages[k, e] = y
+        u = y
+    return u
+
+
+@_jit
+def _curvature_kernel(
+    h, v, noise, prev_h, stages, yaw_seeded, speed_stages, seeded, c, alpha, dt, min_speed
+):  # pragma: no cover (compiled)
+    """:meth:`CurvatureEstimator._update_numpy` vehicle by vehicle, the state updated in place."""
+    for e in range(h.size):
+        ok = np.isfinite(h[e])
+        have_prev = ok and np.isfinite(prev_h[e])
+        raw = 0.0
+        if have_prev:
+            raw = np.pi - np.mod(np.pi - (h[e] - prev_h[e]), 2.0 * np.pi)
+        raw = raw / dt
+        if noise.size:
+            raw = raw + noise[e]
+        omega = _cascade_one(stages, e, alpha, raw, have_prev, have_prev and not yaw_seeded[e])
+        yaw_seeded[e] = yaw_seeded[e] or have_prev
+        if ok:
+            prev_h[e] = h[e]
+        ok_v = np.isfinite(v[e])
+        u = v[e] if ok_v else 0.0
+        vs = _cascade_one(speed_stages, e, alpha, u, ok_v, ok_v and not seeded[e])
+        seeded[e] = seeded[e] or ok_v
+        if seeded[e] and abs(vs) >= min_speed:
+            fine = np.isfinite(omega) and np.isfinite(vs) and abs(vs) > 0.0
+            c[e] = omega / vs if fine else 0.0
