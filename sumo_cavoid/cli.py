@@ -104,7 +104,6 @@ def _locked(out: Path, command: str, work: Callable[[], int]) -> int:
 
 
 def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
-    from sumo_cavoid.run import loop
     from sumo_cavoid.scenario import study as study_mod
     from sumo_cavoid.study import results
 
@@ -116,8 +115,10 @@ def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
             if isinstance(sc, study_mod.Study):
                 _run_study(sc, Path(args.out), backend, progress)
                 continue
-            result = loop.run(sc, backend=backend, gui=args.gui, progress=progress)
-            summary = results.write_run(result, Path(args.out), figures=not args.no_figures)
+            summary, result = results.run_to_dir(
+                sc, Path(args.out), backend=backend, gui=args.gui, progress=progress,
+                figures=not args.no_figures,
+            )  # fmt: skip
         except KeyboardInterrupt:  # outputs are published whole or not at all
             progress.done()
             print(f"{sc.name}: interrupted; its outputs were not written", file=sys.stderr)
@@ -265,8 +266,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _end_s(result) -> str:
-    ts = result.timeseries
-    return f"{ts['time_s'].max():.1f}" if len(ts) else "0"
+    return f"{result.end_s:.1f}"
 
 
 def _fmt(x: float | None) -> str:

@@ -91,7 +91,7 @@ def test_streamed_csv_is_the_in_memory_frame_row_for_row(memory, tmp_path, monke
     monkeypatch.setattr(stream, "CHUNK_ROWS", 97)  # appended in many chunks
     _, folder = _published(tmp_path, "csv")
     assert sorted(p.name for p in folder.iterdir()) == ["summary.json", "timeseries.csv"]
-    # the same text as the whole frame written at once, as write_run writes it
+    # the same text as the whole frame written at once (write_csv's format)
     whole = memory.timeseries.to_csv(index=False, float_format="%.10g")
     assert (folder / "timeseries.csv").read_text() == whole
     back = pd.read_csv(folder / "timeseries.csv")

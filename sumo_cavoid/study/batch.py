@@ -210,7 +210,6 @@ def expand(grid_file: Path) -> list[Job]:
 def run_job(job: Job, out_dir: str, scratch: str | None = None) -> dict[str, Any]:
     """Run one job and write its outputs (in a worker process); returns its summary row.
     Its temporary files go under ``scratch`` when given (:func:`_temporaries_in`)."""
-    from sumo_cavoid.run import loop
     from sumo_cavoid.study import results
 
     with _LIBSUMO_LOCK, _temporaries_in(scratch):
@@ -220,9 +219,8 @@ def run_job(job: Job, out_dir: str, scratch: str | None = None) -> dict[str, Any
             else:
                 sc = load(job.path, dict(job.overrides))
                 meta = {"scenario_digest": digest(sc), "version": tool_version()}
-                result = loop.run(sc)
-                summary = results.write_run(
-                    result, Path(out_dir), figures=False, extra={RUN_META: meta}
+                summary, _ = results.run_to_dir(
+                    sc, Path(out_dir), figures=False, extra={RUN_META: meta}
                 )
         except Exception as e:  # a failed run is a row of the summary, not the end of the batch
             return {**failed_row(job, f"{type(e).__name__}: {e}"),

@@ -225,28 +225,3 @@ def run_to_dir(
 
     publish_dir(final, fill, staged)
     return summary, result
-
-
-def write_run(
-    result: RunResult,
-    out_dir: Path,
-    figures: bool = True,
-    extra: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    """``out_dir/NAME/{timeseries.csv, summary.json, *.png}`` of a run kept in memory, and a
-    JSON file per entry of ``extra`` (file name -> data, one of :data:`BATCH_FILES`); returns
-    the summary. :func:`run_to_dir` runs and writes in one go, streaming."""
-    summary = metrics.summary(result)
-
-    def fill(tmp: Path) -> None:
-        write_csv(tmp / "timeseries.csv", result.timeseries)
-        write_json(tmp / "summary.json", summary)
-        for name, data in (extra or {}).items():
-            write_json(tmp / name, data)
-        if figures:
-            from sumo_cavoid.study.figures import run_figure
-
-            run_figure(result.timeseries, result.scenario.name, tmp / "run.png")
-
-    publish_dir(out_dir / result.scenario.name, fill)
-    return summary
