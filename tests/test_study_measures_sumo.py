@@ -89,30 +89,36 @@ def test_drac_behind_a_leader_braking_at_a_known_rate(road, tmp_path):
     assert other["min_ttc_s"] == pytest.approx(ttc.min(), rel=1e-3)
 
 
-def test_headway_distribution_of_a_flow_at_a_known_period(road, tmp_path):
-    # every car at 20 m/s, one every 3 s: gap 20 * 3 - 5 m, headway 55 / 20 = 2.75 s
+@pytest.mark.parametrize(("share", "cls"), [(0.0, "other"), (1.0, "controlled")])
+def test_headway_distribution_of_a_flow_at_a_known_period(road, tmp_path, share, cls):
+    # every car at 20 m/s, one every 3 s: gap 20 * 3 - 5 m, headway 55 / 20 = 2.75 s (held by
+    # SUMO's drivers, or by a controller that holds its speed)
     (road / "flow.rou.xml").write_text(textwrap.dedent("""
         <routes>
           <vType id="car" length="5" maxSpeed="20" sigma="0" speedFactor="1"/>
           <flow id="f" type="car" begin="0" end="60" period="3" departSpeed="20"
                 departPos="0"><route edges="AB"/></flow>
         </routes>"""))  # fmt: skip
-    path = _study(road, "flow", """
+    path = _study(road, "flow", f"""
         [sumo]
         net_file = "r.net.xml"
         route_files = ["flow.rou.xml"]
         end_s = 90.0
         step_s = 0.1
+        [control]
+        controller = "never_brake"
+        share = {share}
     """)  # fmt: skip
     summary, _ = traffic.run_study(st.load(path), tmp_path)
     hist = summary["headway_histogram"]
-    counts = np.array(hist["other"])
-    assert hist["bin_s"] == 0.1 and len(counts) == 101 and sum(hist["controlled"]) == 0
+    counts = np.array(hist[cls])
+    empty = "controlled" if cls == "other" else "other"
+    assert hist["bin_s"] == 0.1 and len(counts) == 101 and sum(hist[empty]) == 0
     assert counts.sum() > 1000 and counts[27] == counts.sum()  # all in [2.7, 2.8) s
-    other = summary["by_class"]["other"]
+    by = summary["by_class"]
     for p in (10, 50, 90):
-        assert other[f"headway_p{p}_s"] == pytest.approx(2.75, abs=0.05)
-    assert summary["by_class"]["controlled"]["headway_p50_s"] is None
+        assert by[cls][f"headway_p{p}_s"] == pytest.approx(2.75, abs=0.05)
+    assert by[empty]["headway_p50_s"] is None
 
 
 @pytest.fixture(scope="module")
