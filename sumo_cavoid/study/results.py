@@ -198,6 +198,7 @@ def run_to_dir(
     problem = run_dir_problem(final)
     if problem:
         raise FileExistsError(problem)
+    discard_partial(final)  # a killed writer's leftovers: the caller holds the folder's lock
     # made when the first chunk is written: a run shorter than a chunk makes nothing in
     # out_dir until it has ended (an interrupted one leaves nothing there)
     staged = Staging(final)
