@@ -10,6 +10,7 @@ the chosen vehicles are switched to.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import sys
 import tempfile
@@ -99,20 +100,26 @@ def start(study: Study, work_dir: Path, backend: Backend = "libsumo") -> Simulat
         extra = work_dir / MODEL_TYPES_FILE
         extra.write_text(model_types_xml(study, vtypes))
     cmd = command(study, work_dir, extra)
-    with _stderr_kept() as said:
+    # libsumo's SUMO writes on this process's standard error; a TraCI SUMO is a child that
+    # would keep writing its warnings into the catch, so it keeps its own (they are in the log)
+    caught = _stderr_kept() if backend == "libsumo" else contextlib.nullcontext(lambda: "")
+    with caught as said:
         try:
             if backend == "traci":
                 import traci as api
 
                 os.environ.setdefault("SUMO_HOME", sumo_home())
-                api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
+                with contextlib.redirect_stdout(io.StringIO()):  # its "Retrying in 1 seconds"
+                    api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
             else:
                 api = libsumo()
                 api.start(cmd)
         except Exception as e:  # SUMO refused the user's files: its own message is the error
-            errors = [line.strip()[len("Error:"):].strip() for line in said().splitlines()
+            log = work_dir / LOG_FILE
+            text = said() + "\n" + (log.read_text(errors="replace") if log.exists() else "")
+            errors = [line.strip()[len("Error:"):].strip() for line in text.splitlines()
                       if line.strip().startswith("Error:")]  # fmt: skip
-            message = "; ".join(errors) or str(e) or type(e).__name__
+            message = "; ".join(dict.fromkeys(errors)) or str(e) or type(e).__name__
             field = "sumo.config" if study.config_file is not None else "sumo"
             raise ScenarioError(str(study.path), field, f"SUMO cannot load it: {message}") from None
     tmp = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
