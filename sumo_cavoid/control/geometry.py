@@ -27,10 +27,11 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 Compensation = Literal["none", "paper", "exact"]  # the yaw-rate modes
-COMPENSATION_MODES: tuple[str, ...] = ("none", "paper", "exact")
+COMPENSATION_MODES: tuple[str, ...] = ("none", "paper", "exact")  # their codes: the index
 
 # Below this |t| the series of atan(t)/t and asin(t)/t replaces the quotient (0/0 at t = 0). Two
 # terms are exact to t**4 / 5 < 1e-33 here, far below double precision.
@@ -211,3 +212,28 @@ def point_on_path(
     # y = R (1 - cos a) + off cos a = C s^2 (1 - cos a)/a^2 + off cos a
     y = c * s * s * one_minus_cos_over_a2 + off * np.cos(a)
     return x, y
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def path_point(x, y, c, mode):  # pragma: no cover (compiled)
+    """:func:`path_coordinates` of one point, compiled: ``(along, lateral)``; ``mode`` is the
+    position of the mode in :data:`COMPENSATION_MODES` (the same formulas, element by element)."""
+    if mode == 0:
+        return x, y
+    if mode == 1:
+        rho2 = x * x + y * y
+        rho = np.sqrt(rho2)
+        t = rho * abs(c) / 2.0
+        if t > 1.0:
+            return np.nan, np.nan
+        asin_over = 1.0 + t * t / 6.0 if abs(t) < _SERIES_BELOW else np.arcsin(t) / t
+        return rho * asin_over, (y - c * rho2 / 2.0) / (1.0 - c * c * rho2 / 2.0)
+    abs_c = abs(c)
+    one_minus_cy = 1.0 - c * y
+    lateral = (2.0 * y - c * (x * x + y * y)) / (1.0 + np.hypot(c * x, one_minus_cy))
+    if one_minus_cy > 0.0:
+        u = x / one_minus_cy
+        t = abs_c * u
+        atan_over = 1.0 - t * t / 3.0 if abs(t) < _SERIES_BELOW else np.arctan(t) / t
+        return u * atan_over, lateral
+    return np.arctan2(abs_c * x, one_minus_cy) / abs_c, lateral

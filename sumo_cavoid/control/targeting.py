@@ -18,9 +18,16 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from sumo_cavoid.control.geometry import Compensation, ego_frame, path_coordinates
+from sumo_cavoid.control.geometry import (
+    COMPENSATION_MODES,
+    Compensation,
+    ego_frame,
+    path_coordinates,
+    path_point,
+)
 from sumo_cavoid.control.sensors import Detections, SensorParams
 
 
@@ -125,6 +132,10 @@ class Selection:
         return self.index >= 0
 
 
+_NONE = np.zeros(0)
+_NO_PLACEMENT = Placement(_NONE, _NONE, _NONE, np.zeros(0, dtype=bool))
+
+
 class TargetTracker:
     """Target selection with a short hold through dropouts, for ``n`` egos.
 
@@ -171,15 +182,17 @@ class TargetTracker:
         self._unseen_s = np.zeros(self.n)
         # the last object ids, as an array and sorted: the same world gives the same ids
         self._ids_of: tuple[str, ...] | None = None
-        self._ids: tuple[NDArray[np.str_], NDArray[np.intp], NDArray[np.str_]] | None = None
+        self._ids: tuple[NDArray[np.str_], ...] | None = None
+        self._index_of: tuple[str, ...] | None = None  # the ids ``_index`` is a column of
 
     def _object_ids(self, object_ids: Sequence[str]):
-        """The ids as an array, its sort order and the sorted array (cached while unchanged)."""
+        """The ids as an array, its sort order, the sorted array, and the ids with a trailing
+        "" (column -1: no target); cached while unchanged."""
         key = object_ids if isinstance(object_ids, tuple) else tuple(object_ids)
         if self._ids is None or key != self._ids_of:
             ids = np.asarray(key, dtype=str) if key else np.zeros(0, dtype=str)
             order = np.argsort(ids, kind="stable")
-            self._ids_of, self._ids = key, (ids, order, ids[order])
+            self._ids_of, self._ids = key, (ids, order, ids[order], np.append(ids, ""))
         return self._ids
 
     def reset(self, mask: ArrayLike | None = None) -> None:
@@ -198,8 +211,10 @@ class TargetTracker:
             return np.where(self._index < m, self._index, -1)
         if m == 0:
             return np.full(self.n, -1, dtype=np.int64)
+        if self._index_of is not None and self._index_of is self._ids_of:
+            return self._index  # the same ids as last step: the same columns
         # Look the previous ids up in this step's ids: a sorted search, no loop over vehicles.
-        _, order, ordered = known
+        _, order, ordered, _ = known
         pos = np.minimum(np.searchsorted(ordered, self._id), m - 1)
         present = (ordered[pos] == self._id) & (self._id != "")
         return np.where(present, order[pos], -1).astype(np.int64)
@@ -213,6 +228,7 @@ class TargetTracker:
         ego_speed_mps: ArrayLike | None = None,
         object_ids: Sequence[str] | None = None,
         placement: Placement | None = None,
+        compiled: bool = True,
     ) -> Selection:
         """Select this step's targets.
 
@@ -232,6 +248,8 @@ class TargetTracker:
         placement : Placement, optional
             The lane map's placement of the detections (compensation ``"map"``), which replaces
             the yaw-rate one (``mode``) where it is ``mapped``.
+        compiled : bool
+            False: the NumPy reference of the compiled selection (for tests).
 
         Returns
         -------
@@ -245,13 +263,42 @@ class TargetTracker:
         if ids is not None and ids.shape != (m,):
             raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
 
+        prev = self._previous_column(m, known)
+        c, w = _per_ego(curvature_1pm, n), _per_ego(lane_width_m, n)
+        v_ego = None if ego_speed_mps is None else _per_ego(ego_speed_mps, n)
+        if compiled:
+            d, p = detections, placement or _NO_PLACEMENT
+            col, gap, rate, lat, held, target_speed, unseen_s, last = _track_kernel(
+                d.ego, d.obj, d.rho_m, d.theta_rad, d.rho_rate_mps, c,
+                COMPENSATION_MODES.index(mode), w, p.along_m,
+                p.lateral_m, p.width_m, p.mapped, prev, self._gap, self._rate, self._lateral,
+                self._target_speed, self._unseen_s,
+                _NONE if v_ego is None else v_ego, self.dt_s,
+                self.params.target_hold_s,
+            )  # fmt: skip
+        else:
+            col, gap, rate, lat, held, target_speed, unseen_s = self._select_numpy(
+                detections, c, mode, w, v_ego, placement, prev
+            )
+            last = np.array((gap, rate, lat))
+
+        # Remember for the next step.
+        self._index = col
+        self._id = known[3][col] if known is not None else np.full(n, "")
+        self._index_of = None if known is None else self._ids_of
+        self._gap, self._rate, self._lateral = last  # copies: the selection's own are the caller's
+        self._target_speed, self._unseen_s = target_speed, unseen_s
+        return Selection(index=col, gap_m=gap, range_rate_mps=rate, lateral_m=lat, held=held)
+
+    def _select_numpy(self, detections, c, mode, w, v_ego, placement, prev):
+        """The NumPy reference of ``_track_kernel`` (tests/test_targeting_compiled.py)."""
+        n = self.n
         # Path coordinates of the detections (the scan's pairs, row-major).
         i, j = detections.ego, detections.obj
         x, y = ego_frame(detections.rho_m, detections.theta_rad)
-        c = np.broadcast_to(np.asarray(curvature_1pm, dtype=float), (n,))
         c = np.where(np.isfinite(c), c, 0.0)  # a bad curvature reads as a straight road
         along_f, lat_f = path_coordinates(x, y, c[i], mode)
-        w = np.broadcast_to(np.asarray(lane_width_m, dtype=float), (n,))[i]
+        w = w[i]
         if placement is not None:
             mapped = placement.mapped
             along_f = np.where(mapped, placement.along_m, along_f)
@@ -261,20 +308,17 @@ class TargetTracker:
         cand = np.flatnonzero(candidate_mask(along_f, lat_f, ok, w))
 
         # The held target's predicted gap: a candidate only if it is not seen this step.
-        prev = self._previous_column(m, known)
         has_prev = prev >= 0
         prev_seen = np.zeros(n, dtype=bool)
         prev_seen[i[ok & (j == prev[i])]] = True
         unseen_s = self._unseen_s + self.dt_s
         # A small tolerance so that hold / dt steps are allowed despite float summation.
         can_hold = has_prev & ~prev_seen & (unseen_s <= self.params.target_hold_s + 1e-9)
-        if ego_speed_mps is not None:
-            v_ego = np.broadcast_to(np.asarray(ego_speed_mps, dtype=float), (n,))
+        if v_ego is not None:
             # The target keeps its last measured speed; the ego's speed is known now.
             pred_rate = self._target_speed - v_ego
             pred_rate = np.where(np.isfinite(pred_rate), pred_rate, self._rate)
         else:
-            v_ego = None
             pred_rate = self._rate
         pred_rate = np.where(np.isfinite(pred_rate), pred_rate, 0.0)
         pred_gap = np.maximum(self._gap + pred_rate * self.dt_s, 0.0)
@@ -299,21 +343,12 @@ class TargetTracker:
         rate = np.where(held, pred_rate, np.where(measured, pick(detections.rho_rate_mps), nan))
         lat = np.where(held, self._lateral, np.where(measured, pick(lat_f), nan))
 
-        # Remember for the next step.
-        self._index = col
-        if ids is not None and m > 0:
-            self._id = np.where(col >= 0, ids[np.maximum(col, 0)], "")
-        else:
-            self._id = np.full(n, "")
-        self._gap, self._rate, self._lateral = gap.copy(), rate.copy(), lat.copy()
         if v_ego is not None:
             speed = np.maximum(v_ego + rate, 0.0)  # vehicles do not reverse
-            self._target_speed = np.where(measured, speed, np.where(held, self._target_speed, nan))
+            target_speed = np.where(measured, speed, np.where(held, self._target_speed, nan))
         else:
-            self._target_speed = np.full(n, nan)
-        self._unseen_s = np.where(held, unseen_s, 0.0)
-
-        return Selection(index=col, gap_m=gap, range_rate_mps=rate, lateral_m=lat, held=held)
+            target_speed = np.full(n, nan)
+        return col, gap, rate, lat, held, target_speed, np.where(held, unseen_s, 0.0)
 
 
 def _no_target(value: object) -> bool:
@@ -371,3 +406,76 @@ def target_agreement(selected_ids: Sequence[str | None], truth_ids: Sequence[str
     if not sel:
         return math.nan
     return sum(s == t for s, t in zip(sel, truth, strict=True)) / len(sel)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _track_kernel(
+    ego, obj, rho, theta, rho_rate, c, mode, w, map_along, map_lateral, map_width, mapped, prev,
+    last_gap, last_rate, last_lateral, last_speed, last_unseen, v_ego, dt, hold_s,
+):  # pragma: no cover (compiled)  # fmt: skip
+    """:meth:`TargetTracker._select_numpy` detection by detection, then ego by ego."""
+    n, k = c.size, ego.size
+    nan = np.nan
+    best = np.full(n, -1, dtype=np.intp)  # each ego's nearest candidate detection
+    best_along = np.full(n, np.inf)
+    best_lat = np.full(n, nan)
+    prev_seen = np.zeros(n, dtype=np.bool_)
+    for p in range(k):
+        e = ego[p]
+        ce = c[e] if np.isfinite(c[e]) else 0.0  # a bad curvature reads as a straight road
+        along, lateral = path_point(rho[p] * np.cos(theta[p]), rho[p] * np.sin(theta[p]), ce, mode)
+        width = w[e]
+        if mapped.size and mapped[p]:
+            along, lateral, width = map_along[p], map_lateral[p], map_width[p]
+        if not (np.isfinite(along) and np.isfinite(lateral)):
+            continue
+        if obj[p] == prev[e]:
+            prev_seen[e] = True
+        if abs(lateral) <= width / 2.0 and along > 0.0 and along < best_along[e]:
+            best[e], best_along[e], best_lat[e] = p, along, lateral
+    col = np.full(n, -1, dtype=np.int64)
+    gap = np.full(n, nan)
+    rate = np.full(n, nan)
+    lat = np.full(n, nan)
+    held = np.zeros(n, dtype=np.bool_)
+    speed = np.full(n, nan)
+    unseen = np.zeros(n)
+    for e in range(n):
+        unseen_s = last_unseen[e] + dt
+        # a small tolerance so that hold / dt steps are allowed despite float summation
+        can_hold = prev[e] >= 0 and not prev_seen[e] and unseen_s <= hold_s + 1e-9
+        pred_rate = last_rate[e]
+        if v_ego.size:
+            pred_rate = last_speed[e] - v_ego[e]
+            if not np.isfinite(pred_rate):
+                pred_rate = last_rate[e]
+        if not np.isfinite(pred_rate):
+            pred_rate = 0.0
+        pred_gap = last_gap[e] + pred_rate * dt
+        if pred_gap < 0.0:
+            pred_gap = 0.0
+        can_hold = can_hold and np.isfinite(pred_gap)
+        if can_hold and pred_gap < best_along[e]:
+            held[e] = True
+            col[e], gap[e], rate[e], lat[e] = prev[e], pred_gap, pred_rate, last_lateral[e]
+            speed[e] = last_speed[e] if v_ego.size else nan
+            unseen[e] = unseen_s
+        elif best[e] >= 0:
+            p = best[e]
+            col[e], gap[e], rate[e], lat[e] = obj[p], best_along[e], rho_rate[p], best_lat[e]
+            if v_ego.size:
+                s = v_ego[e] + rate[e]
+                speed[e] = s if (s >= 0.0 or s != s) else 0.0  # vehicles do not reverse
+    last = np.empty((3, n))  # the tracker's own copies of gap, rate and lateral
+    last[0], last[1], last[2] = gap, rate, lat
+    return col, gap, rate, lat, held, speed, unseen, last
+
+
+def _per_ego(values: ArrayLike, n: int) -> NDArray[np.float64]:
+    """A scalar or ``(n,)`` array as a contiguous float ``(n,)`` array (no copy if it is one)."""
+    if isinstance(values, np.ndarray) and values.dtype == np.float64 and values.shape == (n,):
+        if values.flags.c_contiguous:
+            return values
+    if np.ndim(values) == 0:
+        return np.full(n, float(values))  # type: ignore[arg-type]
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(values, dtype=float), (n,)))
