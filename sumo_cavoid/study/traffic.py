@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from sumo_cavoid.run import study as run
 from sumo_cavoid.run.study import StudyRun, StudyStep
@@ -62,6 +63,35 @@ _STEP_SUMS = ("distance_m", "time_s", "tet_s", "tit_s2", "drac_exposure_s")
 _STEP_COUNTS = ("hard_brakes", "lane_changes")
 
 
+@njit(cache=True, nogil=True)
+def _step_sums(
+    cls, v, gap, v_leader, ttc_threshold, drac_threshold, dt,
+    distance, time, tet, tit, drac_exposure, min_ttc, max_drac, headway,
+):  # pragma: no cover (compiled)  # fmt: skip
+    """One step's rear-end and headway sums, by class ``cls`` (0 controlled, 1 other), in
+    place: TTC ``gap / (v - v_leader)`` and DRAC ``(v - v_leader)^2 / (2 gap)`` while closing
+    in (NaN: no leader), the headway ``gap / v`` of moving followers in its fixed bins."""
+    for k in range(v.size):
+        c = cls[k]
+        distance[c] += v[k] * dt
+        time[c] += dt
+        closing = v[k] - v_leader[k]
+        if closing > 0.0:  # False for NaN: no leader
+            g = max(gap[k], 0.0)
+            ttc = g / closing
+            if ttc < ttc_threshold:
+                tet[c] += dt
+                tit[c] += (ttc_threshold - ttc) * dt
+            min_ttc[c] = min(min_ttc[c], ttc)
+            if g > 0.0:  # in contact, DRAC has no value
+                drac = closing * closing / (2.0 * g)
+                max_drac[c] = max(max_drac[c], drac)
+                if drac > drac_threshold:
+                    drac_exposure[c] += dt
+        if v[k] >= HEADWAY_MIN_SPEED_MPS and gap[k] >= 0.0:  # False for NaN
+            headway[c, int(min(gap[k] / v[k] / HEADWAY_BIN_S, HEADWAY_BINS))] += 1
+
+
 def _accumulators() -> dict[str, np.ndarray]:
     """Running sums and extremes of every step, per class (index 0 controlled, 1 other)."""
     acc = {k: np.zeros(2) for k in _STEP_SUMS}
@@ -105,28 +135,12 @@ class Measures:
         """The step's running sums, both classes at once (index 0 controlled, 1 other)."""
         world, acc = step.world, self._acc
         cls = (~step.controlled).astype(np.intp)
-        v, gap = world.speed_mps, step.leader_gap_m
-        acc["distance_m"] += np.bincount(cls, weights=v, minlength=2) * dt
-        acc["time_s"] += np.bincount(cls, minlength=2) * dt
-        closing = v - step.leader_speed_mps
-        near = np.flatnonzero(closing > 0)  # closing in on a leader (NaN: no leader)
-        if near.size:
-            cc, cl, g = cls[near], closing[near], np.maximum(gap[near], 0.0)
-            ttc = g / cl
-            below = ttc < m.ttc_threshold_s
-            acc["tet_s"] += np.bincount(cc[below], minlength=2) * dt
-            acc["tit_s2"] += np.bincount(cc[below], m.ttc_threshold_s - ttc[below], 2) * dt
-            np.minimum.at(acc["min_ttc_s"], cc, ttc)
-            apart = g > 0  # in contact, DRAC has no value
-            drac = cl[apart] ** 2 / (2.0 * g[apart])
-            np.maximum.at(acc["max_drac_mps2"], cc[apart], drac)
-            beyond = cc[apart][drac > m.drac_threshold_mps2]
-            acc["drac_exposure_s"] += np.bincount(beyond, minlength=2) * dt
-        moving = np.flatnonzero((v >= HEADWAY_MIN_SPEED_MPS) & (gap >= 0))  # NaN: no leader
-        if moving.size:
-            bins = np.minimum(gap[moving] / v[moving] / HEADWAY_BIN_S, HEADWAY_BINS)
-            flat = cls[moving] * (HEADWAY_BINS + 1) + bins.astype(np.intp)
-            acc["headway"] += np.bincount(flat, minlength=2 * (HEADWAY_BINS + 1)).reshape(2, -1)
+        _step_sums(
+            cls, world.speed_mps, step.leader_gap_m, step.leader_speed_mps,
+            m.ttc_threshold_s, m.drac_threshold_mps2, dt, acc["distance_m"], acc["time_s"],
+            acc["tet_s"], acc["tit_s2"], acc["drac_exposure_s"], acc["min_ttc_s"],
+            acc["max_drac_mps2"], acc["headway"],
+        )  # fmt: skip
         hard = world.accel_mps2 < -m.hard_brake_mps2
         lanes = np.asarray(world.lane_id, dtype=object)
         began = hard
