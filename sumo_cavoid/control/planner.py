@@ -406,6 +406,14 @@ def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> F
     return np.broadcast_to(np.asarray(value, dtype=float), shape)  # read only, never written
 
 
+def _flat(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> FloatArray:
+    """``value`` (None: ``fill``) as a flat contiguous float array of ``shape``'s size."""
+    if type(value) is np.ndarray and value.shape == shape and value.dtype == np.float64:
+        if value.ndim == 1 and value.flags.c_contiguous:
+            return value  # the common case: nothing to convert or broadcast (and never written)
+    return np.ascontiguousarray(_as_array(value, shape, fill).ravel())
+
+
 class Readings(NamedTuple):
     """The sensor readings of n vehicles after :func:`sanitise_readings`, flat arrays (a
     NamedTuple, not a dataclass: plan() builds two per call, and this one is cheaper)."""
@@ -676,15 +684,17 @@ def plan(
     - leader or previous acceleration non-finite: 0, and no jerk limit, respectively.
     """
     v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
-    shape = np.broadcast_shapes(
-        v1.shape,
-        np.shape(set_speed_mps),
-        np.shape(gap_m),
-        np.shape(leader_speed_mps),
-        np.shape(mu),
-    )
+    shape = v1.shape
+    if any(
+        getattr(x, "shape", None) != shape for x in (set_speed_mps, gap_m, leader_speed_mps, mu)
+    ):
+        shape = np.broadcast_shapes(
+            shape, *map(np.shape, (set_speed_mps, gap_m, leader_speed_mps, mu))
+        )
+    if risk_latched is not None:
+        risk_latched = np.asarray(risk_latched, dtype=float)
     inputs = [
-        np.ascontiguousarray(_as_array(value, shape, fill).ravel())
+        _flat(value, shape, fill)
         for value, fill in (
             (v1, 0.0), (set_speed_mps, 0.0), (gap_m, np.nan), (leader_speed_mps, 0.0),
             (mu, MU_FALLBACK), (leader_accel_mps2, 0.0), (prev_accel_mps2, np.nan),
@@ -693,12 +703,13 @@ def plan(
     ]  # fmt: skip
     n = inputs[0].size
     k_, c = _plan_constants(params, params.dt_s if dt_s is None else float(dt_s))
+    floats = np.empty((3, n))  # one allocation for the three float outputs
     out = PlanResult(
-        accel_mps2=np.empty(n),
-        cost=np.empty(n),
+        accel_mps2=floats[0],
+        cost=floats[1],
         mode=np.empty(n, dtype=np.int8),
         constraint_active=np.empty(n, dtype=bool),
-        d_des_m=np.empty(n),
+        d_des_m=floats[2],
     )
     _plan_kernel(*inputs, k_, c, out.accel_mps2, out.cost, out.mode, out.constraint_active,
                  out.d_des_m)  # fmt: skip

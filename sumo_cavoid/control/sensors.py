@@ -301,7 +301,7 @@ def radar_arrays(
     n, m = ego_x.size, obj_x.size
     reach = params.radar_range_m + obj_length_m + obj_width_m / 2.0
     if n * m < _DENSE_PAIRS:
-        i, j = _dense_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)
+        i, j = _dense_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)  # rows of one array
     else:
         i, j = _gated_pairs(np.column_stack((ego_x, ego_y)), np.column_stack((obj_x, obj_y)), reach)
         keep = j != exclude[i]
@@ -322,7 +322,7 @@ def radar_arrays(
         if params.range_rate_noise_mps > 0.0:
             noise[2] = params.range_rate_noise_mps * rng.standard_normal(k)
         noise[3] = rng.random(k) if params.dropout > 0.0 else 1.0
-    ego, obj, rho, theta, rate = _scan_kernel(
+    (ego, obj), (rho, theta, rate) = _scan_kernel(
         i, j, ego_x, ego_y, ego_heading_rad, ego_speed_mps, obj_x, obj_y, obj_heading_rad,
         obj_speed_mps, obj_length_m, obj_width_m, params.radar_range_m,
         math.radians(params.radar_fov_deg) / 2.0, noise, params.range_noise_m > 0.0,
@@ -331,6 +331,7 @@ def radar_arrays(
     return Detections((n, m), ego, obj, rho, theta, rate)
 
 
+# The kernels return few arrays: each one returned costs Numba about a microsecond.
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
 
@@ -355,7 +356,7 @@ def _dense_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled)
                 i[k] = e
                 j[k] = o
                 k += 1
-    return i[:k], j[:k]
+    return np.stack((i[:k], j[:k]))
 
 
 @_jit
@@ -365,11 +366,8 @@ def _scan_kernel(
 ):  # pragma: no cover (compiled)  # fmt: skip
     """The geometry of :func:`_radar_numpy` pair by pair, the noise added, the seen kept."""
     k = i.size
-    ego = np.empty(k, dtype=np.intp)
-    obj = np.empty(k, dtype=np.intp)
-    rho_out = np.empty(k)
-    theta_out = np.empty(k)
-    rate_out = np.empty(k)
+    pairs = np.empty((2, k), dtype=np.intp)
+    values = np.empty((3, k))
     noisy = noise.shape[1] > 0
     s = 0
     for p in range(k):
@@ -401,10 +399,10 @@ def _scan_kernel(
             rate += noise[2, p]
             seen = seen and noise[3, p] >= dropout
         if seen:
-            ego[s], obj[s] = e, o
-            rho_out[s], theta_out[s], rate_out[s] = rho, bearing, rate
+            pairs[0, s], pairs[1, s] = e, o
+            values[0, s], values[1, s], values[2, s] = rho, bearing, rate
             s += 1
-    return ego[:s], obj[:s], rho_out[:s], theta_out[:s], rate_out[:s]
+    return pairs[:, :s].copy(), values[:, :s].copy()
 
 
 def _radar_numpy(

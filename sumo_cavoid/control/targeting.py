@@ -268,7 +268,7 @@ class TargetTracker:
         v_ego = None if ego_speed_mps is None else _per_ego(ego_speed_mps, n)
         if compiled:
             d, p = detections, placement or _NO_PLACEMENT
-            col, gap, rate, lat, held, target_speed, unseen_s, last = _track_kernel(
+            col, held, (gap, rate, lat, target_speed, unseen_s, *last) = _track_kernel(
                 d.ego, d.obj, d.rho_m, d.theta_rad, d.rho_rate_mps, c,
                 COMPENSATION_MODES.index(mode), w, p.along_m,
                 p.lateral_m, p.width_m, p.mapped, prev, self._gap, self._rate, self._lateral,
@@ -434,12 +434,11 @@ def _track_kernel(
         if abs(lateral) <= width / 2.0 and along > 0.0 and along < best_along[e]:
             best[e], best_along[e], best_lat[e] = p, along, lateral
     col = np.full(n, -1, dtype=np.int64)
-    gap = np.full(n, nan)
-    rate = np.full(n, nan)
-    lat = np.full(n, nan)
     held = np.zeros(n, dtype=np.bool_)
-    speed = np.full(n, nan)
-    unseen = np.zeros(n)
+    # gap, rate, lateral, target speed, unseen time; then the tracker's copies of the first three
+    out = np.full((8, n), nan)
+    out[4] = 0.0
+    gap, rate, lat, speed, unseen = out[0], out[1], out[2], out[3], out[4]
     for e in range(n):
         unseen_s = last_unseen[e] + dt
         # a small tolerance so that hold / dt steps are allowed despite float summation
@@ -466,9 +465,8 @@ def _track_kernel(
             if v_ego.size:
                 s = v_ego[e] + rate[e]
                 speed[e] = s if (s >= 0.0 or s != s) else 0.0  # vehicles do not reverse
-    last = np.empty((3, n))  # the tracker's own copies of gap, rate and lateral
-    last[0], last[1], last[2] = gap, rate, lat
-    return col, gap, rate, lat, held, speed, unseen, last
+    out[5:] = out[:3]
+    return col, held, out
 
 
 def _per_ego(values: ArrayLike, n: int) -> NDArray[np.float64]:
