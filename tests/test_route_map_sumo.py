@@ -120,3 +120,23 @@ def test_a_study_hands_each_vehicle_its_own_routes_map(turn, tmp_path):
     # and no vehicle's lane is looked up on the other route's chain
     for route, other in (("n", "BE_0"), ("e", "BN_0")):
         assert (route, other) not in lanes
+
+
+def test_a_route_added_to_the_map_places_as_a_map_built_at_once(turn):
+    from sumo_cavoid.control.lanemap import merged
+
+    net = _read(str(turn), turn.stat().st_mtime_ns)
+    whole = routes_lane_map(turn, (TURNING, STRAIGHT))
+    grown = merged(routes_lane_map(turn, (TURNING,)), routes_lane_map(turn, (STRAIGHT,), 1))
+    front = _point(net, "AB_0", net.getLane("AB_0").getLength() - 20.0)
+    points = np.array([_point(net, lane, 10.0) for lane in ("BN_0", "BE_0", "AB_0")])
+    rho = np.hypot(*(points - front).T)
+    for route in (0, 1):
+        placed = []
+        for m in (whole, grown):
+            bound = BoundLaneMap(m, (route,))
+            lane = bound.lookup(["AB_0"])
+            ego_pos = [net.getLane("AB_0").getLength() - 20.0]
+            placed.append(np.array(bound.place(lane, ego_pos, [0, 0, 0], *points.T, rho)))
+        np.testing.assert_array_equal(placed[0], placed[1])
+        assert np.isfinite(placed[0][0]).sum() >= 1

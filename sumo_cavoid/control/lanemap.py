@@ -278,16 +278,36 @@ class LaneMap:
 ROUTE_SEP = "\0"  # between a route's key and a lane id in a map of several routes
 
 
-def route_lanes(lanes_by_route: Sequence[Sequence[Lane]]) -> LaneMap:
+def route_lanes(lanes_by_route: Sequence[Sequence[Lane]], first_key: int = 0) -> LaneMap:
     """One map of several routes' lanes: each route's lanes under their own ids
-    (``"KEY\\0LANE"``, the route's position as key), so a lane two routes leave by different
-    edges has each route's successor. :class:`BoundLaneMap` reads it for one step's egos."""
+    (``"KEY\\0LANE"``, the route's position from ``first_key`` as key), so a lane two routes
+    leave by different edges has each route's successor. :class:`BoundLaneMap` reads it for one
+    step's egos; :func:`merged` adds the routes of another such map."""
     keyed = [
         Lane(f"{r}{ROUTE_SEP}{lane.id}", lane.shape_m, lane.width_m, lane.length_m,
              f"{r}{ROUTE_SEP}{lane.next_id}" if lane.next_id else "")
-        for r, lanes in enumerate(lanes_by_route) for lane in lanes
+        for r, lanes in enumerate(lanes_by_route, start=first_key) for lane in lanes
     ]  # fmt: skip
     return LaneMap.from_lanes(keyed)
+
+
+def merged(a: LaneMap, b: LaneMap) -> LaneMap:
+    """The lanes of ``a`` and ``b`` (no lane id in both) as one map: their chains side by side,
+    so adding a route costs its own lanes and a copy of the arrays, not a rebuild of them all."""
+    chains = a.first.size - 1
+    return LaneMap(
+        lane_ids=a.lane_ids + b.lane_ids,
+        chain=np.concatenate((a.chain, b.chain + chains)),
+        start_s=np.concatenate((a.start_s, b.start_s)),
+        scale=np.concatenate((a.scale, b.scale)),
+        x=np.concatenate((a.x, b.x)),
+        y=np.concatenate((a.y, b.y)),
+        s=np.concatenate((a.s, b.s)),
+        width=np.concatenate((a.width, b.width)),
+        first=np.concatenate((a.first[:-1], b.first + a.first[-1])),
+        spacing_m=a.spacing_m,
+        _index=a._index | {lane: k + len(a.lane_ids) for lane, k in b._index.items()},
+    )
 
 
 @dataclass(frozen=True, eq=False)

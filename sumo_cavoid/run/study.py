@@ -20,7 +20,7 @@ import numpy as np
 from sumo_cavoid import sim
 from sumo_cavoid.control import registry
 from sumo_cavoid.control.interface import Observation, World
-from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap
+from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap, merged
 from sumo_cavoid.run.loop import _Group, _speeds
 from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import Study
@@ -185,7 +185,9 @@ class _RouteMaps:
                 route = self.simulation.route_of(vid)
                 keys.append(self.routes.setdefault(route, len(self.routes)))
             if self.map is None or len(self.routes) > self.mapped:  # a route not met before
-                self.map = sim_lanemap.routes_lane_map(self.net, tuple(self.routes))
+                new = tuple(self.routes)[self.mapped :]
+                part = sim_lanemap.routes_lane_map(self.net, new, self.mapped)
+                self.map = part if self.map is None else merged(self.map, part)
                 self.mapped = len(self.routes)
             self.bound, self.bound_of = BoundLaneMap(self.map, tuple(keys)), ids
         return self.bound

@@ -80,12 +80,15 @@ def _route_lanes(path: str, mtime_ns: int, route: tuple[str, ...]) -> tuple[Lane
     return tuple(lanes_of_route(_read(path, mtime_ns), route))
 
 
-def routes_lane_map(net_path: Path, routes: tuple[tuple[str, ...], ...]) -> LaneMap:
+def routes_lane_map(
+    net_path: Path, routes: tuple[tuple[str, ...], ...], first_key: int = 0
+) -> LaneMap:
     """One map of several routes on ``net_path`` (``control.lanemap.route_lanes``): route
-    ``k`` of ``routes`` has key ``k``."""
+    ``k`` of ``routes`` has key ``first_key + k``."""
     net_path = Path(net_path).resolve()
     stamp = net_path.stat().st_mtime_ns
-    return route_lanes([_route_lanes(str(net_path), stamp, tuple(r)) for r in routes])
+    lanes = [_route_lanes(str(net_path), stamp, tuple(r)) for r in routes]
+    return route_lanes(lanes, first_key)
 
 
 def lane_map(net_path: Path, route: tuple[str, ...]) -> LaneMap:
