@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import resource
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -141,11 +142,16 @@ def study_cost(end_s: float, path: Path = EXAMPLE_STUDY) -> dict[str, Any]:
 
     if not path.exists():
         return {"skipped": f"{path} not found (the bench runs it from a source checkout)"}
-    base = study_file.load(path)
-    config = base.config_file
-    out: dict[str, Any] = {"files": str(config), "end_s": end_s}
-    out["sumo_alone_s"] = sumo_alone_s(config, end_s)
     with tempfile.TemporaryDirectory(prefix="sumo_cavoid-bench-") as tmp:
+        # a copy, with its network built there: the bench writes nothing into the checkout
+        files = Path(tmp) / "files"
+        shutil.copytree(
+            path.parent, files, ignore=shutil.ignore_patterns("*.net.xml", "*.py", "__pycache__")
+        )
+        roads.build_plain(files, "motorway")
+        config = study_file.load(files / path.name).config_file
+        out: dict[str, Any] = {"files": str(path.parent / config.name), "end_s": end_s}
+        out["sumo_alone_s"] = sumo_alone_s(config, end_s)
         for key, share in (("share0", 0.0), ("share30", 0.3)):
             summary, outcome = run_study(_study(config, key, share, end_s), Path(tmp))
             out[f"{key}_s"] = outcome.wall_s

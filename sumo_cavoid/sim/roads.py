@@ -106,3 +106,21 @@ def build_network(road: Road, out_dir: Path | None = None, name: str | None = No
         for tmp_path, final in ((tmp_nod, nod), (tmp_edg, edg), (tmp_net, net)):
             os.replace(tmp_path, final)
     return net
+
+
+def build_plain(folder: Path, stem: str, out_dir: Path | None = None) -> Path:
+    """``STEM.net.xml`` built by netconvert from the plain-XML ``STEM.nod.xml``, ``STEM.edg.xml``
+    and (if there) ``STEM.con.xml`` in ``folder``, into ``out_dir`` (default ``folder``); kept
+    while it is newer than its sources."""
+    sources = [folder / f"{stem}.{kind}.xml" for kind in ("nod", "edg", "con")]
+    sources = sources if sources[2].exists() else sources[:2]
+    net = (out_dir or folder) / f"{stem}.net.xml"
+    if net.exists() and net.stat().st_mtime_ns >= max(p.stat().st_mtime_ns for p in sources):
+        return net
+    cmd = [sumo_binary("netconvert"), "-n", str(sources[0]), "-e", str(sources[1]),
+           *(["-x", str(sources[2])] if len(sources) > 2 else []),
+           "-o", str(net), "--no-warnings", "true"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env(), check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"netconvert failed: {done.stderr.strip() or done.stdout.strip()}")
+    return net
