@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from numpy.typing import ArrayLike, NDArray
 
 from sumo_cavoid.common.units import G_MPS2
@@ -711,9 +713,30 @@ def plan(
         constraint_active=np.empty(n, dtype=bool),
         d_des_m=floats[2],
     )
-    _plan_kernel(*inputs, k_, c, out.accel_mps2, out.cost, out.mode, out.constraint_active,
-                 out.d_des_m)  # fmt: skip
+    outputs = (out.accel_mps2, out.cost, out.mode, out.constraint_active, out.d_des_m)
+    threads = min(_THREADS[0], numba.config.NUMBA_NUM_THREADS)
+    if threads > 1 and n >= PARALLEL_FROM:
+        numba.set_num_threads(threads)
+        _plan_kernel_parallel(*inputs, k_, c, *outputs, threads)
+    else:
+        _plan_kernel(*inputs, k_, c, *outputs)
     return out
+
+
+# Threads of plan() (docs/performance.md section 1): one unless set, because a batch or a
+# reproduction already runs one process per core; from PARALLEL_FROM vehicles on, where the
+# start of a parallel region (tens of microseconds) is small against the work.
+PARALLEL_FROM = 64
+_THREADS = [max(int(os.environ.get("SUMO_CAVOID_THREADS", "1") or 1), 1)]
+
+
+def set_threads(count: int) -> None:
+    """Solve ``plan()``'s vehicles in ``count`` threads (at most Numba's ``NUMBA_NUM_THREADS``);
+    the environment variable ``SUMO_CAVOID_THREADS`` sets it at import; 1 (the default):
+    no threads."""
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count!r}")
+    _THREADS[0] = int(count)
 
 
 @functools.lru_cache(maxsize=32)
@@ -846,89 +869,113 @@ def _plan_kernel(v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in
                  accel, cost, mode, active, d_des):  # fmt: skip
     """plan() for every vehicle into the output arrays; ``k_`` holds the parameters
     (_plan_constants)."""
-    t_h, d0, k_buf, d_min, d_max, k_s, v_eps, v_max_f, gain, dt_p = k_[:10]
-    tau_r, d_s, s_min, jerk_dt, t_sum, half_t2_sum, k_v = k_[10:17]
-    const_accel, iso, centre_s_min, hold = k_[17] != 0, k_[18] != 0, k_[19] != 0, k_[20] != 0
     size = 2 * c.n_steps + 2
     pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
     w = solver.work(c.n_steps)
     x = np.zeros(solver.N_FIELDS)
     for k in range(v1_in.size):
-        # sanitise_readings
-        v1, v_des, s0, v2 = v1_in[k], vdes_in[k], s0_in[k], v2_in[k]
-        ego_ok = math.isfinite(v1)
-        v1 = _lo(v1, 0.0) if ego_ok else 0.0
-        v_des = _lo(v_des, 0.0) if math.isfinite(v_des) else v1
-        mu = mu_in[k] if math.isfinite(mu_in[k]) else MU_FALLBACK
-        mu_g = _clip(mu, _MU_LO, _MU_HI) * G_MPS2
-        has_target = not math.isnan(s0) and s0 != math.inf
-        v2 = _lo(v2, 0.0) if math.isfinite(v2) else 0.0
-        a2 = a2_in[k] if math.isfinite(a2_in[k]) else 0.0
-        a2 = _clip(a2, -LEADER_ACCEL_LIMIT_MPS2, LEADER_ACCEL_LIMIT_MPS2)
-        prev = _clip(prev_in[k], -mu_g, mu_g) if math.isfinite(prev_in[k]) else math.nan
-        contact = has_target and not (s0 > 0)
-        latched = latched_in[k] == 1.0
-        # _accel_limits
-        lim_accel = _comfort(v1, ACCEL_LOW_MPS2, ACCEL_HIGH_MPS2)
-        lim_decel = _comfort(v1, DECEL_LOW_MPS2, DECEL_HIGH_MPS2)
-        a_hi, c_lo = mu_g, -mu_g
-        if iso:
-            jerk = _comfort(v1, JERK_LOW_MPS3, JERK_HIGH_MPS3) * jerk_dt
-            a_hi = _hi(a_hi, lim_accel)
-            c_lo = _lo(c_lo, -_hi(lim_decel, STOP_DECEL_MPS2 + v1 / STOP_TAPER_S))
-            if math.isfinite(prev):
-                a_hi = _hi(a_hi, prev + jerk)
-                c_lo = _lo(c_lo, prev - jerk)
-            c_lo = _hi(c_lo, a_hi)
-        a, j, m, act, dd = 0.0, math.nan, _CRUISE, False, math.nan
-        if not has_target:  # cruise_accel
-            if ego_ok:
-                a = _clip(_clip(gain * (v_des - v1), -lim_decel, lim_accel), c_lo, a_hi)
-            else:
-                a = _clip(0.0, c_lo, a_hi)
-        risk = has_target and (contact or not ego_ok)
-        risk = risk or (latched and not has_target and v1 > STANDSTILL_MPS)
-        if has_target and not risk:  # follow_plan, solver_inputs, distance_reference
-            dd = _clip(t_h * v1 + d0 - k_buf * (v2 - v1), d_min, d_max)
-            if centre_s_min:
-                centre = s_min
-            else:  # equilibrium_offset
-                v = _lo(v1, v_eps)
-                r = 2.0 * k_v * t_sum / (SIGMOID_SLOPE_PER_M * k_s * dd * v**3 * half_t2_sum)
-                r = _clip(0.25 if math.isnan(r) else r, R_FLOOR, 0.25)
-                x0 = math.log(((1.0 - 2.0 * r) + math.sqrt(1.0 - 4.0 * r)) / (2.0 * r))
-                centre = dd - x0 / SIGMOID_SLOPE_PER_M
-            deficit = _lo(dd - s0, 0.0)
-            x[solver.V1], x[solver.VC], x[solver.S0] = v1, _lo(v_max_f * v_des, v1), s0
-            x[solver.V2], x[solver.A2] = v2, a2 if const_accel else 0.0
-            x[solver.W_S], x[solver.CTR], x[solver.DEF] = k_s * dd, centre, deficit
-            x[solver.RATE] = _hi(v1 - v2, deficit / tau_r) if tau_r > 0 else 0.0 * deficit
-            a_feas = solver.max_accel_within_reach(x, c, d_s)
-            v_max = v_max_f * v_des  # follow_interval
-            if v1 <= v_max:
-                hi_v = (v_max - v1) / dt_p
-            else:
-                hi_v = _lo(gain * (v_max - v1), -lim_decel)
-            top = _hi(_lo(_hi(a_hi, hi_v), -mu_g), a_feas)
-            lo = _lo(_hi(c_lo, top), -mu_g)
-            ok = not (a_feas < -mu_g) and not (latched and a_feas < -lim_decel)
-            solver.set_vehicle(x, c, w)
-            if ok:
-                a, j = solver._minimise(x, c, w, lo, top, pts, q1, q2)
-                solver.set_vehicle(x, c, w)  # as solver.cost, from a fresh scratch
-            else:
-                a = -mu_g
-            held = hold and ok and v1 <= STANDSTILL_MPS and v2 <= STANDSTILL_MPS and a > 0.0
-            if held:
-                a = 0.0
-            if not ok or held:
-                j = solver.evaluate_into(x, a, c, False, w)[2]
-            tol = 1e-9 * (1.0 + abs(a))
-            at_end = abs(a - top) <= tol or abs(a - lo) <= tol
-            m = _FOLLOW if ok else _RISK
-            act = not ok or at_end or held
-        if risk:
-            a, m, act = -mu_g, _RISK, True
-        # last line of defence: whatever happened above, the command is finite and in range
-        accel[k] = _clip(0.0 if math.isnan(a) else a, -mu_g, a_hi)
-        cost[k], mode[k], active[k], d_des[k] = j, m, act, dd
+        _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_,
+                      c, accel, cost, mode, active, d_des, pts, q1, q2, w, x)  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy", parallel=True)
+def _plan_kernel_parallel(v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_,
+                          c, accel, cost, mode, active, d_des, chunks):  # fmt: skip
+    """:func:`_plan_kernel` over ``chunks`` blocks of vehicles in Numba's threads, each block
+    with its own scratch (the same arithmetic per vehicle, so the same results)."""
+    n = v1_in.size
+    size = 2 * c.n_steps + 2
+    for b in prange(chunks):
+        pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
+        w = solver.work(c.n_steps)
+        x = np.zeros(solver.N_FIELDS)
+        for k in range(b * n // chunks, (b + 1) * n // chunks):
+            _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in,
+                          k_, c, accel, cost, mode, active, d_des, pts, q1, q2, w, x)  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_, c,
+                  accel, cost, mode, active, d_des, pts, q1, q2, w, x):  # fmt: skip
+    """plan() for vehicle ``k`` (the body of :func:`_plan_kernel`'s loop)."""
+    t_h, d0, k_buf, d_min, d_max, k_s, v_eps, v_max_f, gain, dt_p = k_[:10]
+    tau_r, d_s, s_min, jerk_dt, t_sum, half_t2_sum, k_v = k_[10:17]
+    const_accel, iso, centre_s_min, hold = k_[17] != 0, k_[18] != 0, k_[19] != 0, k_[20] != 0
+    # sanitise_readings
+    v1, v_des, s0, v2 = v1_in[k], vdes_in[k], s0_in[k], v2_in[k]
+    ego_ok = math.isfinite(v1)
+    v1 = _lo(v1, 0.0) if ego_ok else 0.0
+    v_des = _lo(v_des, 0.0) if math.isfinite(v_des) else v1
+    mu = mu_in[k] if math.isfinite(mu_in[k]) else MU_FALLBACK
+    mu_g = _clip(mu, _MU_LO, _MU_HI) * G_MPS2
+    has_target = not math.isnan(s0) and s0 != math.inf
+    v2 = _lo(v2, 0.0) if math.isfinite(v2) else 0.0
+    a2 = a2_in[k] if math.isfinite(a2_in[k]) else 0.0
+    a2 = _clip(a2, -LEADER_ACCEL_LIMIT_MPS2, LEADER_ACCEL_LIMIT_MPS2)
+    prev = _clip(prev_in[k], -mu_g, mu_g) if math.isfinite(prev_in[k]) else math.nan
+    contact = has_target and not (s0 > 0)
+    latched = latched_in[k] == 1.0
+    # _accel_limits
+    lim_accel = _comfort(v1, ACCEL_LOW_MPS2, ACCEL_HIGH_MPS2)
+    lim_decel = _comfort(v1, DECEL_LOW_MPS2, DECEL_HIGH_MPS2)
+    a_hi, c_lo = mu_g, -mu_g
+    if iso:
+        jerk = _comfort(v1, JERK_LOW_MPS3, JERK_HIGH_MPS3) * jerk_dt
+        a_hi = _hi(a_hi, lim_accel)
+        c_lo = _lo(c_lo, -_hi(lim_decel, STOP_DECEL_MPS2 + v1 / STOP_TAPER_S))
+        if math.isfinite(prev):
+            a_hi = _hi(a_hi, prev + jerk)
+            c_lo = _lo(c_lo, prev - jerk)
+        c_lo = _hi(c_lo, a_hi)
+    a, j, m, act, dd = 0.0, math.nan, _CRUISE, False, math.nan
+    if not has_target:  # cruise_accel
+        if ego_ok:
+            a = _clip(_clip(gain * (v_des - v1), -lim_decel, lim_accel), c_lo, a_hi)
+        else:
+            a = _clip(0.0, c_lo, a_hi)
+    risk = has_target and (contact or not ego_ok)
+    risk = risk or (latched and not has_target and v1 > STANDSTILL_MPS)
+    if has_target and not risk:  # follow_plan, solver_inputs, distance_reference
+        dd = _clip(t_h * v1 + d0 - k_buf * (v2 - v1), d_min, d_max)
+        if centre_s_min:
+            centre = s_min
+        else:  # equilibrium_offset
+            v = _lo(v1, v_eps)
+            r = 2.0 * k_v * t_sum / (SIGMOID_SLOPE_PER_M * k_s * dd * v**3 * half_t2_sum)
+            r = _clip(0.25 if math.isnan(r) else r, R_FLOOR, 0.25)
+            x0 = math.log(((1.0 - 2.0 * r) + math.sqrt(1.0 - 4.0 * r)) / (2.0 * r))
+            centre = dd - x0 / SIGMOID_SLOPE_PER_M
+        deficit = _lo(dd - s0, 0.0)
+        x[solver.V1], x[solver.VC], x[solver.S0] = v1, _lo(v_max_f * v_des, v1), s0
+        x[solver.V2], x[solver.A2] = v2, a2 if const_accel else 0.0
+        x[solver.W_S], x[solver.CTR], x[solver.DEF] = k_s * dd, centre, deficit
+        x[solver.RATE] = _hi(v1 - v2, deficit / tau_r) if tau_r > 0 else 0.0 * deficit
+        a_feas = solver.max_accel_within_reach(x, c, d_s)
+        v_max = v_max_f * v_des  # follow_interval
+        if v1 <= v_max:
+            hi_v = (v_max - v1) / dt_p
+        else:
+            hi_v = _lo(gain * (v_max - v1), -lim_decel)
+        top = _hi(_lo(_hi(a_hi, hi_v), -mu_g), a_feas)
+        lo = _lo(_hi(c_lo, top), -mu_g)
+        ok = not (a_feas < -mu_g) and not (latched and a_feas < -lim_decel)
+        solver.set_vehicle(x, c, w)
+        if ok:
+            a, j = solver._minimise(x, c, w, lo, top, pts, q1, q2)
+            solver.set_vehicle(x, c, w)  # as solver.cost, from a fresh scratch
+        else:
+            a = -mu_g
+        held = hold and ok and v1 <= STANDSTILL_MPS and v2 <= STANDSTILL_MPS and a > 0.0
+        if held:
+            a = 0.0
+        if not ok or held:
+            j = solver.evaluate_into(x, a, c, False, w)[2]
+        tol = 1e-9 * (1.0 + abs(a))
+        at_end = abs(a - top) <= tol or abs(a - lo) <= tol
+        m = _FOLLOW if ok else _RISK
+        act = not ok or at_end or held
+    if risk:
+        a, m, act = -mu_g, _RISK, True
+    # last line of defence: whatever happened above, the command is finite and in range
+    accel[k] = _clip(0.0 if math.isnan(a) else a, -mu_g, a_hi)
+    cost[k], mode[k], active[k], d_des[k] = j, m, act, dd
