@@ -299,10 +299,12 @@ def radar_arrays(
     compiled path: the pairs and their geometry in two calls of Numba kernels, noise (when
     switched on) drawn from ``rng`` in between, in the same order as :func:`_radar_numpy`."""
     n, m = ego_x.size, obj_x.size
-    reach = params.radar_range_m + obj_length_m + obj_width_m / 2.0
-    if n * m < _DENSE_PAIRS:
-        i, j = _dense_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)  # rows of one array
+    if n * m < _DENSE_PAIRS:  # rows of one array
+        i, j = _dense_pairs(
+            ego_x, ego_y, obj_x, obj_y, obj_length_m, obj_width_m, params.radar_range_m, exclude
+        )
     else:
+        reach = params.radar_range_m + obj_length_m + obj_width_m / 2.0
         i, j = _gated_pairs(np.column_stack((ego_x, ego_y)), np.column_stack((obj_x, obj_y)), reach)
         keep = j != exclude[i]
         i, j = i[keep], j[keep]
@@ -336,7 +338,7 @@ _jit = njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
-def _dense_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled)
+def _dense_pairs(ex, ey, ox, oy, length, width, radar_range, exclude):  # pragma: no cover
     """Every (ego, object) pair, row-major, whose front bumpers are within the object's reach
     (the dense branch of :func:`_gated_pairs`, less each ego's own column)."""
     n, m = ex.size, ox.size
@@ -347,7 +349,7 @@ def _dense_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled)
         for o in range(m):
             if o == exclude[e]:
                 continue
-            r = reach[o]
+            r = radar_range + length[o] + width[o] / 2.0
             if not (np.isfinite(ox[o]) and np.isfinite(oy[o]) and np.isfinite(r)):
                 continue
             d2 = (ox[o] - ex[e]) ** 2
