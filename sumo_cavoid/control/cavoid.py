@@ -30,6 +30,7 @@ MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
 # The leader estimator's alpha-beta filter has a double pole at exp(-dt / this): an 8 m/s^2
 # braking onset is read as 5 m/s^2 after two steps of 0.1 s (docs/method.md section 3).
 LEADER_FILTER_TIME_CONSTANT_S = 0.1
+_RISK = Mode.RISK.value
 STAGES = ("radar", "tracking", "planner", "actuation")  # what a StageTimer is told, besides "other"
 
 
@@ -127,12 +128,12 @@ class CavoidController:
         speed = world.speed_mps[i]
         if self.actuator is None:
             self.actuator = self._make_actuator(speed)
-        c = self.curvature.update(world.heading_rad[i], speed)
+        heading = world.heading_rad[i]
+        c = self.curvature.update(heading, speed)
         # SUMO's heading is the back-to-front chord; on a curve the front bumper, where the radar
         # sits, moves C L / 2 further round. The predicted path (eqs. 6-8) is tangent to that
         # motion, so the compensating modes turn the radar frame with it (else a leader at s
         # looks s L / 2R off the path); "none" is the naive radar along the body axis.
-        heading = world.heading_rad[i]
         if cfg.compensation != "none":
             heading = heading + c * world.length_m[i] / 2.0
         if timer is not None:
@@ -171,7 +172,7 @@ class CavoidController:
         if timer is not None:
             timer.lap("planner")
         self.prev_a_des = result.accel_mps2
-        self.risk_latched = result.mode == Mode.RISK.value
+        self.risk_latched = result.mode == _RISK
         act = self.actuator.step(result.accel_mps2, result.mode, mu)
         if timer is not None:
             timer.lap("actuation")
