@@ -86,7 +86,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             problem = f"--gui: {gui}"
     if problem:
         return _fail(problem)
-    return _locked(Path(args.out), "run", lambda: _run_scenarios(scenarios, args))
+    out = Path(args.out)
+    fresh = not out.exists()
+    status = _locked(out, "run", lambda: _run_scenarios(scenarios, args))
+    if fresh:  # the lock made it: a folder left empty (nothing written) goes again
+        with contextlib.suppress(OSError):
+            out.rmdir()
+    return status
 
 
 def _locked(out: Path, command: str, work: Callable[[], int]) -> int:
@@ -123,6 +129,9 @@ def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
             progress.done()
             print(f"{sc.name}: interrupted; its outputs were not written", file=sys.stderr)
             return 130
+        except ScenarioError as e:  # SUMO refused a study's files (docs/studies.md section 5)
+            progress.done()
+            return _fail(str(e))
         except Exception as e:  # one failed run must not stop the others
             progress.done()
             notes = "".join(f" ({n})" for n in getattr(e, "__notes__", ()))

@@ -238,3 +238,22 @@ def test_what_only_sumo_finds_is_the_files_error_with_sumos_message(merge, tmp_p
     captured = capfd.readouterr()
     assert captured.out == "" and "Error" not in captured.err  # SUMO's own lines are the error's
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_the_command_line_gives_sumos_refusal_as_one_line_and_exit_2(merge, tmp_path, capfd):
+    from sumo_cavoid import cli
+
+    (merge / "refused2.sumocfg").write_text(
+        '<configuration><input><net-file value="m.net.xml"/><route-files value="m.rou.xml"/>'
+        '</input><time><foo value="1"/></time></configuration>'
+    )
+    path = merge / "refused2.toml"
+    path.write_text('name = "refused2"\n[sumo]\nconfig = "refused2.sumocfg"\n')
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 2
+    captured = capfd.readouterr()
+    assert captured.out == ""
+    lines = [line for line in captured.err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {path}: sumo.config: ")
+    assert "No option with the name 'foo' exists" in lines[0]
+    assert not out.exists()  # nothing written, not even the folder
