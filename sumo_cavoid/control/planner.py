@@ -719,7 +719,7 @@ def plan(
         numba.set_num_threads(threads)
         _plan_kernel_parallel(*inputs, k_, c, *outputs, threads)
     else:
-        _plan_kernel(*inputs, k_, c, *outputs)
+        _plan_kernel(0, n, *inputs, k_, c, *outputs)
     return out
 
 
@@ -865,15 +865,15 @@ def _comfort(v, low, high):
 
 
 @_jit
-def _plan_kernel(v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_, c,
-                 accel, cost, mode, active, d_des):  # fmt: skip
-    """plan() for every vehicle into the output arrays; ``k_`` holds the parameters
-    (_plan_constants)."""
+def _plan_kernel(start, end, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in,
+                 k_, c, accel, cost, mode, active, d_des):  # fmt: skip
+    """plan() for vehicles ``start .. end - 1`` into the output arrays; ``k_`` holds the
+    parameters (_plan_constants)."""
     size = 2 * c.n_steps + 2
     pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
     w = solver.work(c.n_steps)
     x = np.zeros(solver.N_FIELDS)
-    for k in range(v1_in.size):
+    for k in range(start, end):
         _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_,
                       c, accel, cost, mode, active, d_des, pts, q1, q2, w, x)  # fmt: skip
 
@@ -881,17 +881,14 @@ def _plan_kernel(v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
 def _plan_kernel_parallel(v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_,
                           c, accel, cost, mode, active, d_des, chunks):  # fmt: skip
-    """:func:`_plan_kernel` over ``chunks`` blocks of vehicles in Numba's threads, each block
-    with its own scratch (the same arithmetic per vehicle, so the same results)."""
+    """:func:`_plan_kernel` on ``chunks`` blocks of vehicles in Numba's threads, each block
+    with its own scratch (the same arithmetic per vehicle, so the same results; the serial
+    kernel is called, not inlined, so this one compiles in seconds)."""
     n = v1_in.size
-    size = 2 * c.n_steps + 2
     for b in prange(chunks):
-        pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
-        w = solver.work(c.n_steps)
-        x = np.zeros(solver.N_FIELDS)
-        for k in range(b * n // chunks, (b + 1) * n // chunks):
-            _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in,
-                          k_, c, accel, cost, mode, active, d_des, pts, q1, q2, w, x)  # fmt: skip
+        start, end = b * n // chunks, (b + 1) * n // chunks
+        _plan_kernel(start, end, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in,
+                     latched_in, k_, c, accel, cost, mode, active, d_des)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
