@@ -9,6 +9,8 @@ import textwrap
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from sumo_cavoid import cli
@@ -199,8 +201,55 @@ def test_share30_runs_to_its_end_with_vehicles_entering_leaving_and_changing_lan
     for name in ("controlled", "other"):
         assert set(required.split()) <= set(summary["by_class"][name])
     assert {p.name for p in (out / "merge30").iterdir()} == {
-        "summary.json", "study.json", "tripinfo.xml", "sumo.log"
+        "summary.json", "study.json", "tripinfo.xml", "sumo.log", "timeseries.parquet"
     }  # fmt: skip
+
+
+def test_a_study_streams_the_controlled_vehicles_time_series(cavoid30):
+    """[output]'s study default: the controlled vehicles, every step, as Parquet; each one from
+    the step SUMO inserted it to the last before it arrived (tripinfo), with the controller's
+    columns on the right rows (d_des by eqs. 1-4 from the row's own speed and range rate)."""
+    study, _summary, outcome, _watch, out = cavoid30
+    ts = pd.read_parquet(out / "merge30" / "timeseries.parquet")
+    trips = _trips(out / "merge30" / "tripinfo.xml")
+    chosen_arrived = {v for v in trips if study.chosen(v, "truck" if v[0] == "t" else "car")}
+    assert chosen_arrived <= set(ts["vehicle"]) == set(outcome.controlled)
+    dt = study.step_s
+    for vid in sorted(chosen_arrived)[:10]:
+        times = ts.loc[ts["vehicle"] == vid, "time_s"].to_numpy()
+        depart, arrival = float(trips[vid]["depart"]), float(trips[vid]["arrival"])
+        assert depart - 1e-6 <= times[0] <= depart + dt + 1e-6
+        assert arrival - 2 * dt - 1e-6 <= times[-1] <= arrival + 1e-6
+        assert len(times) == round((times[-1] - times[0]) / dt) + 1  # every step, once
+    driven = ts[ts["time_s"] < outcome.end_s - 1e-6]  # the last state read commands nothing
+    assert driven["mode"].isin(["cruise", "follow", "risk"]).all()
+    follow = driven[driven["mode"] == "follow"]
+    assert len(follow) > 100
+    p = study.planner
+    want = np.clip(p.t_h_s * follow["speed_mps"] + p.d0_m - p.k_buffer_s * follow["range_rate_mps"],
+                   p.d_min_m, p.d_max_m)  # fmt: skip
+    assert np.allclose(follow["d_des_m"], want, rtol=1e-9, atol=1e-9)
+
+
+def test_a_studys_output_table_logs_what_it_names(merge, tmp_path):
+    path = _study(merge, "all_csv", """
+        [sumo]
+        config = "m.sumocfg"
+        [control]
+        share = 0.0
+        [output]
+        vehicles = "all"
+        period_s = 0.5
+        format = "csv"
+    """)  # fmt: skip
+    _, outcome = traffic.run_study(st.load(path), tmp_path)
+    ts = pd.read_csv(tmp_path / "all_csv" / "timeseries.csv")
+    trips = _trips(tmp_path / "all_csv" / "tripinfo.xml")
+    assert set(trips) <= set(ts["vehicle"])  # every vehicle SUMO drove, not only controlled ones
+    steps = ts["time_s"].to_numpy() / 0.5
+    assert np.allclose(steps, np.round(steps), atol=1e-9)  # every fifth 0.1 s step
+    assert ts["time_s"].max() == pytest.approx(outcome.end_s)
+    assert ts["mode"].isna().all()  # nobody under a controller at share 0
 
 
 def _never_brake(merge: Path, tmp: Path, name: str, share: float, seed: int):

@@ -10,8 +10,9 @@ is handed the step's state of every vehicle, so measures are reduced as the run 
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +22,8 @@ from sumo_cavoid import sim
 from sumo_cavoid.control import registry
 from sumo_cavoid.control.interface import Observation, World
 from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap, merged
-from sumo_cavoid.run.loop import _Group, _speeds
+from sumo_cavoid.run.loop import _close, _Group, _GroupStep, _rows, _speeds
+from sumo_cavoid.run.stream import Sink
 from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import Study
 from sumo_cavoid.sim import lanemap as sim_lanemap
@@ -61,22 +63,28 @@ def run(
     backend: sim.Backend = "libsumo",
     progress: Callable[[float], None] | None = None,
     on_step: Callable[[], None] | None = None,
+    sinks: Sequence[Sink] = (),
 ) -> StudyRun:
     """Run ``study`` to its end; SUMO writes its tripinfo and log into ``work_dir``.
 
-    ``on_step`` is called after every SUMO step (a test's own checks on the live simulation).
+    ``on_step`` is called after every SUMO step (a test's own checks on the live simulation);
+    every step's rows go to each of ``sinks`` (the time series, docs/outputs.md section 1), which
+    are closed when the loop ends, also when it failed.
     """
     wall = time.perf_counter()
     simulation = sim_study.start(study, work_dir, backend)
+    done = False
     try:
-        controlled, end_s = _loop(simulation, study, observe, progress, on_step)
+        controlled, end_s = _loop(simulation, study, observe, progress, on_step, sinks)
+        done = True
     finally:
         simulation.close()
         simulation.cleanup()
+        _close(sinks, done)
     return StudyRun(study, controlled, end_s, time.perf_counter() - wall)
 
 
-def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress, on_step):
+def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress, on_step, sinks):
     name, dt = study.control.controller, study.step_s
     simulation.watch_all_m = study.measures.leader_range_m
     if name in SUMO_MODELS:
@@ -129,11 +137,11 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             departed, arrived, teleports, new_collisions,
         ))  # fmt: skip
         done = simulation.time_s >= end_s - 1e-9 if end_s is not None else False
-        if done or (simulation.expected() == 0):
-            break
-        if progress is not None and end_s:
+        last = done or simulation.expected() == 0
+        if progress is not None and end_s and not last:
             progress(min(simulation.time_s / end_s, 1.0))
-        if group.ids and group.controller is not None:
+        parts: list[_GroupStep] = []
+        if group.ids and group.controller is not None and not last:
             ids = group.ids
             speed = world.speed_mps[index]
             if held:
@@ -147,11 +155,23 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
                 leader_gap_m=gaps[index], leader_speed_mps=leader_speed[index],
                 lane_map=None if lanes is None else lanes.of(ids),
             )  # fmt: skip
-            accel = np.asarray(group.controller.step(obs).accel_mps2, dtype=float)
+            command = group.controller.step(obs)
+            accel = np.asarray(command.accel_mps2, dtype=float)
             v_next = np.maximum(speed + accel * dt, 0.0)
             caps = simulation.junction_caps(ids, world, index, limits[:, 1], limits[:, 2])
             simulation.set_speeds(ids, np.minimum(v_next, caps))
             held = {ids[k] for k in np.flatnonzero(caps < v_next).tolist()}
+            if sinks:
+                truth = [leaders[k] for k in index.tolist()]
+                parts.append(_GroupStep(obs, dict(command.log), truth, accel))
+        if sinks:  # the chosen vehicles are the controlled ones, whoever drives them
+            step = round(simulation.time_s / dt)  # logged at SUMO times period_s apart
+            rows = _rows(step, simulation.time_s, world, parts)
+            rows = dataclasses.replace(rows, driven=controlled, controlled=controlled, ego_row=-1)
+            for sink in sinks:
+                sink.step(rows)
+        if last:
+            break
         simulation.step()
         if on_step is not None:
             on_step()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import math
 import re
 import tomllib
 from collections.abc import Mapping
@@ -234,7 +235,8 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
 
     first = f"first edge ({road.route[0]!r})" if road.kind == "net" else "road"
     _check_placement(lanes, max_lanes, length, ego, vehicles, first)
-    output = _output(data.get("output"), duration_s, step_s, ("ego", *(v.id for v in vehicles)))
+    ids = ("ego", *(v.id for v in vehicles))
+    output = output_table(data.get("output"), duration_s, step_s, ids)
     return Scenario(
         name=name, path=path, duration_s=duration_s, step_s=step_s, mu=mu, seed=seed, road=road,
         ego=ego, vehicles=vehicles, planner=planner, actuation=actuation, sensors=sensors,
@@ -242,10 +244,18 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     )  # fmt: skip
 
 
-def _output(table: Any, duration_s: float, step_s: float, ids: tuple[str, ...]) -> Output:
-    """The ``[output]`` table, checked against the run's step and its vehicles' ids."""
+def output_table(
+    table: Any,
+    duration_s: float | None,
+    step_s: float,
+    ids: tuple[str, ...] | None,
+    default: Output = Output(),  # noqa: B008 (frozen)
+    length_field: str = "duration_s",
+) -> Output:
+    """The ``[output]`` table, checked against the run's step and its vehicles' ids (``ids``
+    None: not known before SUMO runs, as a study's; ``duration_s`` None: no end given)."""
     if table is None:
-        return Output()
+        return default
     if not isinstance(table, Mapping):
         raise ConfigError("output", "must be a table")
     config.check_keys(table, ("format", "period_s", "vehicles"), "output")
@@ -254,13 +264,14 @@ def _output(table: Any, duration_s: float, step_s: float, ids: tuple[str, ...]) 
     if period is not None:
         period = config.coerce(period, float, "output.period_s")
         steps = period / step_s
-        if not 0 < period <= duration_s or abs(steps - round(steps)) > 1e-6:
+        longest = math.inf if duration_s is None else duration_s
+        if not 0 < period <= longest or abs(steps - round(steps)) > 1e-6:
+            most = "" if duration_s is None else f", at most {length_field} ({duration_s:g} s)"
             raise ConfigError(
                 "output.period_s",
-                f"must be a whole number of steps of {step_s:g} s, at most duration_s "
-                f"({duration_s:g} s), got {period!r}",
+                f"must be a whole number of steps of {step_s:g} s{most}, got {period!r}",
             )
-    vehicles = table.get("vehicles", "all")
+    vehicles = table.get("vehicles", default.vehicles)
     if isinstance(vehicles, str):
         if vehicles not in LOG_CHOICES:
             shown = ", ".join(repr(c) for c in LOG_CHOICES)
@@ -271,9 +282,9 @@ def _output(table: Any, duration_s: float, step_s: float, ids: tuple[str, ...]) 
         vehicles = config.coerce(vehicles, tuple[str, ...], "output.vehicles")
         if not vehicles:
             raise ConfigError("output.vehicles", 'is an empty list; write "none" to log nothing')
-        known, seen = set(ids), set()
+        known, seen = set(ids or ()), set()
         for i, vid in enumerate(vehicles):
-            if vid not in known:
+            if ids is not None and vid not in known:
                 raise ConfigError(f"output.vehicles[{i}]", f"no vehicle {vid!r} in the scenario")
             if vid in seen:
                 raise ConfigError(f"output.vehicles[{i}]", f"duplicate id {vid!r}")

@@ -28,13 +28,15 @@ from sumo_cavoid.scenario.load import (
     build,
     check_controller,
     controller_params,
+    output_table,
     read_toml,
     run_name,
 )
-from sumo_cavoid.scenario.model import SUMO_MODELS, Ego
+from sumo_cavoid.scenario.model import SUMO_MODELS, Ego, Output
 from sumo_cavoid.scenario.road import Road
 
-TOP_KEYS = ("name", "mu", "sumo", "control", "controller", "sensors", "measures")
+TOP_KEYS = ("name", "mu", "sumo", "control", "controller", "sensors", "measures", "output")
+STUDY_OUTPUT = Output(vehicles="controlled")  # docs/studies.md section 5
 DEFAULT_VTYPE = "DEFAULT_VEHTYPE"  # SUMO's type of a vehicle that names none (a passenger car)
 SUMO_STEP_S = 1.0  # SUMO's own default step length
 # options the tool sets itself (docs/studies.md section 5): a study may not set them again
@@ -135,6 +137,18 @@ class Study:
     sensors: SensorParams
     vtypes: frozenset[str] | None  # the vType ids the filter selects (None: every vehicle)
     vtype_attrs: dict[str, dict[str, str]] = field(default_factory=dict, compare=False)
+    output: Output = STUDY_OUTPUT  # the time series: the controlled vehicles, every step
+
+    @property
+    def log_every(self) -> int:
+        """Steps between two logged steps (``[output] period_s``)."""
+        period = self.output.period_s
+        return 1 if period is None else round(period / self.step_s)
+
+    @property
+    def timeseries_format(self) -> Literal["csv", "parquet"]:
+        """``[output] format``; ``auto`` is Parquet: a study's size is SUMO's to decide."""
+        return "parquet" if self.output.format == "auto" else self.output.format
 
     # what a controller factory reads of a scenario (control.cavoid.config_of)
     @property
@@ -173,6 +187,7 @@ class Study:
             "controller": dataclasses.asdict(self.planner) | dataclasses.asdict(self.actuation),
             "sensors": dataclasses.asdict(self.sensors),
             "selected_vtypes": None if self.vtypes is None else sorted(self.vtypes),
+            "output": dataclasses.asdict(self.output),
         }  # fmt: skip
 
 
@@ -235,11 +250,13 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
                     "control.controller",
                     f"vehicle type {vtype!r} is not defined in the files; a SUMO model needs it",
                 )
+    output = output_table(data.get("output"), end_s, step_s, None, STUDY_OUTPUT, "sumo.end_s")
     return Study(
         name=name, path=path, mu=mu, config_file=cfg_file, net_file=net, route_files=routes,
         additional_files=adds, end_s=end_s, step_s=step_s, options=table.options,
         control=control, measures=measures, planner=planner, actuation=actuation,
         sensors=sensors, vtypes=vtypes, vtype_attrs={k: v[1] for k, v in types.items() if v[0]},
+        output=output,
     )  # fmt: skip
 
 

@@ -88,7 +88,7 @@ def load_dir(out_dir: Path) -> RunSet:
         if sub.name in failed or not (sub / "summary.json").exists():
             continue
         path = stream.timeseries_path(sub)
-        if (sub / STUDY_FILE).exists() and path is None:
+        if (sub / STUDY_FILE).exists():  # a study run: its time series is not the report's
             try:
                 summary = json.loads((sub / "summary.json").read_text())
                 study = json.loads((sub / STUDY_FILE).read_text())

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from sumo_cavoid.run import stream
 from sumo_cavoid.run import study as run
 from sumo_cavoid.run.study import StudyRun, StudyStep
 from sumo_cavoid.scenario.study import Study
@@ -323,8 +324,10 @@ def run_study(
     on_step=None,
 ) -> tuple[dict[str, Any], StudyRun]:
     """Run a study and publish ``out_dir/NAME/``: ``summary.json``, ``study.json`` (the study
-    with every default filled in, and the tool's version), SUMO's ``tripinfo.xml``, ``sumo.log``
-    and, with the SSM device on, ``ssm.xml``. Returns the summary and how the run went."""
+    with every default filled in, and the tool's version), the time series its ``[output]``
+    logs (``timeseries.parquet`` by default, the controlled vehicles), SUMO's ``tripinfo.xml``,
+    ``sumo.log`` and, with the SSM device on, ``ssm.xml``. Returns the summary and how the run
+    went."""
     from sumo_cavoid.sim.study import SSM_FILE, TRIPINFO_FILE
     from sumo_cavoid.study.results import publish_dir, write_json
 
@@ -332,8 +335,9 @@ def run_study(
 
     def fill(tmp: Path) -> None:
         measures = Measures(study)
+        writer = stream.file_sink(study, lambda: tmp)  # [output]: the controlled vehicles
         outcome = run.run(study, tmp, measures, backend=backend, progress=progress,
-                          on_step=on_step)  # fmt: skip
+                          on_step=on_step, sinks=(writer,))  # fmt: skip
         measures.read_tripinfo(tmp / TRIPINFO_FILE)
         if study.measures.ssm > 0:
             measures.read_ssm(tmp / SSM_FILE)
