@@ -1,11 +1,11 @@
 """Driving vehicles with a controller from one's own libsumo or TraCI loop (docs/api.md section 1).
 
 The caller starts SUMO and steps it. After each ``simulationStep`` one :meth:`Driver.step` reads
-every vehicle's state (one bulk subscription read), asks the controller for the acceleration of
-each driven vehicle over the next step, and tells SUMO the speed each must have at its end. Driven
-vehicles keep SUMO's lane changing and junction rules while the controller drives them
-longitudinally, as a study's controlled vehicles do (docs/studies.md section 5); the study loop
-drives its controlled vehicles through this same class.
+every vehicle's state (the subscriptions, read in bulk), asks the controller for the acceleration
+of each driven vehicle over the next step, and tells SUMO the speed each must have at its end.
+Driven vehicles keep SUMO's lane changing and junction rules while the controller drives them
+longitudinally, as a study's controlled vehicles do: the study loop drives its controlled vehicles
+through this same class (docs/studies.md section 5).
 """
 
 from __future__ import annotations
@@ -19,6 +19,8 @@ import numpy as np
 
 from sumo_cavoid.control.cavoid import CavoidConfig, CavoidController
 from sumo_cavoid.control.interface import Controller, Observation, World, can_reindex
+from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap, merged
+from sumo_cavoid.sim import lanemap as sim_lanemap
 from sumo_cavoid.sim.study import StudySimulation
 
 LEADER_RANGE_M = 250.0  # how far ahead SUMO's own lane leader is read (the Observation's truth)
@@ -33,21 +35,22 @@ class DriveStep:
     accel_mps2: np.ndarray  # the controller's command over the next step
     speed_mps: np.ndarray  # the speed SUMO was told for the end of the next step
     log: Mapping[str, np.ndarray] = field(default_factory=dict)  # the controller's log columns
+    observation: Observation | None = None  # what the controller was given (None: nobody)
+    leaders: tuple[str | None, ...] = ()  # SUMO's lane leader of each (None: none in range)
 
 
 @dataclass
 class _Member:
     set_speed_mps: float | None  # None: the lane's limit times the vehicle's speed factor
-    max_speed_mps: float = np.inf
-    decel_mps2: float = 4.5
-    emergency_mps2: float = 9.0
+    limits: tuple[float, float, float] | None = None  # max speed, decel, emergency decel
 
 
 class Driver:
     """Drives a changing set of SUMO vehicles with one vectorised controller.
 
-    ``controller`` must take ``reindex`` (docs/design.md section 3) when vehicles join or leave
-    after its first step; the cavoid controller does.
+    ``controller`` must take ``reindex`` (docs/design.md section 5) when vehicles join or leave
+    after its first step; the cavoid controller does. ``net_file`` gives the "map"
+    compensation its lanes along each vehicle's route (without it, "map" works as "exact").
     """
 
     def __init__(
@@ -56,13 +59,18 @@ class Driver:
         controller: Controller,
         mu: float = 0.9,
         leader_range_m: float = LEADER_RANGE_M,
+        net_file: Path | None = None,
     ):
         self.simulation = simulation
         self.controller = controller
         self.mu = mu
         self.leader_range_m = leader_range_m
+        self._maps = _RouteMaps(simulation, net_file) if net_file is not None else None
         self._members: dict[str, _Member] = {}  # every vehicle to drive, present or not yet
         self._ids: tuple[str, ...] = ()  # those driven now, in the controller's order
+        self._limits = np.zeros((0, 3))  # of ``_ids``, in their order
+        self._wanted = np.zeros(0)  # their set speeds (NaN: the lane's)
+        self._held: set[str] = set()  # vehicles SUMO's junction model held back last step
 
     @classmethod
     def attach(
@@ -82,21 +90,30 @@ class Driver:
         simulation = StudySimulation(api, step_s, Path(), SimpleNamespace(cleanup=lambda: None))
         if controller is None:
             controller = CavoidController(CavoidConfig(step_s=step_s), ())
-        return cls(simulation, controller, mu, leader_range_m)
+        net = str(api.simulation.getOption("net-file"))
+        net_file = Path(net) if net and Path(net).is_file() else None
+        return cls(simulation, controller, mu, leader_range_m, net_file)
 
     @property
     def ids(self) -> tuple[str, ...]:
         """The vehicles driven now (added ones SUMO has not inserted yet are not among them)."""
         return self._ids
 
-    def add(self, ids: str | Iterable[str], set_speed_mps: float | None = None) -> None:
+    def add(
+        self,
+        ids: str | Iterable[str],
+        set_speed_mps: float | None = None,
+        limits: tuple[float, float, float] | None = None,
+    ) -> None:
         """Drive these vehicles from the step they are on the road until they leave it.
 
         ``set_speed_mps`` is the cruise speed (v_des); without it, the lane's speed limit times
         the vehicle's speed factor, up to its type's maximum, as SUMO's own drivers aim for.
+        ``limits`` (maximum speed, deceleration, emergency deceleration of the vehicle's type)
+        spares reading them from SUMO when the caller has them.
         """
         for vid in [ids] if isinstance(ids, str) else ids:
-            self._members.setdefault(vid, _Member(set_speed_mps))
+            self._members.setdefault(vid, _Member(set_speed_mps, limits))
 
     def remove(self, ids: str | Iterable[str]) -> None:
         """Stop driving these vehicles: SUMO's own model drives them again from the next step."""
@@ -108,58 +125,115 @@ class Driver:
         """Read the state after the caller's ``simulationStep`` and command the next step."""
         simulation = self.simulation
         simulation.time_s = float(simulation.api.simulation.getTime())
-        return self.drive(simulation.world())
+        world = simulation.world()
+        self.update(world)
+        return self.drive(world)
 
-    def drive(self, world: World) -> DriveStep:
-        """Command the driven vehicles, given this step's ``world``."""
-        self._update(world)
-        ids, sim = self._ids, self.simulation
-        if not ids:
-            return DriveStep(world.time_s, (), np.zeros(0), np.zeros(0))
-        index = world.index(ids)
-        leaders, gaps = sim.leaders(ids)  # SUMO's own: the Observation's ground truth
-        members = [self._members[v] for v in ids]
-        vmax = np.array([m.max_speed_mps for m in members])
-        wanted = np.array([np.nan if m.set_speed_mps is None else m.set_speed_mps for m in members])
-        lane_speed = sim.desired_speeds(ids, vmax)
-        rows = world.index([v or "" for v in leaders])
-        leader_speed = np.where(rows >= 0, world.speed_mps[rows], np.nan)
-        obs = Observation(
-            time_s=world.time_s, step_s=sim.step_s, mu=self.mu, ids=ids, index=index,
-            world=world, set_speed_mps=np.where(np.isnan(wanted), lane_speed, wanted),
-            leader_gap_m=gaps, leader_speed_mps=leader_speed,
-        )  # fmt: skip
-        command = self.controller.step(obs)
-        accel = np.asarray(command.accel_mps2, dtype=float)
-        v_next = np.maximum(world.speed_mps[index] + accel * sim.step_s, 0.0)
-        decel = np.array([m.decel_mps2 for m in members])
-        emergency = np.array([m.emergency_mps2 for m in members])
-        v_next = np.minimum(v_next, sim.junction_caps(ids, world, index, decel, emergency))
-        sim.set_speeds(ids, v_next)
-        return DriveStep(world.time_s, ids, accel, v_next, dict(command.log))
-
-    def _update(self, world: World) -> None:
+    def update(self, world: World) -> None:
         """Take on the members SUMO has inserted; forget the ones that left the road."""
         present = world.id_set
-        for vid in [v for v in self._ids if v not in present]:  # arrived or teleported away
-            self.simulation.let_go(vid)
-            self._members.pop(vid, None)
         kept = tuple(v for v in self._ids if v in present and v in self._members)
-        joined = tuple(v for v in world.ids if v in self._members and v not in kept)
+        joined = [v for v in self._members if v in present and v not in kept]
         if kept == self._ids and not joined:
-            return
+            return  # the usual step: nobody came or went (no per-vehicle work)
+        for vid in self._ids:
+            if vid not in present:  # arrived or teleported away
+                self.simulation.let_go(vid)
+                self._members.pop(vid, None)
         if self._ids and not can_reindex(self.controller):
             raise TypeError(
                 f"{type(self.controller).__name__} has no reindex: it cannot take vehicles on "
                 "or let them go after its first step"
             )
+        joined.sort(key=world.row)  # in SUMO's order: deterministic
         for vid in joined:
-            _vtype, vmax, decel, emergency = self.simulation.vehicle_type(vid)
             member = self._members[vid]
-            member.max_speed_mps, member.decel_mps2, member.emergency_mps2 = vmax, decel, emergency
+            if member.limits is None:
+                member.limits = self.simulation.vehicle_type(vid)[1:]
             self.simulation.take_on(vid)
-            self.simulation.api.vehicle.subscribeLeader(vid, self.leader_range_m)  # merges
-        ids = kept + joined
+            if self.simulation.watch_all_m is None:  # a study subscribes every vehicle's
+                self.simulation.api.vehicle.subscribeLeader(vid, self.leader_range_m)
+        ids = kept + tuple(joined)
         if can_reindex(self.controller):
             self.controller.reindex(ids, world.speed_mps[world.index(ids)])
         self._ids = ids
+        self._limits = np.array([self._members[v].limits for v in ids], float).reshape(-1, 3)
+        self._wanted = np.array([self._members[v].set_speed_mps or np.nan for v in ids], float)
+
+    def drive(
+        self,
+        world: World,
+        leaders: list[str | None] | None = None,
+        gaps_m: np.ndarray | None = None,
+    ) -> DriveStep:
+        """Command the driven vehicles, given this step's ``world`` (after :meth:`update`).
+
+        ``leaders`` and ``gaps_m`` are SUMO's lane leaders of every vehicle of ``world``, when
+        the caller has read them already; else they are read for the driven ones.
+        """
+        ids, sim, dt = self._ids, self.simulation, self.simulation.step_s
+        if not ids:
+            return DriveStep(world.time_s, (), np.zeros(0), np.zeros(0))
+        index = world.index(ids)
+        speed = world.speed_mps[index]
+        if leaders is None or gaps_m is None:
+            mine, gaps = sim.leaders(ids)  # SUMO's own: the Observation's ground truth
+        else:
+            mine, gaps = [leaders[k] for k in index.tolist()], gaps_m[index]
+        rows = world.index([v or "" for v in mine])
+        if self._held:
+            held = np.array([v in self._held for v in ids])
+            _restart(self.controller, ids, held, speed)
+        lane_speed = sim.desired_speeds(ids, self._limits[:, 0])
+        obs = Observation(
+            time_s=world.time_s, step_s=dt, mu=self.mu, ids=ids, index=index, world=world,
+            set_speed_mps=np.where(np.isnan(self._wanted), lane_speed, self._wanted),
+            leader_gap_m=gaps, leader_speed_mps=np.where(rows >= 0, world.speed_mps[rows], np.nan),
+            lane_map=None if self._maps is None else self._maps.of(ids),
+        )  # fmt: skip
+        command = self.controller.step(obs)
+        accel = np.asarray(command.accel_mps2, dtype=float)
+        v_next = np.maximum(speed + accel * dt, 0.0)
+        caps = sim.junction_caps(ids, world, index, self._limits[:, 1], self._limits[:, 2])
+        speed_next = np.minimum(v_next, caps)
+        sim.set_speeds(ids, speed_next)
+        self._held = {ids[k] for k in np.flatnonzero(caps < v_next).tolist()}
+        return DriveStep(world.time_s, ids, accel, speed_next, dict(command.log), obs, tuple(mine))
+
+
+def _restart(controller, ids: tuple[str, ...], held: np.ndarray, speed_mps: np.ndarray) -> None:
+    """Vehicles whose command SUMO's junction model cut short start afresh at the speed they
+    have: a controller's own state of them (a plant's speed, its filters) followed the command
+    it gave, not the speed SUMO let them have (docs/studies.md section 5)."""
+    if not can_reindex(controller):
+        return
+    keep = tuple(v for v, h in zip(ids, held.tolist(), strict=True) if not h)
+    controller.reindex(keep, speed_mps[~held])
+    controller.reindex(ids, speed_mps)
+
+
+class _RouteMaps:
+    """The lane map of the driven vehicles' routes ("map" compensation): one map of every route
+    met so far, bound to the driven vehicles in their order (docs/studies.md section 5)."""
+
+    def __init__(self, simulation: StudySimulation, net_file: Path) -> None:
+        self.simulation, self.net = simulation, net_file
+        self.routes: dict[tuple[str, ...], int] = {}
+        self.map: LaneMap | None = None
+        self.mapped = 0  # routes on ``map``
+        self.bound: BoundLaneMap | None = None
+        self.bound_of: tuple[str, ...] | None = None
+
+    def of(self, ids: tuple[str, ...]) -> BoundLaneMap:
+        if self.bound is None or self.bound_of is not ids:  # the group changed
+            keys = []
+            for vid in ids:
+                route = self.simulation.route_of(vid)
+                keys.append(self.routes.setdefault(route, len(self.routes)))
+            if self.map is None or len(self.routes) > self.mapped:  # a route not met before
+                new = tuple(self.routes)[self.mapped :]
+                part = sim_lanemap.routes_lane_map(self.net, new, self.mapped)
+                self.map = part if self.map is None else merged(self.map, part)
+                self.mapped = len(self.routes)
+            self.bound, self.bound_of = BoundLaneMap(self.map, tuple(keys)), ids
+        return self.bound

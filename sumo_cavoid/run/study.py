@@ -2,10 +2,11 @@
 one vectorised controller (docs/studies.md section 5).
 
 Each vehicle SUMO inserts is chosen or not (``Study.chosen``: its type and a seeded hash of its
-id); a chosen one joins the controller's group (``loop._Group``) when it appears and leaves when
-it arrives. Every step the group's vehicles get one controller call, their commanded speeds are
-capped where SUMO's junction model holds them (``StudySimulation.junction_caps``), and the observer
-is handed the step's state of every vehicle, so measures are reduced as the run goes.
+id); a chosen one is handed to the controller's :class:`~sumo_cavoid.run.embed.Driver` (or
+switched to SUMO's model) when it appears and let go when it arrives. Every step the driver's
+vehicles get one controller call, their commanded speeds capped where SUMO's junction model holds
+them (``StudySimulation.junction_caps``); the observer is handed the step's state of every
+vehicle, so measures are reduced as the run goes, and the sinks the rows of the time series.
 """
 
 from __future__ import annotations
@@ -20,13 +21,12 @@ import numpy as np
 
 from sumo_cavoid import sim
 from sumo_cavoid.control import registry
-from sumo_cavoid.control.interface import Observation, World
-from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap, merged
-from sumo_cavoid.run.loop import _close, _Group, _GroupStep, _rows, _speeds
+from sumo_cavoid.control.interface import World
+from sumo_cavoid.run.embed import Driver
+from sumo_cavoid.run.loop import _close, _GroupStep, _rows, _speeds
 from sumo_cavoid.run.stream import Sink
 from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import Study
-from sumo_cavoid.sim import lanemap as sim_lanemap
 from sumo_cavoid.sim import study as sim_study
 
 
@@ -85,32 +85,24 @@ def run(
 
 
 def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress, on_step, sinks):
-    name, dt = study.control.controller, study.step_s
+    name = study.control.controller
     simulation.watch_all_m = study.measures.leader_range_m
-    if name in SUMO_MODELS:
-        api = simulation.api
-
-        def take_on(vid: str) -> None:  # SUMO's model drives it, with the type's other values
-            api.vehicle.setType(vid, sim_study.model_type_id(api.vehicle.getTypeID(vid), name))
-
-        group = _Group({}, None, (), take_on)
-    else:
-        group = _Group({}, registry.resolve(name)(study, ()), (), simulation.take_on)
-    body: dict[str, tuple[float, float, float]] = {}  # max speed, decel, emergency decel
+    driver = None  # None: SUMO's own model drives the chosen vehicles
+    if name not in SUMO_MODELS:
+        net = study.net_file if study.control.compensation == "map" else None
+        controller = registry.resolve(name)(study, ())
+        driver = Driver(simulation, controller, study.mu, study.measures.leader_range_m, net)
+    vehicle = simulation.api.vehicle
+    on_road: set[str] = set()  # the chosen vehicles on the road
     order: list[str] = []
     collided: set[frozenset[str]] = set()
     end_s = study.end_s
     simulation.step()
     new_collisions: tuple[sim.Collision, ...] = ()
     teleports = simulation.teleports()
-    held: set[str] = set()  # vehicles SUMO's junction model held back in the last step
-    limits_of: tuple[str, ...] | None = None  # the group's ids that ``limits`` is for
-    limits = np.zeros((0, 3))
-    lanes = _RouteMaps(simulation, study) if study.control.compensation == "map" else None
     while True:
         world = simulation.world()
         departed, arrived = simulation.departed(), simulation.arrived()
-        joining = set()
         for vid in departed:
             if vid not in world.id_set:  # came and went within one step
                 continue
@@ -118,22 +110,23 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
                 break
             vtype, vmax, decel, emergency = simulation.vehicle_type(vid)
             if study.chosen(vid, vtype):
-                group.members[vid] = vmax
-                body[vid] = (vmax, decel, emergency)
-                joining.add(vid)
                 order.append(vid)
-        group.update(simulation, world, joining & world.id_set)
-        for vid in arrived:
-            if group.members.pop(vid, None) is not None:
-                body.pop(vid, None)
-                simulation.let_go(vid)
-        index = world.index(group.ids) if group.ids else np.zeros(0, dtype=int)
+                if driver is not None:
+                    driver.add(vid, limits=(vmax, decel, emergency))
+                else:  # SUMO's model drives it, with the type's other values
+                    vehicle.setType(vid, sim_study.model_type_id(vtype, name))
+                    on_road.add(vid)
+        if driver is not None:
+            driver.update(world)
+            index = world.index(driver.ids)
+        else:
+            on_road.difference_update(arrived)
+            index = world.index(tuple(on_road))
         controlled = np.zeros(len(world.ids), dtype=bool)
-        controlled[index] = True
+        controlled[index[index >= 0]] = True
         leaders, gaps = simulation.leaders(world.ids)
-        leader_speed = _speeds(world, leaders)
         observe(StudyStep(
-            simulation.time_s, world, controlled, leaders, gaps, leader_speed,
+            simulation.time_s, world, controlled, leaders, gaps, _speeds(world, leaders),
             departed, arrived, teleports, new_collisions,
         ))  # fmt: skip
         done = simulation.time_s >= end_s - 1e-9 if end_s is not None else False
@@ -141,31 +134,13 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
         if progress is not None and end_s and not last:
             progress(min(simulation.time_s / end_s, 1.0))
         parts: list[_GroupStep] = []
-        if group.ids and group.controller is not None and not last:
-            ids = group.ids
-            speed = world.speed_mps[index]
-            if held:
-                _restart(group.controller, ids, np.array([v in held for v in ids]), speed)
-            if limits_of is not ids:  # the group changed: its types' limits, in its order
-                limits = np.array([body[v] for v in ids], dtype=float).reshape(-1, 3)
-                limits_of = ids
-            obs = Observation(
-                time_s=simulation.time_s, step_s=dt, mu=study.mu, ids=ids, index=index,
-                world=world, set_speed_mps=simulation.desired_speeds(ids, limits[:, 0]),
-                leader_gap_m=gaps[index], leader_speed_mps=leader_speed[index],
-                lane_map=None if lanes is None else lanes.of(ids),
-            )  # fmt: skip
-            command = group.controller.step(obs)
-            accel = np.asarray(command.accel_mps2, dtype=float)
-            v_next = np.maximum(speed + accel * dt, 0.0)
-            caps = simulation.junction_caps(ids, world, index, limits[:, 1], limits[:, 2])
-            simulation.set_speeds(ids, np.minimum(v_next, caps))
-            held = {ids[k] for k in np.flatnonzero(caps < v_next).tolist()}
+        if driver is not None and driver.ids and not last:
+            drove = driver.drive(world, leaders, gaps)
             if sinks:
-                truth = [leaders[k] for k in index.tolist()]
-                parts.append(_GroupStep(obs, dict(command.log), truth, accel))
+                parts.append(_GroupStep(drove.observation, dict(drove.log), list(drove.leaders),
+                                        drove.accel_mps2))  # fmt: skip
         if sinks:  # the chosen vehicles are the controlled ones, whoever drives them
-            step = round(simulation.time_s / dt)  # logged at SUMO times period_s apart
+            step = round(simulation.time_s / study.step_s)  # logged at SUMO times period_s apart
             rows = _rows(step, simulation.time_s, world, parts)
             rows = dataclasses.replace(rows, driven=controlled, controlled=controlled, ego_row=-1)
             for sink in sinks:
@@ -184,39 +159,3 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
                 fresh.append(c)
         new_collisions = tuple(fresh)
     return tuple(order), simulation.time_s
-
-
-class _RouteMaps:
-    """The lane map of the controlled vehicles' routes ("map" compensation): one map of every
-    route met so far, bound to the group's vehicles in their order (docs/studies.md section 5)."""
-
-    def __init__(self, simulation: sim_study.StudySimulation, study: Study) -> None:
-        self.simulation, self.net = simulation, study.net_file
-        self.routes: dict[tuple[str, ...], int] = {}
-        self.map: LaneMap | None = None
-        self.mapped = 0  # routes on ``map``
-        self.bound: BoundLaneMap | None = None
-        self.bound_of: tuple[str, ...] | None = None
-
-    def of(self, ids: tuple[str, ...]) -> BoundLaneMap:
-        if self.bound is None or self.bound_of is not ids:  # the group changed
-            keys = []
-            for vid in ids:
-                route = self.simulation.route_of(vid)
-                keys.append(self.routes.setdefault(route, len(self.routes)))
-            if self.map is None or len(self.routes) > self.mapped:  # a route not met before
-                new = tuple(self.routes)[self.mapped :]
-                part = sim_lanemap.routes_lane_map(self.net, new, self.mapped)
-                self.map = part if self.map is None else merged(self.map, part)
-                self.mapped = len(self.routes)
-            self.bound, self.bound_of = BoundLaneMap(self.map, tuple(keys)), ids
-        return self.bound
-
-
-def _restart(controller, ids: tuple[str, ...], held: np.ndarray, speed_mps: np.ndarray) -> None:
-    """Vehicles whose command SUMO's junction model cut short start afresh at the speed they
-    have: a controller's own state of them (a plant's speed, its filters) followed the command
-    it gave, not the speed SUMO let them have (docs/studies.md section 5)."""
-    keep = tuple(v for v, h in zip(ids, held.tolist(), strict=True) if not h)
-    controller.reindex(keep, speed_mps[~held])
-    controller.reindex(ids, speed_mps)
