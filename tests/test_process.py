@@ -72,3 +72,17 @@ def test_the_workers_folder_of_a_killed_runner_is_removed_by_the_next(tmp_path, 
     running.mkdir()
     run_isolated(job, [1], 1, lambda end: None)
     assert list(tmp_path.iterdir()) == [running]
+
+
+def planner_threads(_job) -> int:
+    from sumo_cavoid.control import planner
+
+    return planner._THREADS[0]
+
+
+def test_workers_plan_in_one_thread_whatever_the_environment_asks(monkeypatch):
+    """A batch already runs a worker per core: threads inside each would oversubscribe them."""
+    monkeypatch.setenv("SUMO_CAVOID_THREADS", "2")
+    ends = []
+    run_isolated(planner_threads, [0], 1, ends.append)
+    assert [end.result for end in ends] == [1]

@@ -206,6 +206,10 @@ def _serve(fn, pipe, parent: int, tmp: str) -> None:
     its temporary files go to ``tmp``, which the parent removes."""
     _die_with_parent(parent)
     tempfile.tempdir = os.environ["TMPDIR"] = tmp  # TMPDIR: for the programs it starts too
+    # one worker per core already: plan() solves in this one thread (docs/performance.md)
+    os.environ["SUMO_CAVOID_THREADS"] = "1"
+    if (planner := sys.modules.get("sumo_cavoid.control.planner")) is not None:
+        planner.set_threads(1)
     while True:
         try:
             job = pipe.recv()
