@@ -139,7 +139,9 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             if sinks:
                 parts.append(_GroupStep(drove.observation, dict(drove.log), list(drove.leaders),
                                         drove.accel_mps2))  # fmt: skip
-        if sinks:  # the chosen vehicles are the controlled ones, whoever drives them
+        # the chosen vehicles are the controlled ones, whoever drives them; a step with none of
+        # them has no rows for the default [output] (vehicles = "controlled")
+        if sinks and (controlled.any() or study.output.vehicles != "controlled"):
             step = round(simulation.time_s / study.step_s)  # logged at SUMO times period_s apart
             rows = _rows(step, simulation.time_s, world, parts)
             rows = dataclasses.replace(rows, driven=controlled, controlled=controlled, ego_row=-1)
