@@ -26,6 +26,8 @@ from sumo_cavoid.run.stream import (
     CONTROL_COLUMNS,
     EGO_ID,
     EXTRA_COLUMNS,
+    FLOAT_ROWS,
+    TEXT_ROWS,
     FrameSink,
     Sink,
     StepRows,
@@ -298,54 +300,86 @@ def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
     return np.where(index >= 0, world.speed_mps[index], np.nan)
 
 
+_LOGGED = ("d_des_m", "a_des_mps2", "throttle_pct", "brake_mpa")  # FLOAT_ROWS[3:7]
+_layout: tuple = ((), None)  # the last step's layout and what follows from it (see _layout_of)
+
+
 def _rows(k: int, t: float, world: World, parts: list[_GroupStep]) -> StepRows:
     """One step's rows: every vehicle, and the control columns of each driven group.
 
-    Whole-array work only: this runs every step, over every vehicle on the road.
+    Whole-array work only: this runs every step, over every vehicle on the road. The control
+    columns are the rows of two blocks (:class:`StepRows`), filled a group at a time; what only
+    changes when vehicles come or go (the ids, which rows are driven) is shared between steps.
     """
     n_all = len(world.ids)
-    row: dict[str, np.ndarray] = {
-        "time_s": np.full(n_all, round(t, 9)),
-        "vehicle": np.array(world.ids, dtype=object),
-        "lane": world.lane,
-        "x_m": world.x_m,
-        "y_m": world.y_m,
-        "speed_mps": world.speed_mps,
-        "accel_mps2": world.accel_mps2,
-    }
-    for name in CONTROL_COLUMNS + EXTRA_COLUMNS:
-        dtype = object if name in ("target", "mode", "leader") else float
-        row[name] = np.full(n_all, None if dtype is object else np.nan, dtype=dtype)
+    time_s = round(t, 9)
+    floats = np.empty((len(FLOAT_ROWS), n_all))
+    floats.fill(np.nan)
+    floats[0] = time_s
+    texts = np.empty((len(TEXT_ROWS), n_all), dtype=object)  # None
+    vehicle, driven, controlled, wheres = _layout_of(world, parts)
+    for part, where in zip(parts, wheres, strict=True):
+        obs, log, n = part.obs, part.log, len(part.obs.ids)
+        # Perceived gap and range rate where the controller logged them; ground truth otherwise.
+        gap = np.asarray(log["gap_m"] if "gap_m" in log else obs.leader_gap_m, dtype=float)
+        rate = log.get("range_rate_mps")
+        rate = np.asarray(obs.leader_speed_mps - obs.speed_mps if rate is None else rate, float)
+        closing = -rate
+        hit = closing > 0
+        hit &= gap == gap  # not NaN
+        # max(gap, 0) / closing while closing (a gap <= 0 is contact); infinite otherwise
+        ttc = np.divide(np.maximum(gap, 0.0), closing, out=np.full(n, np.inf), where=hit)
+        logged = [log.get(c) for c in (*_LOGGED, "target_lateral_m")]
+        if any(v is None for v in logged):  # (`None in` would compare arrays)
+            nan = np.full(n, np.nan)
+            logged = [nan if v is None else v for v in logged]
+        values = [gap, rate, *logged[:4], ttc, logged[4], obs.leader_gap_m, obs.leader_speed_mps]
+        try:
+            block = np.array(values, dtype=float)
+        except ValueError:  # a scalar among the logged values: it holds for the whole group
+            block = np.array([np.broadcast_to(np.asarray(v, float), (n,)) for v in values])
+        floats[1:, where] = block
+        truth = np.array(part.leaders, dtype=object)
+        target, mode = log.get("target"), log.get("mode")
+        text = [truth if target is None else target, (None,) * n if mode is None else mode, truth]
+        try:
+            block = np.array(text, dtype=object).reshape(len(TEXT_ROWS), n)
+        except ValueError:
+            block = np.array([np.broadcast_to(np.asarray(v, object), (n,)) for v in text])
+        texts[:, where] = block
+    base = (vehicle, world.lane, world.x_m, world.y_m, world.speed_mps, world.accel_mps2)
+    return StepRows(k, time_s, base, floats, texts, driven, controlled, world.row(EGO_ID))
+
+
+def _layout_of(world: World, parts: list[_GroupStep]) -> tuple:
+    """The vehicle column, the driven and controlled masks and each group's rows (a slice where
+    they are consecutive): the last step's while nobody came or went (shared, read-only)."""
+    global _layout
+    key = (world.ids, tuple((p.obs.ids, p.accel_mps2 is not None) for p in parts))
+    last, layout = _layout
+    if last == key:
+        return layout
+    n_all = len(world.ids)
     driven = np.zeros(n_all, dtype=bool)
     controlled = np.zeros(n_all, dtype=bool)
-    leader_speed = np.full(n_all, np.nan)
+    wheres = []
     for part in parts:
-        obs, log, leaders = part.obs, part.log, part.leaders
-        # Perceived gap and range rate where the controller logged them; ground truth otherwise.
-        gap = np.asarray(log.get("gap_m", obs.leader_gap_m), dtype=float)
-        rate = np.asarray(
-            log.get("range_rate_mps", obs.leader_speed_mps - obs.speed_mps), dtype=float
+        index = part.obs.index
+        driven[index] = True
+        controlled[index] = part.accel_mps2 is not None
+        consecutive = index.size and np.array_equal(
+            index, np.arange(index[0], index[0] + index.size)
         )
-        closing = -rate
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ttc = np.where(closing > 0, np.maximum(gap, 0.0) / closing, np.inf)  # <= 0: contact
-        ttc = np.where(np.isnan(gap), np.inf, ttc)
-        truth = np.array(leaders, dtype=object)
-        control = {**log, "gap_m": gap, "range_rate_mps": rate, "ttc_s": ttc}
-        control.setdefault("target", truth)
-        control["leader"] = truth
-        control["leader_gap_m"] = obs.leader_gap_m
-        for name in CONTROL_COLUMNS + EXTRA_COLUMNS:
-            values = control.get(name)
-            if values is not None:
-                row[name][obs.index] = np.asarray(values, dtype=row[name].dtype)
-        driven[obs.index] = True
-        controlled[obs.index] = part.accel_mps2 is not None
-        leader_speed[obs.index] = obs.leader_speed_mps
+        wheres.append(slice(int(index[0]), int(index[0]) + index.size) if consecutive else index)
     ego = world.row(EGO_ID)
     if ego >= 0:
         controlled[ego] = True
-    return StepRows(k, round(t, 9), row, driven, controlled, leader_speed, ego)
+    vehicle = np.array(world.ids, dtype=object)
+    for a in (vehicle, driven, controlled):
+        a.flags.writeable = False
+    layout = (vehicle, driven, controlled, wheres)
+    _layout = (key, layout)
+    return layout
 
 
 def read_ssm(path: Path) -> dict[str, float]:

@@ -33,24 +33,53 @@ FLOAT_FORMAT = "%.10g"  # CSV numbers: 10 significant digits (docs/outputs.md se
 CHUNK_ROWS = 65_536  # rows gathered before a chunk is written (a Parquet row group)
 
 
+# A step's columns other than the world's, as rows of two blocks (one array each per step):
+# floats (NaN where a vehicle is not driven; time_s on every row) and texts (None likewise).
+WORLD_COLUMNS = ("vehicle", "lane", "x_m", "y_m", "speed_mps", "accel_mps2")
+FLOAT_ROWS = (
+    "time_s", "gap_m", "range_rate_mps", "d_des_m", "a_des_mps2", "throttle_pct", "brake_mpa",
+    "ttc_s", "target_lateral_m", "leader_gap_m", "leader_speed_mps",
+)  # fmt: skip
+TEXT_ROWS = ("target", "mode", "leader")
+
+
 @dataclass(frozen=True)
 class StepRows:
     """One step of a run: a row per vehicle on the road, and what the summary needs beside.
 
-    ``columns`` are the time series' columns (:data:`COLUMNS`); ``driven`` marks the rows of
-    vehicles a controller or SUMO's model drives (those with control columns), ``controlled``
-    the ego's row and those of vehicles a controller of this package drives; ``leader_speed_mps``
-    is the speed of each driven row's lane leader (NaN: none); ``ego_row`` is -1 once the ego
-    has left.
+    The time series' columns (:data:`COLUMNS`, :attr:`columns`) are ``world`` (the
+    :data:`WORLD_COLUMNS`) and the rows of ``floats`` (:data:`FLOAT_ROWS`, which end with the
+    speed of each driven row's lane leader, NaN: none) and ``texts`` (:data:`TEXT_ROWS`), so
+    that a step costs a few arrays, not one per column. ``driven`` marks the rows of vehicles a
+    controller or SUMO's model drives (those with control columns), ``controlled`` the ego's row
+    and those of vehicles a controller of this package drives; ``ego_row`` is -1 once the ego
+    has left. The arrays may be shared with other steps: read them, never write them.
     """
 
     step: int
     time_s: float
-    columns: dict[str, np.ndarray]
+    world: tuple[np.ndarray, ...]
+    floats: np.ndarray
+    texts: np.ndarray
     driven: np.ndarray
     controlled: np.ndarray
-    leader_speed_mps: np.ndarray
     ego_row: int
+
+    @property
+    def leader_speed_mps(self) -> np.ndarray:
+        return self.floats[-1]
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        return columns(self.world, self.floats, self.texts)
+
+
+def columns(world, floats, texts) -> dict[str, np.ndarray]:
+    """The time series' columns, in order, of a step's (or a chunk's) three parts."""
+    named = dict(zip(WORLD_COLUMNS, world, strict=True))
+    named |= zip(FLOAT_ROWS, floats, strict=True)
+    named |= zip(TEXT_ROWS, texts, strict=True)
+    return {c: named[c] for c in COLUMNS}
 
 
 class Sink(Protocol):
@@ -70,51 +99,66 @@ class _Logged:
         self.vehicles = scenario.output.vehicles
         self.listed = None if isinstance(self.vehicles, str) else np.array(self.vehicles, object)
 
-    def select(self, rows: StepRows) -> dict[str, np.ndarray] | None:
-        if rows.step % self.every or self.vehicles == "none":
-            return None
+    def select(self, rows: StepRows) -> np.ndarray | None:
+        """The mask of the step's logged rows (None: the step is not logged, or all of it)."""
         if self.vehicles == "all":
-            return rows.columns
+            return None
         if self.listed is not None:
-            keep = np.isin(rows.columns["vehicle"], self.listed)
-        else:
-            keep = rows.controlled
-        return {c: v[keep] for c, v in rows.columns.items()}
+            return np.isin(rows.world[0], self.listed)
+        return rows.controlled
+
+    def logs(self, rows: StepRows) -> bool:
+        return not (rows.step % self.every or self.vehicles == "none")
 
 
 class _Chunked:
-    """Gathers the logged rows and hands them on ``CHUNK_ROWS`` at a time (``_write``)."""
+    """Gathers the logged steps and hands their rows on ``CHUNK_ROWS`` at a time (``_write``)."""
 
     def __init__(self, scenario: Scenario) -> None:
         self.logged = _Logged(scenario)
-        self.parts: list[dict[str, np.ndarray]] = []  # references to the steps' own arrays
+        self.parts: list[tuple[StepRows, np.ndarray | None]] = []  # a step and its mask
         self.rows = 0
         self.started = False  # a first chunk (and a CSV header) was written
 
     def step(self, rows: StepRows) -> None:
-        part = self.logged.select(rows)
-        if part is None:
+        if not self.logged.logs(rows):
             return
-        self.parts.append(part)
-        self.rows += len(part["time_s"])
+        keep = self.logged.select(rows)
+        self.parts.append((rows, keep))
+        self.rows += len(rows.world[0]) if keep is None else int(np.count_nonzero(keep))
         if self.rows >= CHUNK_ROWS:
             self.flush()
 
     def flush(self) -> None:
         """Write what was gathered; the first flush writes even nothing (a header, a schema)."""
         if self.parts or not self.started:
-            self._write(self.parts)
+            self._write(gather(self.parts))
         self.parts, self.rows = [], 0
 
-    def _write(self, parts: list[dict[str, np.ndarray]]) -> None:
+    def _write(self, chunk: dict[str, np.ndarray] | None) -> None:
         raise NotImplementedError
 
 
-def frame(parts: list[dict[str, np.ndarray]]) -> pd.DataFrame:
-    """The time series of ``parts`` (column dicts) as one frame, columns in order."""
+def gather(parts: list[tuple[StepRows, np.ndarray | None]]) -> dict[str, np.ndarray] | None:
+    """The columns of the logged rows of ``parts`` (None: no step)."""
     if not parts:
+        return None
+    world = [np.concatenate(c) for c in zip(*(r.world for r, _ in parts), strict=True)]
+    floats = np.concatenate([r.floats for r, _ in parts], axis=1)
+    texts = np.concatenate([r.texts for r, _ in parts], axis=1)
+    if any(keep is not None for _, keep in parts):
+        keep = np.concatenate([
+            np.ones(len(r.world[0]), dtype=bool) if k is None else k for r, k in parts
+        ])  # fmt: skip
+        world, floats, texts = [w[keep] for w in world], floats[:, keep], texts[:, keep]
+    return columns(world, floats, texts)
+
+
+def frame(chunk: dict[str, np.ndarray] | None) -> pd.DataFrame:
+    """The time series of ``chunk`` (columns, :func:`gather`) as a frame, columns in order."""
+    if chunk is None:
         return pd.DataFrame(columns=list(COLUMNS))
-    return pd.DataFrame({c: np.concatenate([p[c] for p in parts]) for c in COLUMNS})
+    return pd.DataFrame({c: chunk[c] for c in COLUMNS})
 
 
 class FrameSink(_Chunked):
@@ -123,15 +167,19 @@ class FrameSink(_Chunked):
     def __init__(self, scenario: Scenario) -> None:
         super().__init__(scenario)
         self.kept: list[dict[str, np.ndarray]] = []
-        self.frame = frame([])
+        self.frame = frame(None)
 
-    def _write(self, parts):
-        self.kept += parts
+    def _write(self, chunk):
+        if chunk is not None:
+            self.kept.append(chunk)
 
     def close(self, ok: bool = True) -> None:
         if ok:
             self.flush()
-            self.frame = frame(self.kept)
+            kept = self.kept
+            self.frame = frame(
+                {c: np.concatenate([k[c] for k in kept]) for c in COLUMNS} if kept else None
+            )
         self.kept = []
 
 
@@ -147,11 +195,11 @@ class CsvSink(_Chunked):
         self.folder = folder
         self.file = None
 
-    def _write(self, parts):
+    def _write(self, chunk):
         if self.file is None:
             path = self.folder() / TIMESERIES["csv"]
             self.file = path.open("w", newline="", encoding="utf-8")
-        frame(parts).to_csv(self.file, index=False, header=not self.started,
+        frame(chunk).to_csv(self.file, index=False, header=not self.started,
                             float_format=FLOAT_FORMAT)  # fmt: skip
         self.started = True
 
@@ -185,7 +233,7 @@ class ParquetSink(_Chunked):
         self.schema = parquet_schema()
         self.writer = None
 
-    def _write(self, parts):
+    def _write(self, chunk):
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -194,8 +242,7 @@ class ParquetSink(_Chunked):
             self.writer = pq.ParquetWriter(path, self.schema, compression="zstd")
 
         arrays = [
-            pa.array(np.concatenate([p[c] for p in parts]) if parts else [], type=f.type,
-                     from_pandas=True)
+            pa.array(chunk[c] if chunk is not None else [], type=f.type, from_pandas=True)
             for c, f in zip(COLUMNS, self.schema, strict=True)
         ]  # fmt: skip
         self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))

@@ -18,7 +18,14 @@ from sumo_cavoid.control.actuation import Pedal
 from sumo_cavoid.control.comfort import _EXCEED_MARGIN, comfort_limits
 from sumo_cavoid.control.targeting import _no_target, count_target_switches, target_agreement
 from sumo_cavoid.run.loop import EGO_ID, RunResult
-from sumo_cavoid.run.stream import COLUMNS, TEXT_COLUMNS, StepRows
+from sumo_cavoid.run.stream import (
+    COLUMNS,
+    FLOAT_ROWS,
+    TEXT_COLUMNS,
+    TEXT_ROWS,
+    WORLD_COLUMNS,
+    StepRows,
+)
 from sumo_cavoid.scenario import Scenario
 
 
@@ -71,8 +78,12 @@ def _squares(a_des_mps2: ArrayLike, a_real_mps2: ArrayLike) -> tuple[float, int]
     return float(np.sum(diff**2)), int(diff.size)
 
 
-_EGO_FIELDS = ("speed_mps", "accel_mps2", "leader_gap_m", "throttle_pct", "brake_mpa",
-               "a_des_mps2")  # fmt: skip
+# The ego's summary inputs: rows of StepRows.floats, and columns of StepRows.world.
+_EGO_FLOATS = tuple(FLOAT_ROWS.index(c) for c in (
+    "leader_gap_m", "throttle_pct", "brake_mpa", "a_des_mps2", "leader_speed_mps"))  # fmt: skip
+_SPEED, _ACCEL = WORLD_COLUMNS.index("speed_mps"), WORLD_COLUMNS.index("accel_mps2")
+_TARGET, _LEADER = TEXT_ROWS.index("target"), TEXT_ROWS.index("leader")
+_LEADER_GAP = FLOAT_ROWS.index("leader_gap_m")
 
 
 class RunSummary:
@@ -81,14 +92,15 @@ class RunSummary:
     A sink of the loop (``run.stream.Sink``): each step is fed in as it happens, gathered for
     at most ``CHUNK_STEPS`` steps and reduced, so memory is bounded by the vehicles on the road,
     not by the run's duration. Every step of every vehicle counts, whatever ``[output]`` logs.
+    A step costs a few scalar reads of the ego's row and references to its arrays; the work is
+    done a chunk at a time, on whole arrays.
     """
 
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         self.dt = scenario.step_s
-        self._ego: dict[str, list] = {k: [] for k in (*_EGO_FIELDS, "leader_v", "target",
-                                                      "leader")}  # fmt: skip
-        self._fleet: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._ego: list[tuple[float, float, np.ndarray, np.ndarray]] = []
+        self._fleet: list[StepRows] = []
         self._fleet_rows = 0
         self.steps = 0  # of the ego
         self.min_gap, self.min_ttc = math.inf, math.inf
@@ -104,26 +116,17 @@ class RunSummary:
         self.fleet_tet_steps, self.fleet_min_accel, self.fleet_any = 0, math.inf, False
 
     def step(self, rows: StepRows) -> None:
-        cols = rows.columns
         e = rows.ego_row
         if e >= 0:
-            ego = self._ego
-            for name in _EGO_FIELDS:
-                ego[name].append(cols[name][e])
-            ego["leader_v"].append(rows.leader_speed_mps[e])
-            ego["target"].append(cols["target"][e])
-            ego["leader"].append(cols["leader"][e])
-            if len(ego["target"]) >= CHUNK_STEPS:
+            world = rows.world
+            self._ego.append((world[_SPEED][e], world[_ACCEL][e], rows.floats[:, e],
+                              rows.texts[:, e]))  # fmt: skip
+            if len(self._ego) >= CHUNK_STEPS:
                 self._reduce_ego()
-        d = rows.driven
-        if d.any():
-            self._fleet.append(
-                (cols["leader_gap_m"][d], cols["speed_mps"][d] - rows.leader_speed_mps[d],
-                 cols["accel_mps2"][d])
-            )  # fmt: skip
-            self._fleet_rows += len(self._fleet[-1][0])
-            if self._fleet_rows >= CHUNK_STEPS * 8:
-                self._reduce_fleet()
+        self._fleet.append(rows)
+        self._fleet_rows += len(rows.driven)
+        if self._fleet_rows >= CHUNK_STEPS * 8 or len(self._fleet) >= CHUNK_STEPS:
+            self._reduce_fleet()
 
     def close(self, ok: bool = True) -> None:
         self._reduce_ego()
@@ -131,12 +134,14 @@ class RunSummary:
 
     def _reduce_ego(self) -> None:
         ego = self._ego
-        if not ego["target"]:
+        if not ego:
             return
-        self._ego = {k: [] for k in ego}
-        v, a, gap, throttle, brake, a_des, lead_v = (
-            np.array(ego[k], dtype=float) for k in (*_EGO_FIELDS, "leader_v")
-        )
+        self._ego = []
+        speed, accel, floats, texts = zip(*ego, strict=True)
+        v, a = np.array(speed, dtype=float), np.array(accel, dtype=float)
+        gap, throttle, brake, a_des, lead_v = np.array(floats, dtype=float).T[list(_EGO_FLOATS)]
+        texts = np.array(texts, dtype=object).reshape(-1, len(TEXT_ROWS)).T
+        targets, leaders = texts[_TARGET].tolist(), texts[_LEADER].tolist()
         n = len(v)
         self.steps += n
         self.min_gap = _min(self.min_gap, gap)
@@ -148,12 +153,11 @@ class RunSummary:
         if np.isfinite(jerk).any():
             self.max_jerk = max(self.max_jerk, float(np.nanmax(jerk)))
         # targets: the last target before the chunk carries a switch across its start
-        targets = ego["target"]
         self.switches += count_target_switches([self.last_target, *targets])
         self.last_target = next((t for t in reversed(targets) if not _no_target(t)),
                                 self.last_target)  # fmt: skip
         # a share of n steps times n: the exact count of agreeing steps
-        self.agree += round(target_agreement(targets, ego["leader"]) * n)
+        self.agree += round(target_agreement(targets, leaders) * n)
         # ISO 15622 (comfort_exceed_share): acceleration, deceleration, and jerk from the step
         # before (none before the first step)
         lim = comfort_limits(v)
@@ -181,10 +185,18 @@ class RunSummary:
         self.final = (float(gap[-1]), float(lead_v[-1]), float(v[-1]))
 
     def _reduce_fleet(self) -> None:
-        if not self._fleet:
+        steps, self._fleet, self._fleet_rows = self._fleet, [], 0
+        if not steps:
             return
-        gap, closing, accel = (np.concatenate(c) for c in zip(*self._fleet, strict=True))
-        self._fleet, self._fleet_rows = [], 0
+        driven = np.concatenate([r.driven for r in steps])
+        if not driven.any():
+            return
+        floats = np.concatenate([r.floats for r in steps], axis=1)
+        gap, lead_v = floats[_LEADER_GAP][driven], floats[-1][driven]
+        speed, accel = (
+            np.concatenate([r.world[c] for r in steps])[driven] for c in (_SPEED, _ACCEL)
+        )
+        closing = speed - lead_v
         self.fleet_any = True
         self.fleet_min_gap = _min(self.fleet_min_gap, gap)
         ttc = _ttc(gap, closing)
@@ -258,11 +270,14 @@ def summary(result: RunResult) -> dict[str, Any]:
     columns = {c: ts[c].to_numpy(dtype=object if c in TEXT_COLUMNS else None) for c in COLUMNS}
     for c in ("target", "leader"):
         columns[c] = np.where(pd.isna(columns[c]), None, columns[c])
+    world = [columns[c] for c in WORLD_COLUMNS]
+    floats = np.array([columns[c] for c in FLOAT_ROWS[:-1]] + [lead_v], dtype=float)
+    texts = np.array([columns[c] for c in TEXT_ROWS], dtype=object)
     for k, (t, rows) in enumerate(sorted(ts.groupby("time_s").indices.items())):
         ego = np.flatnonzero(vehicles[rows] == EGO_ID)
         reducer.step(StepRows(
-            k, float(t), {c: v[rows] for c, v in columns.items()}, driven[rows],
-            driven[rows], lead_v[rows], int(ego[0]) if ego.size else -1,
+            k, float(t), tuple(w[rows] for w in world), floats[:, rows], texts[:, rows],
+            driven[rows], driven[rows], int(ego[0]) if ego.size else -1,
         ))  # fmt: skip
     reducer.close()
     return reducer.figures(
