@@ -382,8 +382,7 @@ class PlantActuator:
             _vector(mode, n, np.int64),
             _vector(mu, n, float),
         )
-        start = model.speed_mps.copy()
-        throttle, brake = np.empty(n), np.empty(n)
+        out = np.empty((4, n))  # the ActuationStep's rows: throttle, brake, acceleration, speed
         t_delay, b_delay = model._throttle_delay, model._brake_delay
         t, b = self.tables.throttle, self.tables.brake
         _plant_step(
@@ -392,16 +391,13 @@ class PlantActuator:
             pid.integral_mps2, pid.previous_error_mps2, self.previous_mode, self.pedal,
             self.measured_accel_mps2, self._blocked_up, self._blocked_down,
             model.speed_mps, model.throttle_lag_pct, model.brake_lag_mpa,
-            t_delay.buffer, t_delay.head, b_delay.buffer, b_delay.head, throttle, brake,
+            t_delay.buffer, t_delay.head, b_delay.buffer, b_delay.head, out,
         )  # fmt: skip
         for delay in (t_delay, b_delay):
             delay.head = (delay.head + self.substeps) % max(delay.buffer.shape[0], 1)
-        return ActuationStep(
-            accel_mps2=(model.speed_mps - start) / self.dt_s,
-            speed_mps=model.speed_mps.copy(),
-            throttle_pct=throttle,
-            brake_mpa=brake,
-        )
+        throttle, brake, accel, speed = out
+        return ActuationStep(accel_mps2=accel, speed_mps=speed, throttle_pct=throttle,
+                             brake_mpa=brake)  # fmt: skip
 
     @functools.cached_property
     def _constants(self) -> FloatArray:
@@ -416,7 +412,7 @@ class PlantActuator:
             tables.throttle._max_value, tables.brake._max_value,
             pf.drag_n_per_mps2, pf.rolling_n, pf.grade_n, pf.traction_limit_n, pf.wheel_power_w,
             plant.brake_gain_npmpa, plant.brake_max_mpa, plant.mass_kg,
-            m._throttle_alpha, m._brake_alpha,
+            m._throttle_alpha, m._brake_alpha, self.dt_s,
         ], dtype=float)  # fmt: skip
 
 
@@ -498,19 +494,22 @@ def _plant_step(
     a_des, mode, mu, k_, t_speed, t_accel, t_corners, b_speed, b_accel, b_corners,
     integral, previous_error, previous_mode, pedal, measured, blocked_up, blocked_down,
     speed, throttle_lag, brake_lag, throttle_buffer, throttle_head, brake_buffer, brake_head,
-    throttle_out, brake_out,
+    out,
 ):  # fmt: skip
     """One SUMO step of PlantActuator for every vehicle, state updated in place; ``k_`` holds
     the constants (PlantActuator._constants). One flat array rather than tuples: the
-    dispatcher types an array in C but a tuple in Python, which would cost more than the step."""
+    dispatcher types an array in C but a tuple in Python, which would cost more than the step.
+    ``out`` gets the ActuationStep: throttle, brake, the mean acceleration, the end speed."""
     substeps, h, kp, ki, kd, out_limit, hysteresis, risk_mode = k_[:8]
     coast_drag, coast_rolling, coast_grade, coast_mass, brake_full, t_max, b_max = k_[8:15]
     drag, rolling, grade, traction, power, gain, brake_max, mass, t_alpha, b_alpha = k_[15:25]
+    dt = k_[25]
     t_steps, b_steps = throttle_buffer.shape[0], brake_buffer.shape[0]
     t_cells, b_cells = t_speed.size - 1, b_speed.size - 1
     for k in range(a_des.size):
         a, risk, limit = a_des[k], mode[k] == int(risk_mode), mu[k] * G_MPS2
         lower = -limit
+        start = speed[k]
         if mode[k] != previous_mode[k]:  # a new control task: forget the old one's integral
             integral[k] = 0.0
             previous_error[k] = math.nan
@@ -582,4 +581,5 @@ def _plant_step(
                 previous_error[k] = math.nan
             blocked_up[k] = accel_cmd >= limit or throttle >= 100.0
             blocked_down[k] = accel_cmd <= lower or brake >= brake_full or speed[k] <= 0
-            throttle_out[k], brake_out[k] = throttle, brake
+            out[0, k], out[1, k] = throttle, brake
+        out[2, k], out[3, k] = (speed[k] - start) / dt, speed[k]

@@ -148,9 +148,22 @@ class _Group:
     ids: tuple[str, ...]
     take_on: Callable[[str], None] | None = None  # how a vehicle joins (None: as a scenario's)
 
+    _rows_of = ((), (), None, None)  # world ids, ids, their rows and v_des (see rows)
+
     @property
     def set_speed_mps(self) -> np.ndarray:
         return np.array([self.members[v] for v in self.ids])
+
+    def rows(self, world: World) -> tuple[np.ndarray, np.ndarray]:
+        """The rows of ``ids`` in ``world`` and their v_des: the last step's while neither the
+        world's vehicles nor the group's changed (a controller must not write into them)."""
+        world_ids, ids, index, v_des = self._rows_of
+        if ids is not self.ids or world_ids != world.ids:
+            index = world.index(self.ids)
+            if ids is not self.ids:
+                v_des = self.set_speed_mps
+            self._rows_of = (world.ids, self.ids, index, v_des)
+        return index, v_des
 
     def update(self, simulation: sim.Simulation, world: World, arrivals: set[str]) -> bool:
         """Take on the members among this step's ``arrivals`` and let go of those that left.
@@ -250,9 +263,10 @@ def _steps(
             if not g.ids:
                 continue
             leaders, leader_gaps = simulation.leaders(g.ids)
+            index, v_des = g.rows(world)
             obs = Observation(
-                time_s=t, step_s=dt, mu=scenario.mu, ids=g.ids, index=world.index(g.ids),
-                world=world, set_speed_mps=g.set_speed_mps, leader_gap_m=leader_gaps,
+                time_s=t, step_s=dt, mu=scenario.mu, ids=g.ids, index=index, world=world,
+                set_speed_mps=v_des, leader_gap_m=leader_gaps,
                 leader_speed_mps=_speeds(world, leaders), lane_map=lanes,
             )  # fmt: skip
             if g.controller is not None:
