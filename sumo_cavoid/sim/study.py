@@ -201,7 +201,8 @@ class StudySimulation(Simulation):
         """The highest speed each vehicle may have after the next step (inf: no limit).
 
         SUMO's junction model decides; this applies it to vehicles whose safe-speed check is off:
-        before a link it reports closed (a red light, a foe with the right of way) or a yellow
+        before a link without priority for the vehicle (a red light, a minor link that must
+        yield; it passes once SUMO gives it priority or it is too close to stop) or a yellow
         light the vehicle can stop for at its type's deceleration, and at the end of a lane that
         does not lead on along the route, the cap is SUMO's own stopping speed (``getStopSpeed``),
         never below what the type's emergency deceleration reaches in a step (a vehicle too
@@ -223,10 +224,13 @@ class StudySimulation(Simulation):
                     stop_at = dist  # the lane ends short of the route's next edge
             # the links ahead along the vehicle's best lanes, with SUMO's verdict for it
             links = () if stop_at is not None else vehicle.getNextLinks(vid)
-            for lane, _prio, is_open, _foe, _via, state, _dir, length in links:
+            # a link without priority (red, or a minor link that must yield) is a stop line;
+            # SUMO's own "opened" verdict alone, at the vehicle's approach, leaves queues that
+            # never clear (docs/studies.md section 5)
+            for lane, _via, has_priority, _opened, _foe, state, _dir, length in links:
                 if dist > reach[k]:
                     break
-                if not is_open or (state in "yY" and v * v / (2.0 * b) <= dist):
+                if not has_priority or (state in "yY" and v * v / (2.0 * b) <= dist):
                     stop_at = dist
                     break
                 dist += length + self.lane_length_m(lane)
