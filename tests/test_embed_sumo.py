@@ -160,3 +160,14 @@ def test_the_controller_alone_brakes_for_a_closer_slower_leader():
     assert command.log["target"][0] == "lead"
     assert command.log["gap_m"][0] == pytest.approx(55.0, abs=1.0)  # 60 m less its 5 m length
     assert command.accel_mps2[0] < 0.0
+
+
+def test_a_controller_at_another_step_than_sumos_is_refused(road):
+    api = libsumo()
+    api.start(_cmd(road))
+    try:
+        wrong = CavoidController(CavoidConfig(step_s=0.05), ())
+        with pytest.raises(ValueError, match=r"step_s 0.05 s but SUMO steps 0.1 s"):
+            Driver.attach(api, wrong)
+    finally:
+        api.close()

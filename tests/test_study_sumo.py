@@ -405,3 +405,28 @@ def test_share1_lets_every_vehicle_through_a_lane_drop(lane_drop, tmp_path):
     assert cavoid["controlled"] == cavoid["vehicles"] == 40
     assert cavoid["arrived"] >= alone["arrived"] - 2
     assert cavoid["collisions"] == 0 and cavoid["teleports"] == 0
+
+
+def test_a_sumo_model_study_logs_its_vehicles_with_sumos_leader_as_target(merge, tmp_path):
+    """Under SUMO's ACC the chosen vehicles' rows carry SUMO's lane leader as target, within the
+    measures' leader range, and the TTC computed from it (docs/outputs.md section 1)."""
+    path = _study(merge, "acc50", """
+        [sumo]
+        config = "m.sumocfg"
+        [control]
+        controller = "sumo:ACC"
+        share = 0.5
+        [measures]
+        leader_range_m = 60.0
+    """)  # fmt: skip
+    _, outcome = traffic.run_study(st.load(path), tmp_path)
+    ts = pd.read_parquet(tmp_path / "acc50" / "timeseries.parquet")
+    assert set(ts["vehicle"]) == set(outcome.controlled) and len(outcome.controlled) > 5
+    led = ts[ts["leader"].notna()]
+    assert len(led) > 100
+    assert (led["target"] == led["leader"]).all()
+    assert (led["leader_gap_m"] <= 60.0).all() and (led["gap_m"] == led["leader_gap_m"]).all()
+    assert ts.loc[ts["leader"].isna(), "leader_gap_m"].isna().all()
+    closing = led[led["range_rate_mps"] < -0.1]
+    want = closing["gap_m"].clip(lower=0.0) / -closing["range_rate_mps"]
+    assert np.allclose(closing["ttc_s"], want, rtol=1e-9)

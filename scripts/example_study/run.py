@@ -11,27 +11,18 @@ older than them), runs ``sumo-cavoid batch grid.toml`` (``--grid`` for another g
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 from pathlib import Path
 
 from sumo_cavoid import cli
-from sumo_cavoid.sim.roads import sumo_binary, sumo_env
+from sumo_cavoid.sim.roads import build_plain
 
 HERE = Path(__file__).resolve().parent
-SOURCES = ("motorway.nod.xml", "motorway.edg.xml", "motorway.con.xml")
 
 
 def build(folder: Path = HERE) -> Path:
     """``folder/motorway.net.xml``, built by netconvert from the plain-XML files there."""
-    net = folder / "motorway.net.xml"
-    newest = max((folder / s).stat().st_mtime_ns for s in SOURCES)
-    if net.exists() and net.stat().st_mtime_ns >= newest:
-        return net
-    cmd = [sumo_binary("netconvert"), "-n", SOURCES[0], "-e", SOURCES[1], "-x", SOURCES[2],
-           "-o", net.name, "--no-warnings", "true"]  # fmt: skip
-    subprocess.run(cmd, cwd=folder, env=sumo_env(), check=True, capture_output=True)
-    return net
+    return build_plain(folder, "motorway")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--grid", default=str(HERE / "grid.toml"), help="grid file to run")
     parser.add_argument("--workers", default=None, help="worker processes (default: one per CPU)")
     args = parser.parse_args(argv)
-    build(Path(args.grid).resolve().parent)
+    build()  # the study's network, beside study.toml (a grid elsewhere names that study)
     batch = ["batch", args.grid, "--out", args.out]
     status = cli.main(batch + (["--workers", args.workers] if args.workers else []))
     if status not in (0, 1):  # bad input: nothing was run

@@ -90,6 +90,12 @@ class Driver:
         simulation = StudySimulation(api, step_s, Path(), SimpleNamespace(cleanup=lambda: None))
         if controller is None:
             controller = CavoidController(CavoidConfig(step_s=step_s), ())
+        config = getattr(controller, "config", None)
+        if config is not None and abs(getattr(config, "step_s", step_s) - step_s) > 1e-9:
+            raise ValueError(
+                f"the controller runs at step_s {config.step_s:g} s but SUMO steps "
+                f"{step_s:g} s; build it with CavoidConfig(step_s={step_s:g})"
+            )
         net = str(api.simulation.getOption("net-file"))
         net_file = Path(net) if net and Path(net).is_file() else None
         return cls(simulation, controller, mu, leader_range_m, net_file)

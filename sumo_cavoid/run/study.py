@@ -21,7 +21,7 @@ import numpy as np
 
 from sumo_cavoid import sim
 from sumo_cavoid.control import registry
-from sumo_cavoid.control.interface import World
+from sumo_cavoid.control.interface import Observation, World
 from sumo_cavoid.run.embed import Driver
 from sumo_cavoid.run.loop import _close, _GroupStep, _rows, _speeds
 from sumo_cavoid.run.stream import Sink
@@ -125,6 +125,10 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
         controlled = np.zeros(len(world.ids), dtype=bool)
         controlled[index[index >= 0]] = True
         leaders, gaps = simulation.leaders(world.ids)
+        far = gaps > study.measures.leader_range_m  # SUMO looks at least that far, maybe further
+        if far.any():
+            gaps[far] = np.nan
+            leaders = [None if f else v for v, f in zip(leaders, far.tolist(), strict=True)]
         observe(StudyStep(
             simulation.time_s, world, controlled, leaders, gaps, _speeds(world, leaders),
             departed, arrived, teleports, new_collisions,
@@ -139,6 +143,16 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             if sinks:
                 parts.append(_GroupStep(drove.observation, dict(drove.log), list(drove.leaders),
                                         drove.accel_mps2))  # fmt: skip
+        elif driver is None and sinks and on_road:  # SUMO's model: its lane leader is the target
+            rows = index[index >= 0]
+            truth = [leaders[k] for k in rows.tolist()]
+            obs = Observation(
+                time_s=simulation.time_s, step_s=study.step_s, mu=study.mu,
+                ids=tuple(world.ids[k] for k in rows.tolist()), index=rows, world=world,
+                set_speed_mps=np.full(len(rows), np.nan), leader_gap_m=gaps[rows],
+                leader_speed_mps=_speeds(world, truth),
+            )  # fmt: skip
+            parts.append(_GroupStep(obs, {}, truth, None))
         # the chosen vehicles are the controlled ones, whoever drives them; a step with none of
         # them has no rows for the default [output] (vehicles = "controlled")
         if sinks and (controlled.any() or study.output.vehicles != "controlled"):
