@@ -356,9 +356,8 @@ def _rows(k: int, t: float, world: World, parts: list[_GroupStep]) -> StepRows:
         truth = np.array(part.leaders, dtype=object)
         target, mode = log.get("target"), log.get("mode")
         text = [truth if target is None else target, (None,) * n if mode is None else mode, truth]
-        try:
-            block = np.array(text, dtype=object).reshape(len(TEXT_ROWS), n)
-        except ValueError:
+        block = np.array(text, dtype=object)  # ragged (a scalar among them): shape (3,)
+        if block.shape != (len(TEXT_ROWS), n):
             block = np.array([np.broadcast_to(np.asarray(v, object), (n,)) for v in text])
         texts[:, where] = block
     base = (vehicle, world.lane, world.x_m, world.y_m, world.speed_mps, world.accel_mps2)
