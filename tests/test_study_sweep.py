@@ -99,7 +99,9 @@ def test_resume_skips_finished_study_runs(sweep_dir, capsys):
 
 def test_report_draws_the_measures_against_the_share(sweep_dir):
     _, out = sweep_dir
+    table = (out / "summary.csv").read_bytes()
     assert cli.main(["report", str(out)]) == 0
+    assert (out / "summary.csv").read_bytes() == table  # the batch's own table, resumed included
     runs = load_dir(out)
     assert not runs.failed and len(runs.studies) == len(SHARES) * len(MODELS) * len(SEEDS)
     html = (out / "report.html").read_text()

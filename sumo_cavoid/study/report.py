@@ -53,7 +53,8 @@ def write_report(out_dir: Path) -> list[Claim]:
             records, figs = sweep.write_sweep(runs.studies, runs.resolved, out_dir / "figures")
             if records:
                 results.write_csv(out_dir / "sweep.csv", sweep.records_frame(records))
-        results.write_csv(out_dir / "summary.csv", summary_frame(runs))
+        if not (out_dir / "summary.csv").exists():  # a batch's own table (its swept fields,
+            results.write_csv(out_dir / "summary.csv", summary_frame(runs))  # resumed) stays
         results.write_text(out_dir / "report.md", render_markdown([], runs, figs, out_dir))
         results.write_text(out_dir / "report.html", render_html([], runs, figs))
         return []
