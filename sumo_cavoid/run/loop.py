@@ -355,11 +355,10 @@ def _rows(k: int, t: float, world: World, parts: list[_GroupStep]) -> StepRows:
         floats[1:, where] = block
         truth = np.array(part.leaders, dtype=object)
         target, mode = log.get("target"), log.get("mode")
-        text = [truth if target is None else target, (None,) * n if mode is None else mode, truth]
-        block = np.array(text, dtype=object)  # ragged (a scalar among them): shape (3,)
-        if block.shape != (len(TEXT_ROWS), n):
-            block = np.array([np.broadcast_to(np.asarray(v, object), (n,)) for v in text])
-        texts[:, where] = block
+        texts[0, where] = truth if target is None else target  # TEXT_ROWS: target, mode, leader
+        if mode is not None:
+            texts[1, where] = mode
+        texts[2, where] = truth
     base = (vehicle, world.lane, world.x_m, world.y_m, world.speed_mps, world.accel_mps2)
     return StepRows(k, time_s, base, floats, texts, driven, controlled, world.row(EGO_ID))
 
