@@ -225,6 +225,10 @@ class Output:
     period_s: float | None = None
     vehicles: str | tuple[str, ...] = "all"
 
+    def log_every(self, step_s: float) -> int:
+        """Steps between two logged steps of a run at ``step_s``."""
+        return 1 if self.period_s is None else round(self.period_s / step_s)
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -253,8 +257,7 @@ class Scenario:
     @property
     def log_every(self) -> int:
         """Steps between two logged steps (``[output] period_s``)."""
-        period = self.output.period_s
-        return 1 if period is None else round(period / self.step_s)
+        return self.output.log_every(self.step_s)
 
     @property
     def timeseries_format(self) -> Literal["csv", "parquet"]:

@@ -142,8 +142,7 @@ class Study:
     @property
     def log_every(self) -> int:
         """Steps between two logged steps (``[output] period_s``)."""
-        period = self.output.period_s
-        return 1 if period is None else round(period / self.step_s)
+        return self.output.log_every(self.step_s)
 
     @property
     def timeseries_format(self) -> Literal["csv", "parquet"]:

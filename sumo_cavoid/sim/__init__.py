@@ -261,20 +261,27 @@ def launch(
         raise RuntimeError(problem)
     cmd = command(net, route_path, step_s, seed, ssm_file, gui)
     try:
-        if gui or backend == "traci":
-            import contextlib
-            import io
-            import os
-
-            import traci as api
-
-            os.environ.setdefault("SUMO_HOME", sumo_home())
-            with contextlib.redirect_stdout(io.StringIO()):  # its "Retrying in 1 seconds"
-                api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
-        else:
-            api = libsumo()
-            api.start(cmd)
+        api = connect(cmd, "traci" if gui else backend)
     except BaseException:
         tmp.cleanup()
         raise
     return Simulation(api, step_s, ssm_file, tmp, Path(net))
+
+
+def connect(cmd: list[str], backend: Backend) -> ModuleType:
+    """Start SUMO with ``cmd``: in this process (libsumo), or as a process TraCI talks to (a
+    new connection, made the current one); returns the module to drive it with."""
+    if backend == "libsumo":
+        api = libsumo()
+        api.start(cmd)
+        return api
+    import contextlib
+    import io
+    import os
+
+    import traci as api
+
+    os.environ.setdefault("SUMO_HOME", sumo_home())
+    with contextlib.redirect_stdout(io.StringIO()):  # its "Retrying in 1 seconds"
+        api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
+    return api

@@ -10,7 +10,6 @@ the chosen vehicles are switched to.
 from __future__ import annotations
 
 import contextlib
-import io
 import os
 import sys
 import tempfile
@@ -22,7 +21,7 @@ import numpy as np
 from sumo_cavoid.control.interface import World
 from sumo_cavoid.scenario.model import SUMO_MODELS, ScenarioError
 from sumo_cavoid.scenario.study import DEFAULT_VTYPE, Study
-from sumo_cavoid.sim import Backend, Simulation, _labels, libsumo, sumo_binary, sumo_home
+from sumo_cavoid.sim import Backend, Simulation, connect, sumo_binary
 from sumo_cavoid.sim import protocol as tc
 
 TRIPINFO_FILE = "tripinfo.xml"
@@ -105,15 +104,7 @@ def start(study: Study, work_dir: Path, backend: Backend = "libsumo") -> Simulat
     caught = _stderr_kept() if backend == "libsumo" else contextlib.nullcontext(lambda: "")
     with caught as said:
         try:
-            if backend == "traci":
-                import traci as api
-
-                os.environ.setdefault("SUMO_HOME", sumo_home())
-                with contextlib.redirect_stdout(io.StringIO()):  # its "Retrying in 1 seconds"
-                    api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
-            else:
-                api = libsumo()
-                api.start(cmd)
+            api = connect(cmd, backend)
         except Exception as e:  # SUMO refused the user's files: its own message is the error
             log = work_dir / LOG_FILE
             text = said() + "\n" + (log.read_text(errors="replace") if log.exists() else "")
