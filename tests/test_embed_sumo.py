@@ -93,7 +93,8 @@ def test_a_users_libsumo_loop_drives_vehicles_to_the_time_headway_gap(road):
     assert first["f0"] == pytest.approx(4.0, abs=STEP_S + 1e-9)
     assert first["f1"] == pytest.approx(8.0, abs=STEP_S + 1e-9)
     assert collisions == 0
-    # setSpeed with the safety guard off: SUMO delivers the commanded speed exactly
+    # SUMO's car following ignores the leader and no junction holds them: SUMO delivers the
+    # commanded speed exactly
     assert max(delivered) < 1e-6
     for vid in ("f0", "f1"):  # they settle behind a 20 m/s leader at t_h v + d0 = 45 m
         assert speeds[vid] == pytest.approx(LEADER_MPS, abs=0.3)
@@ -118,6 +119,32 @@ def test_the_headway_setting_moves_the_gap_in_a_traci_loop(road):
     for t_h, gap in gap_at.items():
         assert gap == pytest.approx(t_h * LEADER_MPS + 5.0, rel=0.10)
     assert gap_at[3.0] - gap_at[1.2] == pytest.approx(1.8 * LEADER_MPS, rel=0.2)
+
+
+def test_removed_vehicles_are_sumos_to_drive_again(road):
+    """After ``remove`` SUMO's own model brakes for the leader again: with the driver's command
+    or its car-following exemption left behind, the follower would run into a stopping leader."""
+    api = libsumo()
+    api.start(_cmd(road))
+    try:
+        driver = Driver.attach(api)
+        driver.add(["f0", "f1"])
+        while api.simulation.getTime() < 40.0:
+            api.simulationStep()
+            driver.step()
+        assert driver.ids == ("f0", "f1")
+        driver.remove(["f0", "f1"])
+        api.vehicle.setSpeed("lead", 0.0)  # the leader stops (at its type's deceleration)
+        collisions = 0
+        while api.simulation.getTime() < 80.0:
+            api.simulationStep()
+            collisions += len(api.simulation.getCollisions())
+            assert driver.step().ids == ()
+        speeds = [api.vehicle.getSpeed(v) for v in ("lead", "f0", "f1")]
+    finally:
+        api.close()
+    assert collisions == 0
+    assert max(speeds) < 0.1  # all stand, each behind the one ahead
 
 
 def test_vehicles_leave_the_driver_when_they_arrive(road):

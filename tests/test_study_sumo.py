@@ -5,6 +5,7 @@ and trucks, and a signalised crossing."""
 from __future__ import annotations
 
 import subprocess
+import sys
 import textwrap
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -15,7 +16,7 @@ import pytest
 
 from sumo_cavoid import cli
 from sumo_cavoid.scenario import study as st
-from sumo_cavoid.sim.roads import sumo_binary, sumo_env
+from sumo_cavoid.sim.roads import sumo_binary, sumo_env, sumo_home
 from sumo_cavoid.study import traffic
 
 pytestmark = pytest.mark.sumo
@@ -430,3 +431,55 @@ def test_a_sumo_model_study_logs_its_vehicles_with_sumos_leader_as_target(merge,
     closing = led[led["range_rate_mps"] < -0.1]
     want = closing["gap_m"].clip(lower=0.0) / -closing["range_rate_mps"]
     assert np.allclose(closing["ttc_s"], want, rtol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory) -> Path:
+    """A 3 x 3 signalised grid (netgenerate) with random trips (SUMO's randomTrips.py)."""
+    root = tmp_path_factory.mktemp("grid")
+    subprocess.run(
+        [sumo_binary("netgenerate"), "--grid", "--grid.number", "3", "--grid.length", "150",
+         "-L", "2", "--default-junction-type", "traffic_light", "--no-turnarounds", "true",
+         "-o", "g.net.xml"],
+        cwd=root, env=sumo_env(), check=True, capture_output=True,
+    )  # fmt: skip
+    tool = Path(sumo_home()) / "tools" / "randomTrips.py"
+    subprocess.run(
+        [sys.executable, str(tool), "-n", "g.net.xml", "-o", "g.rou.xml", "-e", "150",
+         "-p", "1.2", "--seed", "7", "--fringe-factor", "5", "--validate"],
+        cwd=root, env=sumo_env(), check=True, capture_output=True,
+    )  # fmt: skip
+    return root
+
+
+def test_controlled_vehicles_cross_signalised_junctions_as_sumos_drivers_do(grid, tmp_path):
+    """SUMO's junction model holds every controlled vehicle (docs/studies.md section 5): on a
+    signalised grid with turning traffic, half the vehicles controlled, none has a junction
+    collision (crossing paths) and none is teleported, as with SUMO alone, and the trips end
+    as SUMO's do (a controller that only stopped before links without priority had junction
+    collisions and held turning vehicles indefinitely)."""
+    body = """
+        [sumo]
+        net_file = "g.net.xml"
+        route_files = ["g.rou.xml"]
+        end_s = 260.0
+        step_s = 0.1
+        [control]
+        controller = "cavoid"
+        share = {share}
+        [sensors]
+        radar_fov_deg = 90.0  # the paper's 20 cannot see round a corner node's 90-degree turn
+    """
+    runs = {}
+    for share in (0.0, 0.5):
+        path = _study(grid, f"grid{share:g}", body.format(share=share))
+        runs[share] = traffic.run_study(st.load(path), tmp_path)[0]
+    alone, cavoid = runs[0.0], runs[0.5]
+    assert alone["collisions"] == 0 and alone["vehicles"] >= 100
+    assert cavoid["vehicles"] == alone["vehicles"] and cavoid["controlled"] >= 40
+    crossing = [c for c in cavoid["collision_list"] if c["kind"] == "junction"]
+    assert crossing == []
+    assert cavoid["teleports"] == 0
+    # 150 s of demand and 110 s more: SUMO alone has nearly all through, and longer gaps may
+    # leave a few more on the road at the end; a queue held at a junction leaves dozens
+    assert cavoid["arrived"] >= 0.9 * alone["arrived"]

@@ -24,6 +24,10 @@ from sumo_cavoid.sim import lanemap as sim_lanemap
 from sumo_cavoid.sim.study import StudySimulation
 
 LEADER_RANGE_M = 250.0  # how far ahead SUMO's own lane leader is read (the Observation's truth)
+# SUMO's junction model delivered this much less speed than commanded, summed over the steps
+# since the controller last restarted the vehicle: the controller's own state of it (its plant's
+# speed) no longer matches, so it restarts at SUMO's speed (docs/studies.md section 5)
+HELD_SHORTFALL_MPS = 0.5
 
 
 @dataclass(frozen=True)
@@ -42,7 +46,7 @@ class DriveStep:
 @dataclass
 class _Member:
     set_speed_mps: float | None  # None: the lane's limit times the vehicle's speed factor
-    limits: tuple[float, float, float] | None = None  # max speed, decel, emergency decel
+    max_speed_mps: float | None = None  # None: read from its type when it is taken on
 
 
 class Driver:
@@ -68,9 +72,10 @@ class Driver:
         self._maps = _RouteMaps(simulation, net_file) if net_file is not None else None
         self._members: dict[str, _Member] = {}  # every vehicle to drive, present or not yet
         self._ids: tuple[str, ...] = ()  # those driven now, in the controller's order
-        self._limits = np.zeros((0, 3))  # of ``_ids``, in their order
+        self._max_speed = np.zeros(0)  # of ``_ids``, in their order
         self._wanted = np.zeros(0)  # their set speeds (NaN: the lane's)
-        self._held: set[str] = set()  # vehicles SUMO's junction model held back last step
+        self._sent: tuple[tuple[str, ...], np.ndarray] = ((), np.zeros(0))  # last step's speeds
+        self._shortfall = np.zeros(0)  # of the ids sent, what SUMO held back since the restart
 
     @classmethod
     def attach(
@@ -109,23 +114,23 @@ class Driver:
         self,
         ids: str | Iterable[str],
         set_speed_mps: float | None = None,
-        limits: tuple[float, float, float] | None = None,
+        max_speed_mps: float | None = None,
     ) -> None:
         """Drive these vehicles from the step they are on the road until they leave it.
 
         ``set_speed_mps`` is the cruise speed (v_des); without it, the lane's speed limit times
         the vehicle's speed factor, up to its type's maximum, as SUMO's own drivers aim for.
-        ``limits`` (maximum speed, deceleration, emergency deceleration of the vehicle's type)
-        spares reading them from SUMO when the caller has them.
+        ``max_speed_mps`` (the vehicle's type's maximum) spares reading it from SUMO when the
+        caller has it.
         """
         for vid in [ids] if isinstance(ids, str) else ids:
-            self._members.setdefault(vid, _Member(set_speed_mps, limits))
+            self._members.setdefault(vid, _Member(set_speed_mps, max_speed_mps))
 
     def remove(self, ids: str | Iterable[str]) -> None:
         """Stop driving these vehicles: SUMO's own model drives them again from the next step."""
         for vid in [ids] if isinstance(ids, str) else ids:
             if self._members.pop(vid, None) is not None and vid in self._ids:
-                self.simulation.let_go(vid)
+                self.simulation.let_go(vid, on_road=True)
 
     def step(self) -> DriveStep:
         """Read the state after the caller's ``simulationStep`` and command the next step."""
@@ -154,8 +159,8 @@ class Driver:
         joined.sort(key=world.row)  # in SUMO's order: deterministic
         for vid in joined:
             member = self._members[vid]
-            if member.limits is None:
-                member.limits = self.simulation.vehicle_type(vid)[1:]
+            if member.max_speed_mps is None:
+                member.max_speed_mps = self.simulation.vehicle_type(vid)[1]
             self.simulation.take_on(vid)
             if self.simulation.watch_all_m is None:  # a study subscribes every vehicle's
                 self.simulation.api.vehicle.subscribeLeader(vid, self.leader_range_m)
@@ -163,7 +168,7 @@ class Driver:
         if can_reindex(self.controller):
             self.controller.reindex(ids, world.speed_mps[world.index(ids)])
         self._ids = ids
-        self._limits = np.array([self._members[v].limits for v in ids], float).reshape(-1, 3)
+        self._max_speed = np.array([self._members[v].max_speed_mps for v in ids], float)
         self._wanted = np.array([self._members[v].set_speed_mps or np.nan for v in ids], float)
 
     def drive(
@@ -187,10 +192,11 @@ class Driver:
         else:
             mine, gaps = [leaders[k] for k in index.tolist()], gaps_m[index]
         rows = world.index([v or "" for v in mine])
-        if self._held:
-            held = np.array([v in self._held for v in ids])
+        held = self._held(ids, speed)
+        if held.any():
             _restart(self.controller, ids, held, speed)
-        lane_speed = sim.desired_speeds(ids, self._limits[:, 0])
+        sim.ignore_leaders(ids, mine)
+        lane_speed = sim.desired_speeds(ids, self._max_speed)
         obs = Observation(
             time_s=world.time_s, step_s=dt, mu=self.mu, ids=ids, index=index, world=world,
             set_speed_mps=np.where(np.isnan(self._wanted), lane_speed, self._wanted),
@@ -199,12 +205,26 @@ class Driver:
         )  # fmt: skip
         command = self.controller.step(obs)
         accel = np.asarray(command.accel_mps2, dtype=float)
-        v_next = np.maximum(speed + accel * dt, 0.0)
-        caps = sim.junction_caps(ids, world, index, self._limits[:, 1], self._limits[:, 2])
-        speed_next = np.minimum(v_next, caps)
+        speed_next = np.maximum(speed + accel * dt, 0.0)
         sim.set_speeds(ids, speed_next)
-        self._held = {ids[k] for k in np.flatnonzero(caps < v_next).tolist()}
+        self._sent = (ids, speed_next)
         return DriveStep(world.time_s, ids, accel, speed_next, dict(command.log), obs, tuple(mine))
+
+    def _held(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> np.ndarray:
+        """Which vehicles SUMO's junction model has held back by more than
+        :data:`HELD_SHORTFALL_MPS` in all since their last restart (their shortfall restarts)."""
+        sent_ids, sent = self._sent
+        before = self._shortfall
+        if sent_ids is not ids:  # the group changed: align by id (newcomers were not sent any)
+            at = {v: k for k, v in enumerate(sent_ids)}
+            rows = np.array([at.get(v, -1) for v in ids], dtype=np.intp)
+            known = rows >= 0
+            sent = np.where(known, sent[rows] if len(sent) else 0.0, speed_mps)
+            before = np.where(known, before[rows] if len(before) else 0.0, 0.0)
+        total = before + np.maximum(sent - speed_mps, 0.0)
+        held = total > HELD_SHORTFALL_MPS
+        self._shortfall = np.where(held, 0.0, total)
+        return held
 
 
 def _restart(controller, ids: tuple[str, ...], held: np.ndarray, speed_mps: np.ndarray) -> None:

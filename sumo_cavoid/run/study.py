@@ -4,9 +4,10 @@ one vectorised controller (docs/studies.md section 5).
 Each vehicle SUMO inserts is chosen or not (``Study.chosen``: its type and a seeded hash of its
 id); a chosen one is handed to the controller's :class:`~sumo_cavoid.run.embed.Driver` (or
 switched to SUMO's model) when it appears and let go when it arrives. Every step the driver's
-vehicles get one controller call, their commanded speeds capped where SUMO's junction model holds
-them (``StudySimulation.junction_caps``); the observer is handed the step's state of every
-vehicle, so measures are reduced as the run goes, and the sinks the rows of the time series.
+vehicles get one controller call, and SUMO's junction model holds them where its drivers would
+stop (``StudySimulation.ignore_leaders``: SUMO's car following ignores their leaders); the
+observer is handed the step's state of every vehicle, so measures are reduced as the run goes,
+and the sinks the rows of the time series.
 """
 
 from __future__ import annotations
@@ -108,11 +109,11 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
                 continue
             if study.control.share == 0:
                 break
-            vtype, vmax, decel, emergency = simulation.vehicle_type(vid)
+            vtype, vmax = simulation.vehicle_type(vid)
             if study.chosen(vid, vtype):
                 order.append(vid)
                 if driver is not None:
-                    driver.add(vid, limits=(vmax, decel, emergency))
+                    driver.add(vid, max_speed_mps=vmax)
                 else:  # SUMO's model drives it, with the type's other values
                     vehicle.setType(vid, sim_study.model_type_id(vtype, name))
                     on_road.add(vid)

@@ -18,7 +18,6 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from sumo_cavoid.control.interface import World
 from sumo_cavoid.scenario.model import SUMO_MODELS, ScenarioError
 from sumo_cavoid.scenario.study import DEFAULT_VTYPE, Study
 from sumo_cavoid.sim import Backend, Simulation, connect, sumo_binary
@@ -29,12 +28,14 @@ LOG_FILE = "sumo.log"
 SSM_FILE = "ssm.xml"
 SSM_PET_THRESHOLD_S = 2.0  # SUMO's default: a merging or crossing conflict within 2 s
 MODEL_TYPES_FILE = "model_types.add.xml"
-# A study's controlled vehicles (docs/studies.md section 5): the safe-speed bit (1) is off, so a
-# controller's rear-end collisions are real; the right-of-way (8) and red-light (16) bits stay
-# on. SUMO folds red lights and right of way into that same safe speed, so the study loop also
-# caps the speed before a link SUMO reports closed (:meth:`Simulation.junction_caps`).
-SPEED_MODE_STUDY = 8 | 16
-LINK_STOP_MARGIN_M = 0.1  # a vehicle held at a closed link stops this far before its stop line
+# A study's controlled vehicles (docs/studies.md section 5) keep SUMO's safe speed (bit 1) with its
+# right-of-way (8) and red-light (16) bits, so SUMO's own junction model holds them at red lights,
+# yields and lane ends; the acceleration bounds (2, 4) are off, so a command is delivered exactly.
+# Each one's car following ignores its lane leader (CF_IGNORE_IDS, renewed as leaders change):
+# the leader is the controller's to handle, and a rear-end collision with it stays real.
+SPEED_MODE_STUDY = 1 | 8 | 16
+SPEED_MODE_SUMO = 31  # SUMO's default: every check on
+CF_IGNORE_IDS = "carFollowModel.ignoreIDs"
 TOOL_OPTIONS = (
     "--collision.action", "warn",  # keep both vehicles: the collision is counted, not hidden
     "--collision.mingap-factor", "0",  # physical contact only
@@ -153,82 +154,38 @@ class StudySimulation(Simulation):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._route: dict[str, tuple[str, ...]] = {}  # the controlled vehicles' routes
-        self._leads_to: dict[tuple[str, str], bool] = {}  # (lane, edge): a connection exists
-        self._lane_length: dict[str, float] = {}
+        self._ignored: dict[str, str] = {}  # the leader each one's car following ignores
 
     def take_on(self, vid: str) -> None:
         """A study's controlled vehicle: SUMO keeps its lane changing and junction rules."""
         self.api.vehicle.setSpeedMode(vid, SPEED_MODE_STUDY)
         self.api.vehicle.subscribe(vid, (tc.VAR_ALLOWED_SPEED,))  # merges into its subscription
         self._route[vid] = tuple(self.api.vehicle.getRoute(vid))
+        self._ignored[vid] = ""
 
-    def let_go(self, vid: str) -> None:
+    def let_go(self, vid: str, on_road: bool = False) -> None:
+        """Forget a controlled vehicle; one still ``on_road`` is SUMO's to drive again."""
         self._route.pop(vid, None)
+        if self._ignored.pop(vid, None) is not None and on_road:
+            vehicle = self.api.vehicle
+            vehicle.setParameter(vid, CF_IGNORE_IDS, "")
+            vehicle.setSpeedMode(vid, SPEED_MODE_SUMO)
+            vehicle.setSpeed(vid, -1.0)
+
+    def ignore_leaders(self, ids: tuple[str, ...], leaders: list[str | None]) -> None:
+        """Make each controlled vehicle's car following in SUMO ignore its lane leader (read in
+        the same state SUMO plans the next step from), so SUMO's safe speed holds it only for
+        junctions, red lights, lane ends and other vehicles' right of way."""
+        ignored, set_param = self._ignored, self.api.vehicle.setParameter
+        for vid, leader in zip(ids, leaders, strict=True):
+            leader = leader or ""
+            if ignored[vid] != leader:  # one call per vehicle whose leader changed
+                ignored[vid] = leader
+                set_param(vid, CF_IGNORE_IDS, leader)
 
     def route_of(self, vid: str) -> tuple[str, ...]:
         """A controlled vehicle's route, as it was when it was taken on."""
         return self._route.get(vid, ())
-
-    def _lane_leads_to(self, lane: str, edge: str) -> bool:
-        key = (lane, edge)
-        if key not in self._leads_to:
-            links = self.api.lane.getLinks(lane)
-            self._leads_to[key] = any(link[0].rpartition("_")[0] == edge for link in links)
-        return self._leads_to[key]
-
-    def lane_length_m(self, lane: str) -> float:
-        if lane not in self._lane_length:
-            self._lane_length[lane] = float(self.api.lane.getLength(lane))
-        return self._lane_length[lane]
-
-    def junction_caps(
-        self,
-        ids: tuple[str, ...],
-        world: World,
-        index: np.ndarray,
-        decel_mps2: np.ndarray,
-        emergency_mps2: np.ndarray,
-    ) -> np.ndarray:
-        """The highest speed each vehicle may have after the next step (inf: no limit).
-
-        SUMO's junction model decides; this applies it to vehicles whose safe-speed check is off:
-        before a link without priority for the vehicle (a red light, a minor link that must
-        yield; it passes once SUMO gives it priority or it is too close to stop) or a yellow
-        light the vehicle can stop for at its type's deceleration, and at the end of a lane that
-        does not lead on along the route, the cap is SUMO's own stopping speed (``getStopSpeed``),
-        never below what the type's emergency deceleration reaches in a step (a vehicle too
-        close to stop passes, as SUMO's own vehicles do).
-        """
-        vehicle, dt = self.api.vehicle, self.step_s
-        out = np.full(len(ids), np.inf)
-        speed = world.speed_mps[index]
-        lanes = [world.lane_id[row] for row in index.tolist()]
-        ahead = np.fromiter(map(self.lane_length_m, lanes), float, len(lanes))
-        ahead -= world.lane_pos_m[index]
-        reach = speed * speed / (2.0 * decel_mps2) + speed * dt + 10.0  # the rest can wait
-        for k in np.flatnonzero(ahead <= reach).tolist():
-            vid, v, b = ids[k], float(speed[k]), float(decel_mps2[k])
-            dist, lane_id, stop_at = float(ahead[k]), lanes[k], None
-            if not lane_id.startswith(":"):  # on an edge, not inside a junction
-                route, at = self._route.get(vid, ()), vehicle.getRouteIndex(vid)
-                if 0 <= at < len(route) - 1 and not self._lane_leads_to(lane_id, route[at + 1]):
-                    stop_at = dist  # the lane ends short of the route's next edge
-            # the links ahead along the vehicle's best lanes, with SUMO's verdict for it
-            links = () if stop_at is not None else vehicle.getNextLinks(vid)
-            # a link without priority (red, or a minor link that must yield) is a stop line;
-            # SUMO's own "opened" verdict alone, at the vehicle's approach, leaves queues that
-            # never clear (docs/studies.md section 5)
-            for lane, _via, has_priority, _opened, _foe, state, _dir, length in links:
-                if dist > reach[k]:
-                    break
-                if not has_priority or (state in "yY" and v * v / (2.0 * b) <= dist):
-                    stop_at = dist
-                    break
-                dist += length + self.lane_length_m(lane)
-            if stop_at is not None:
-                cap = vehicle.getStopSpeed(vid, v, max(stop_at - LINK_STOP_MARGIN_M, 0.0))
-                out[k] = max(cap, v - float(emergency_mps2[k]) * dt, 0.0)
-        return out
 
     def departed(self) -> tuple[str, ...]:
         return tuple(self.api.simulation.getDepartedIDList())
@@ -240,10 +197,9 @@ class StudySimulation(Simulation):
         """Vehicles SUMO began to teleport in the last step."""
         return int(self.api.simulation.getStartingTeleportNumber())
 
-    def vehicle_type(self, vid: str) -> tuple[str, float, float, float]:
-        """A vehicle's type id, maximum speed, deceleration and emergency deceleration."""
-        v = self.api.vehicle
-        return (v.getTypeID(vid), v.getMaxSpeed(vid), v.getDecel(vid), v.getEmergencyDecel(vid))
+    def vehicle_type(self, vid: str) -> tuple[str, float]:
+        """A vehicle's type id and maximum speed."""
+        return self.api.vehicle.getTypeID(vid), self.api.vehicle.getMaxSpeed(vid)
 
     def desired_speeds(self, ids: tuple[str, ...], max_speed_mps: np.ndarray) -> np.ndarray:
         """Each vehicle's lane speed limit times its speed factor, up to its type's maximum
