@@ -1,6 +1,7 @@
 """Study files on SUMO scenarios of the user's own (docs/studies.md section 5), on networks built
 here by netconvert from plain XML: a motorway merge with an acceleration lane and flows of cars
-and trucks, and a signalised crossing."""
+and trucks, a signalised crossing; and a signalised grid built by netgenerate, with randomTrips
+demand."""
 
 from __future__ import annotations
 
@@ -456,8 +457,7 @@ def test_controlled_vehicles_cross_signalised_junctions_as_sumos_drivers_do(grid
     """SUMO's junction model holds every controlled vehicle (docs/studies.md section 5): on a
     signalised grid with turning traffic, half the vehicles controlled, none has a junction
     collision (crossing paths) and none is teleported, as with SUMO alone, and the trips end
-    as SUMO's do (a controller that only stopped before links without priority had junction
-    collisions and held turning vehicles indefinitely)."""
+    as SUMO's do: no queue is held at a junction."""
     body = """
         [sumo]
         net_file = "g.net.xml"

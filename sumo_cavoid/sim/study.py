@@ -154,14 +154,15 @@ class StudySimulation(Simulation):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._route: dict[str, tuple[str, ...]] = {}  # the controlled vehicles' routes
-        self._ignored: dict[str, str] = {}  # the leader each one's car following ignores
+        self._ignored: dict[str, str | None] = {}  # the leader each one's car following ignores
+        self._ignored_of: tuple[tuple[str, ...], np.ndarray] = ((), np.zeros(0, dtype=object))
 
     def take_on(self, vid: str) -> None:
         """A study's controlled vehicle: SUMO keeps its lane changing and junction rules."""
         self.api.vehicle.setSpeedMode(vid, SPEED_MODE_STUDY)
         self.api.vehicle.subscribe(vid, (tc.VAR_ALLOWED_SPEED,))  # merges into its subscription
         self._route[vid] = tuple(self.api.vehicle.getRoute(vid))
-        self._ignored[vid] = ""
+        self._ignored[vid] = None
 
     def let_go(self, vid: str, on_road: bool = False) -> None:
         """Forget a controlled vehicle; one still ``on_road`` is SUMO's to drive again."""
@@ -176,12 +177,15 @@ class StudySimulation(Simulation):
         """Make each controlled vehicle's car following in SUMO ignore its lane leader (read in
         the same state SUMO plans the next step from), so SUMO's safe speed holds it only for
         junctions, red lights, lane ends and other vehicles' right of way."""
-        ignored, set_param = self._ignored, self.api.vehicle.setParameter
-        for vid, leader in zip(ids, leaders, strict=True):
-            leader = leader or ""
-            if ignored[vid] != leader:  # one call per vehicle whose leader changed
-                ignored[vid] = leader
-                set_param(vid, CF_IGNORE_IDS, leader)
+        now = np.array(leaders, dtype=object)
+        before_ids, before = self._ignored_of
+        if before_ids is not ids:  # the group changed: what each one ignores, by id
+            before = np.array([self._ignored[v] for v in ids], dtype=object)
+        set_param = self.api.vehicle.setParameter
+        for k in np.flatnonzero(now != before).tolist():  # one call per changed leader
+            self._ignored[ids[k]] = leaders[k]
+            set_param(ids[k], CF_IGNORE_IDS, leaders[k] or "")
+        self._ignored_of = (ids, now)
 
     def route_of(self, vid: str) -> tuple[str, ...]:
         """A controlled vehicle's route, as it was when it was taken on."""
