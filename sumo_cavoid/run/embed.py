@@ -162,8 +162,8 @@ class Driver:
             if member.max_speed_mps is None:
                 member.max_speed_mps = self.simulation.vehicle_type(vid)[1]
             self.simulation.take_on(vid)
-            if self.simulation.watch_all_m is None:  # a study subscribes every vehicle's
-                self.simulation.api.vehicle.subscribeLeader(vid, self.leader_range_m)
+            if self.simulation.watch_all_m is None:  # a study reads every vehicle's
+                self.simulation.watch_leaders((vid,), self.leader_range_m)
         ids = kept + tuple(joined)
         if can_reindex(self.controller):
             self.controller.reindex(ids, world.speed_mps[world.index(ids)])

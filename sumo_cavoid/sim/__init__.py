@@ -4,7 +4,10 @@ libsumo (default) runs SUMO inside this process and is far faster; TraCI talks t
 through a socket and is what lets a user watch a run in sumo-gui. Both modules share one API, so one
 class serves both: the module is a handle passed in, never a global reached for.
 
-Reads are by subscription: every vehicle is subscribed once to the variables the controller
+Through libsumo a step's state is read by one getter call per variable and vehicle: each costs
+about half a microsecond, while a subscription made SUMO's own step several microseconds per
+vehicle dearer (docs/performance.md section 1, "Reading SUMO"). Through TraCI every call is a
+socket round trip, so there every vehicle is subscribed once to the variables the controller
 needs, and one ``getSubscriptionResults`` per vehicle and step returns them.
 """
 
@@ -51,6 +54,31 @@ _SCALARS = itemgetter(tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LA
 _LANE_ID = itemgetter(tc.VAR_LANE_ID)
 
 
+class _Calls:
+    """The per-vehicle functions a step calls, by name. Through libsumo they are its compiled
+    functions themselves: ``libsumo.vehicle.getSpeed`` is a Python function that only passes its
+    arguments on to ``_libsumo.vehicle_getSpeed``, a quarter of each call's cost. (libsumo's
+    ``getLeader`` wrapper turns ``("", -1)`` into None where asked to; the callers take both.)"""
+
+    NAMES = ("getPosition", "getAngle", "getSpeed", "getAcceleration", "getLaneID",
+             "getLanePosition", "getLeader", "getAllowedSpeed", "setSpeed")  # fmt: skip
+
+    def __init__(self, api: ModuleType):
+        compiled = getattr(api, "_libsumo", None)
+        self.libsumo = compiled is not None  # else TraCI: the module, or one of its connections
+        for name in self.NAMES:
+            direct = getattr(compiled, f"vehicle_{name}", None)
+            setattr(self, name, direct or getattr(api.vehicle, name))
+
+
+class _LaneIndex(dict):
+    """A lane's index from its id, ``<edge>_<index>`` in SUMO (internal lanes too), cached."""
+
+    def __missing__(self, lane_id: str) -> int:
+        index = self[lane_id] = int(lane_id.rpartition("_")[2]) if lane_id else -1
+        return index
+
+
 @dataclass(frozen=True)
 class Collision:
     time_s: float
@@ -81,6 +109,10 @@ class Simulation:
         self._results: dict = {}  # the last world()'s subscription results by vehicle
         self._world_ids: tuple[str, ...] = ()  # and its vehicles, with their minGaps
         self._min_gap = np.zeros(0)
+        self._lane_index = _LaneIndex()
+        # libsumo: getters (no subscriptions); TraCI: subscriptions (one round trip per vehicle)
+        self.calls = _Calls(api)
+        self.by_call = self.calls.libsumo
         self.time_s = float(api.simulation.getTime())
 
     def step(self) -> None:
@@ -88,23 +120,41 @@ class Simulation:
         self.time_s = float(self.api.simulation.getTime())
 
     def world(self) -> World:
-        """Every vehicle's state now, from the subscriptions (new vehicles are subscribed here).
+        """Every vehicle's state now (new vehicles' bodies are read, and through TraCI their
+        subscriptions made, here).
 
-        One ``getSubscriptionResults`` per vehicle (libsumo's ``getAllSubscriptionResults``
-        grows faster than linearly: twice as slow at 3000 vehicles), the columns gathered by
-        ``itemgetter`` into three arrays, bodies cached as each vehicle appears.
+        The columns are gathered without a Python loop of ours: through libsumo one ``map`` of a
+        getter over the ids per variable, the lane index from the lane's id (SUMO names a lane
+        ``<edge>_<index>``); through TraCI one ``getSubscriptionResults`` per vehicle
+        (libsumo's ``getAllSubscriptionResults`` grows faster than linearly: twice as slow at
+        3000 vehicles), the columns taken by ``itemgetter``. Bodies are cached as each vehicle
+        appears.
         """
         vehicle = self.api.vehicle
         ids = tuple(vehicle.getIDList())
+        n = len(ids)
         body = self._body
         if not body.keys() >= set(ids):
             self._subscribe_new(ids)
-        rows = list(map(vehicle.getSubscriptionResults, ids))
-        self._results = dict(zip(ids, rows, strict=True))
         self._world_ids = ids
-        # three conversions of lists of tuples, whatever the number of vehicles
-        xy = np.array(list(map(_POSITION, rows)), dtype=float).reshape(-1, 2)
-        values = np.array(list(map(_SCALARS, rows)), dtype=float).reshape(-1, 5)
+        if self.by_call:
+            c = self.calls
+            xy = np.array(list(map(c.getPosition, ids)), dtype=float).reshape(-1, 2)
+            angle = np.fromiter(map(c.getAngle, ids), float, n)
+            speed = np.fromiter(map(c.getSpeed, ids), float, n)
+            accel = np.fromiter(map(c.getAcceleration, ids), float, n)
+            lane_id = tuple(map(c.getLaneID, ids))
+            lane_pos = np.fromiter(map(c.getLanePosition, ids), float, n)
+            lane = np.fromiter(map(self._lane_index.__getitem__, lane_id), int, n)
+        else:
+            rows = list(map(vehicle.getSubscriptionResults, ids))
+            self._results = dict(zip(ids, rows, strict=True))
+            # three conversions of lists of tuples, whatever the number of vehicles
+            xy = np.array(list(map(_POSITION, rows)), dtype=float).reshape(-1, 2)
+            values = np.array(list(map(_SCALARS, rows)), dtype=float).reshape(-1, 5)
+            angle, speed, accel = values[:, 0], values[:, 1], values[:, 2]
+            lane, lane_pos = values[:, 3].astype(int), values[:, 4]
+            lane_id = tuple(map(_LANE_ID, rows))
         dims = np.array(list(map(body.__getitem__, ids)), dtype=float).reshape(-1, 3)
         self._min_gap = dims[:, 2]
         return World(
@@ -112,36 +162,51 @@ class Simulation:
             ids=ids,
             x_m=xy[:, 0],
             y_m=xy[:, 1],
-            heading_rad=np.radians(90.0 - values[:, 0]),
-            speed_mps=values[:, 1],
-            accel_mps2=values[:, 2],
-            lane=values[:, 3].astype(int),
-            lane_pos_m=values[:, 4],
+            heading_rad=np.radians(90.0 - angle),
+            speed_mps=speed,
+            accel_mps2=accel,
+            lane=lane,
+            lane_pos_m=lane_pos,
             length_m=dims[:, 0].copy(),
             width_m=dims[:, 1].copy(),
-            lane_id=tuple(map(_LANE_ID, rows)),
+            lane_id=lane_id,
         )
 
     def _subscribe_new(self, ids: tuple[str, ...]) -> None:
         vehicle, body = self.api.vehicle, self._body
         for vid in ids:
             if vid not in body:
-                vehicle.subscribe(vid, _VARS)
-                if vid in self._watched:  # merges into the same subscription
-                    vehicle.subscribeLeader(vid, self._watched[vid])
-                elif self.watch_all_m is not None:
-                    vehicle.subscribeLeader(vid, self.watch_all_m)
+                if not self.by_call:
+                    vehicle.subscribe(vid, _VARS)
+                    if (dist := self._leader_range(vid)) is not None:
+                        vehicle.subscribeLeader(vid, dist)  # merges into the same subscription
                 body[vid] = (vehicle.getLength(vid), vehicle.getWidth(vid), vehicle.getMinGap(vid))
 
+    def _leader_range(self, vid: str) -> float | None:
+        return self._watched.get(vid, self.watch_all_m)
+
     def watch_leaders(self, ids: tuple[str, ...], dist_m: float) -> None:
-        """Subscribe these vehicles' lane leaders too (call before their first :meth:`world`)."""
+        """Read these vehicles' lane leaders too, up to ``dist_m`` ahead (through TraCI they are
+        subscribed when each vehicle appears, or now if it is on the road already)."""
         self._watched.update(dict.fromkeys(ids, dist_m))
+        if not self.by_call:
+            for vid in ids:
+                if vid in self._body:
+                    self.api.vehicle.subscribeLeader(vid, dist_m)
 
     def leaders(self, ids: tuple[str, ...]) -> tuple[list[str | None], np.ndarray]:
-        """SUMO's own lane leaders of watched vehicles and the bumper-to-bumper gaps, as read by
-        the last :meth:`world` (ground truth for scoring only; NaN: none within range)."""
-        results = self._results
-        pairs = [results[v].get(tc.VAR_LEADER) or _NO_LEADER for v in ids]
+        """SUMO's own lane leaders of watched vehicles and the bumper-to-bumper gaps, in the
+        state of the last :meth:`world` (ground truth for scoring only; NaN: none within range)."""
+        if self.by_call:
+            get_leader, watched, dist = self.calls.getLeader, self._watched, self.watch_all_m
+            ranges = [watched.get(v, dist) for v in ids]
+            pairs = [
+                _NO_LEADER if r is None else get_leader(v, r) or _NO_LEADER
+                for v, r in zip(ids, ranges, strict=True)
+            ]
+        else:
+            results = self._results
+            pairs = [results[v].get(tc.VAR_LEADER) or _NO_LEADER for v in ids]
         if ids is self._world_ids or ids == self._world_ids:
             min_gap = self._min_gap
         else:
@@ -162,7 +227,7 @@ class Simulation:
 
     def set_speeds(self, ids: list[str] | tuple[str, ...], speeds_mps: np.ndarray) -> None:
         """The speed each vehicle has at the end of the next step (held until changed)."""
-        set_speed = self.api.vehicle.setSpeed
+        set_speed = self.calls.setSpeed
         for vid, v in zip(ids, speeds_mps.tolist(), strict=True):
             set_speed(vid, v)
 

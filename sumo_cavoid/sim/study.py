@@ -160,7 +160,8 @@ class StudySimulation(Simulation):
     def take_on(self, vid: str) -> None:
         """A study's controlled vehicle: SUMO keeps its lane changing and junction rules."""
         self.api.vehicle.setSpeedMode(vid, SPEED_MODE_STUDY)
-        self.api.vehicle.subscribe(vid, (tc.VAR_ALLOWED_SPEED,))  # merges into its subscription
+        if not self.by_call:
+            self.api.vehicle.subscribe(vid, (tc.VAR_ALLOWED_SPEED,))  # merges into its subscription
         self._route[vid] = tuple(self.api.vehicle.getRoute(vid))
         self._ignored[vid] = None
 
@@ -207,10 +208,15 @@ class StudySimulation(Simulation):
 
     def desired_speeds(self, ids: tuple[str, ...], max_speed_mps: np.ndarray) -> np.ndarray:
         """Each vehicle's lane speed limit times its speed factor, up to its type's maximum
-        (subscribed by :meth:`take_on`; read directly only in the step a vehicle was taken on)."""
-        res, allowed = self._results, self.api.vehicle.getAllowedSpeed
-        speeds = [res[v].get(tc.VAR_ALLOWED_SPEED) for v in ids]
-        speeds = [allowed(v) if s is None else s for v, s in zip(ids, speeds, strict=True)]
+        (through TraCI subscribed by :meth:`take_on`, and read directly only in the step a
+        vehicle was taken on)."""
+        allowed = self.calls.getAllowedSpeed
+        if self.by_call:
+            speeds = list(map(allowed, ids))
+        else:
+            res = self._results
+            speeds = [res[v].get(tc.VAR_ALLOWED_SPEED) for v in ids]
+            speeds = [allowed(v) if s is None else s for v, s in zip(ids, speeds, strict=True)]
         return np.minimum(np.array(speeds, dtype=float), max_speed_mps)
 
     def expected(self) -> int:
