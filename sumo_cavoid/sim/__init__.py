@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -109,6 +110,7 @@ class Simulation:
         self._results: dict = {}  # the last world()'s subscription results by vehicle
         self._world_ids: tuple[str, ...] = ()  # and its vehicles, with their minGaps
         self._min_gap = np.zeros(0)
+        self._dims = np.zeros((2, 0))
         self._lane_index = _LaneIndex()
         # libsumo: getters (no subscriptions); TraCI: subscriptions (one round trip per vehicle)
         self.calls = _Calls(api)
@@ -133,44 +135,53 @@ class Simulation:
         vehicle = self.api.vehicle
         ids = tuple(vehicle.getIDList())
         n = len(ids)
-        body = self._body
-        if not body.keys() >= set(ids):
-            self._subscribe_new(ids)
-        self._world_ids = ids
+        if ids != self._world_ids:
+            self._new_vehicles(ids)
         if self.by_call:
             c = self.calls
-            xy = np.array(list(map(c.getPosition, ids)), dtype=float).reshape(-1, 2)
-            angle = np.fromiter(map(c.getAngle, ids), float, n)
-            speed = np.fromiter(map(c.getSpeed, ids), float, n)
-            accel = np.fromiter(map(c.getAcceleration, ids), float, n)
+            # one list, one array: at a few vehicles NumPy's per-call cost is what a read costs
+            position = list(map(c.getPosition, ids))
+            values = [p[0] for p in position]
+            values += [p[1] for p in position]
+            for get in (c.getAngle, c.getSpeed, c.getAcceleration, c.getLanePosition):
+                values += map(get, ids)
+            x, y, angle, speed, accel, lane_pos = np.array(values, dtype=float).reshape(6, n)
             lane_id = tuple(map(c.getLaneID, ids))
-            lane_pos = np.fromiter(map(c.getLanePosition, ids), float, n)
             lane = np.fromiter(map(self._lane_index.__getitem__, lane_id), int, n)
         else:
             rows = list(map(vehicle.getSubscriptionResults, ids))
             self._results = dict(zip(ids, rows, strict=True))
             # three conversions of lists of tuples, whatever the number of vehicles
-            xy = np.array(list(map(_POSITION, rows)), dtype=float).reshape(-1, 2)
-            values = np.array(list(map(_SCALARS, rows)), dtype=float).reshape(-1, 5)
-            angle, speed, accel = values[:, 0], values[:, 1], values[:, 2]
-            lane, lane_pos = values[:, 3].astype(int), values[:, 4]
+            x, y = np.array(list(map(_POSITION, rows)), dtype=float).reshape(-1, 2).T
+            values = np.array(list(map(_SCALARS, rows)), dtype=float).reshape(-1, 5).T
+            angle, speed, accel, lane, lane_pos = values
+            lane = lane.astype(int)
             lane_id = tuple(map(_LANE_ID, rows))
-        dims = np.array(list(map(body.__getitem__, ids)), dtype=float).reshape(-1, 3)
-        self._min_gap = dims[:, 2]
+        length, width = self._dims
         return World(
             time_s=self.time_s,
             ids=ids,
-            x_m=xy[:, 0],
-            y_m=xy[:, 1],
+            x_m=x,
+            y_m=y,
             heading_rad=np.radians(90.0 - angle),
             speed_mps=speed,
             accel_mps2=accel,
             lane=lane,
             lane_pos_m=lane_pos,
-            length_m=dims[:, 0].copy(),
-            width_m=dims[:, 1].copy(),
+            length_m=length,
+            width_m=width,
             lane_id=lane_id,
         )
+
+    def _new_vehicles(self, ids: tuple[str, ...]) -> None:
+        """The vehicles on the road changed: read the bodies of new ones (and through TraCI
+        subscribe them), and keep the bodies' columns until the vehicles change again."""
+        if not self._body.keys() >= set(ids):
+            self._subscribe_new(ids)
+        self._world_ids = ids
+        dims = np.array(list(map(self._body.__getitem__, ids)), dtype=float).reshape(-1, 3).T.copy()
+        dims.flags.writeable = False  # shared by every step's World until the vehicles change
+        self._dims, self._min_gap = dims[:2], dims[2]
 
     def _subscribe_new(self, ids: tuple[str, ...]) -> None:
         vehicle, body = self.api.vehicle, self._body
@@ -211,11 +222,10 @@ class Simulation:
             min_gap = self._min_gap
         else:
             min_gap = np.array([self._body[v][2] for v in ids], dtype=float)
-        names, raw = zip(*pairs, strict=True) if pairs else ((), ())
-        found = np.fromiter(map(bool, names), dtype=bool, count=len(names))
         # SUMO's leader gap excludes the minGap
-        gaps = np.where(found, np.array(raw, dtype=float) + min_gap, np.nan)
-        return [name or None for name in names], gaps
+        gaps = np.array([g if name else math.nan for name, g in pairs], dtype=float)
+        gaps += min_gap
+        return [name or None for name, _ in pairs], gaps
 
     def take_control(self, vid: str) -> None:
         """Switch SUMO's safety guard and lane changing off for a vehicle this package drives."""
