@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import json
 import math
 import types
@@ -128,8 +129,7 @@ def build(cls: type[T], table: Mapping[str, Any] | None, where: str) -> T:
     table = {} if table is None else table
     if not isinstance(table, Mapping):
         raise ConfigError(where, "must be a table")
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.init]  # type: ignore[arg-type]
+    hints, names = _fields_of(cls)
     check_keys(table, names, where)
     values = {k: coerce(v, hints[k], join(where, k)) for k, v in table.items()}
     obj = cls(**values)
@@ -158,3 +158,12 @@ def within(obj: Any, name: str, lo: float, hi: float) -> list[tuple[str, str]]:
     if lo <= value <= hi:
         return []
     return [(name, f"must be between {lo:g} and {hi:g}, got {value!r}")]
+
+
+@functools.cache
+def _fields_of(cls: type) -> tuple[dict[str, Any], list[str]]:
+    """A dataclass's resolved type hints and its init fields' names (resolving the hints
+    evaluates every annotation: once per class, not once per table, which for a scenario of
+    thousands of vehicles was most of its loading)."""
+    names = [f.name for f in dataclasses.fields(cls) if f.init]  # type: ignore[arg-type]
+    return typing.get_type_hints(cls), names

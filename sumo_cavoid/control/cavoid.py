@@ -12,6 +12,7 @@ SUMO's own lane leader is never consulted (the loop reads it only to score the s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -107,6 +108,7 @@ class CavoidController:
         self.leader_accel = np.zeros(n)
         self._ids_of: tuple[str, ...] | None = None
         self._ids_none = np.array((None,), dtype=object)
+        self._mu: tuple[float, np.ndarray] = (math.nan, np.zeros(0))
 
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
         """Drive ``ids`` from now on: kept vehicles keep their state (filters, targets, PID,
@@ -163,7 +165,7 @@ class CavoidController:
             )
         if timer is not None:
             timer.lap("other")
-        mu = np.full(self.n, obs.mu)
+        mu = self._mu_of(obs.mu)
         result = plan(
             speed, obs.set_speed_mps, sel.gap_m, leader_speed, mu,
             cfg.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
@@ -193,6 +195,14 @@ class CavoidController:
         if timer is not None:
             timer.lap("other")
         return command
+
+    def _mu_of(self, mu: float) -> np.ndarray:
+        """``mu`` for every vehicle, kept while it and the vehicles are the same (read only)."""
+        if self._mu[0] != mu or self._mu[1].size != self.n:
+            values = np.full(self.n, mu)
+            values.flags.writeable = False
+            self._mu = (mu, values)
+        return self._mu[1]
 
     def _target_ids(self, ids: tuple[str, ...]) -> np.ndarray:
         """The object ids and a trailing None (index -1: no target), kept while ``ids`` is."""

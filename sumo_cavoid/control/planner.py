@@ -408,14 +408,6 @@ def _as_array(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> F
     return np.broadcast_to(np.asarray(value, dtype=float), shape)  # read only, never written
 
 
-def _flat(value: ArrayLike | None, shape: tuple[int, ...], fill: float) -> FloatArray:
-    """``value`` (None: ``fill``) as a flat contiguous float array of ``shape``'s size."""
-    if type(value) is np.ndarray and value.shape == shape and value.dtype == np.float64:
-        if value.ndim == 1 and value.flags.c_contiguous:
-            return value  # the common case: nothing to convert or broadcast (and never written)
-    return np.ascontiguousarray(_as_array(value, shape, fill).ravel())
-
-
 class Readings(NamedTuple):
     """The sensor readings of n vehicles after :func:`sanitise_readings`, flat arrays (a
     NamedTuple, not a dataclass: plan() builds two per call, and this one is cheaper)."""
@@ -685,26 +677,22 @@ def plan(
     - mu non-finite: ``MU_FALLBACK``; every mu is held to ``MU_RANGE``;
     - leader or previous acceleration non-finite: 0, and no jerk limit, respectively.
     """
-    v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
-    shape = v1.shape
-    if any(
-        getattr(x, "shape", None) != shape for x in (set_speed_mps, gap_m, leader_speed_mps, mu)
-    ):
-        shape = np.broadcast_shapes(
-            shape, *map(np.shape, (set_speed_mps, gap_m, leader_speed_mps, mu))
-        )
-    if risk_latched is not None:
-        risk_latched = np.asarray(risk_latched, dtype=float)
-    inputs = [
-        _flat(value, shape, fill)
-        for value, fill in (
-            (v1, 0.0), (set_speed_mps, 0.0), (gap_m, np.nan), (leader_speed_mps, 0.0),
-            (mu, MU_FALLBACK), (leader_accel_mps2, 0.0), (prev_accel_mps2, np.nan),
-            (risk_latched, 0.0),
-        )
-    ]  # fmt: skip
-    n = inputs[0].size
-    k_, c = _plan_constants(params, params.dt_s if dt_s is None else float(dt_s))
+    values = (ego_speed_mps, set_speed_mps, gap_m, leader_speed_mps, mu, leader_accel_mps2,
+              prev_accel_mps2, risk_latched)  # fmt: skip
+    shape = np.shape(ego_speed_mps) or (1,)
+    if any(np.shape(v) not in (shape, ()) for v in values[1:] if v is not None):
+        shape = np.broadcast_shapes(shape, *(np.shape(v) for v in values if v is not None))
+    n = math.prod(shape)
+    # the inputs as the rows of one array (one argument for the kernel, one allocation)
+    inputs = np.empty((len(_PLAN_FILLS), n))
+    for row, value, fill in zip(inputs, values, _PLAN_FILLS, strict=True):
+        if value is None:
+            row.fill(fill)
+        elif len(shape) == 1:
+            row[:] = value  # a scalar, or an array of the vehicles' shape
+        else:
+            row[:] = np.broadcast_to(np.asarray(value, dtype=float), shape).ravel()
+    k_ = _plan_constants(params, params.dt_s if dt_s is None else float(dt_s))
     floats = np.empty((3, n))  # one allocation for the three float outputs
     out = PlanResult(
         accel_mps2=floats[0],
@@ -713,14 +701,17 @@ def plan(
         constraint_active=np.empty(n, dtype=bool),
         d_des_m=floats[2],
     )
-    outputs = (out.accel_mps2, out.cost, out.mode, out.constraint_active, out.d_des_m)
     threads = min(_THREADS[0], numba.config.NUMBA_NUM_THREADS)
     if threads > 1 and n >= PARALLEL_FROM:
         numba.set_num_threads(threads)
-        _plan_kernel_parallel(*inputs, k_, c, *outputs, threads)
+        _plan_kernel_parallel(inputs, k_, floats, out.mode, out.constraint_active, threads)
     else:
-        _plan_kernel(0, n, *inputs, k_, c, *outputs)
+        _plan_kernel(0, n, inputs, k_, floats, out.mode, out.constraint_active)
     return out
+
+
+# plan()'s inputs in the rows of the kernel's input array, and the value of an input not given
+_PLAN_FILLS = (0.0, 0.0, np.nan, 0.0, MU_FALLBACK, 0.0, np.nan, 0.0)
 
 
 # Threads of plan() (docs/performance.md section 1): one unless set, because a batch or a
@@ -739,9 +730,23 @@ def set_threads(count: int) -> None:
     _THREADS[0] = int(count)
 
 
-@functools.lru_cache(maxsize=32)
-def _plan_constants(params: PlannerParams, jerk_dt_s: float) -> tuple[FloatArray, solver.Constants]:
-    """What :func:`_plan_kernel` reads: its parameter array and the solver's constants."""
+def _plan_constants(params: PlannerParams, jerk_dt_s: float) -> FloatArray:
+    """What :func:`_plan_kernel` reads: the parameters, then the solver's constants
+    (:func:`_constants_of`); the last call's, while its arguments are the same (a frozen
+    dataclass hashes all its fields, which cost more than the lookup saved)."""
+    last = _CONSTANTS[0]
+    if last[0] is params and last[1] == jerk_dt_s:
+        return last[2]
+    k_ = _constants_array(params, jerk_dt_s)
+    _CONSTANTS[0] = (params, jerk_dt_s, k_)
+    return k_
+
+
+_CONSTANTS: list[tuple] = [(None, None, None)]
+_K_SOLVER = 21  # where the solver's constants start in the kernel's parameter array
+
+
+def _constants_array(params: PlannerParams, jerk_dt_s: float) -> FloatArray:
     t_sum, half_t2_sum = _horizon_sums(params.horizon_s, params.dt_s)
     p = params
     k_ = np.array([
@@ -750,16 +755,20 @@ def _plan_constants(params: PlannerParams, jerk_dt_s: float) -> tuple[FloatArray
         jerk_dt_s, t_sum, half_t2_sum, p.k_v,
         p.leader_model == "constant_accel", p.comfort == "iso15622",
         p.sigmoid_centre == "s_min", p.standstill_hold,
+        # solver.Constants, in its field order (_constants_of)
+        p.dt_s, round(p.horizon_s / p.dt_s), SIGMOID_SLOPE_PER_M, p.k_v, p.v_eps_mps,
+        p.gap_recovery_s,
     ], dtype=float)  # fmt: skip
-    c = solver.Constants(
-        dt_s=float(p.dt_s),
-        n_steps=round(p.horizon_s / p.dt_s),  # as prediction.horizon_times
-        slope_per_m=SIGMOID_SLOPE_PER_M,
-        k_v=float(p.k_v),
-        v_eps_mps=float(p.v_eps_mps),
-        gap_recovery_s=float(p.gap_recovery_s),
-    )
-    return k_, c
+    k_.flags.writeable = False
+    return k_
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _constants_of(k_):
+    """The solver's constants from :func:`_constants_array` (built inside the kernel: a
+    namedtuple argument costs Numba's dispatch more than the kernel's whole input array)."""
+    b = _K_SOLVER
+    return solver.Constants(k_[b], int(k_[b + 1]), k_[b + 2], k_[b + 3], k_[b + 4], k_[b + 5])
 
 
 def _plan_numpy(
@@ -865,30 +874,31 @@ def _comfort(v, low, high):
 
 
 @_jit
-def _plan_kernel(start, end, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in,
-                 k_, c, accel, cost, mode, active, d_des):  # fmt: skip
-    """plan() for vehicles ``start .. end - 1`` into the output arrays; ``k_`` holds the
-    parameters (_plan_constants)."""
+def _plan_kernel(start, end, inputs, k_, floats, mode, active):
+    """plan() for vehicles ``start .. end - 1`` into the output arrays: ``inputs`` holds plan()'s
+    inputs as rows (_PLAN_FILLS' order), ``k_`` the parameters (_plan_constants), ``floats``
+    the command, cost and d_des as rows."""
+    c = _constants_of(k_)
     size = 2 * c.n_steps + 2
     pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
     w = solver.work(c.n_steps)
     x = np.zeros(solver.N_FIELDS)
+    v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in = inputs
+    accel, cost, d_des = floats[0], floats[1], floats[2]
     for k in range(start, end):
         _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_,
                       c, accel, cost, mode, active, d_des, pts, q1, q2, w, x)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
-def _plan_kernel_parallel(v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_,
-                          c, accel, cost, mode, active, d_des, chunks):  # fmt: skip
+def _plan_kernel_parallel(inputs, k_, floats, mode, active, chunks):
     """:func:`_plan_kernel` on ``chunks`` blocks of vehicles in Numba's threads, each block
     with its own scratch (the same arithmetic per vehicle, so the same results; the serial
     kernel is called, not inlined, so this one compiles in seconds)."""
-    n = v1_in.size
+    n = inputs.shape[1]
     for b in prange(chunks):
         start, end = b * n // chunks, (b + 1) * n // chunks
-        _plan_kernel(start, end, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in,
-                     latched_in, k_, c, accel, cost, mode, active, d_des)  # fmt: skip
+        _plan_kernel(start, end, inputs, k_, floats, mode, active)
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")

@@ -471,9 +471,9 @@ def _track_kernel(
 
 def _per_ego(values: ArrayLike, n: int) -> NDArray[np.float64]:
     """A scalar or ``(n,)`` array as a contiguous float ``(n,)`` array (no copy if it is one)."""
-    if isinstance(values, np.ndarray) and values.dtype == np.float64 and values.shape == (n,):
+    if type(values) is np.ndarray and values.dtype == np.float64 and values.shape == (n,):
         if values.flags.c_contiguous:
             return values
-    if np.ndim(values) == 0:
+    if type(values) is float or np.ndim(values) == 0:
         return np.full(n, float(values))  # type: ignore[arg-type]
     return np.ascontiguousarray(np.broadcast_to(np.asarray(values, dtype=float), (n,)))
