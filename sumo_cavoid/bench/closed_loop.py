@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from sumo_cavoid import scenario
+from sumo_cavoid import scenario, sim
 from sumo_cavoid.bench.controller import StageClock
 from sumo_cavoid.bench.worlds import (
     LANE_WIDTH_M,
@@ -68,8 +69,10 @@ def many_closed_loop(base: scenario.Scenario, n: int, duration_s: float) -> dict
     controller for all: cavoid with a :class:`~sumo_cavoid.bench.controller.StageClock`, for the
     controller's share of the wall time), leaders and neighbours are SUMO's Krauss drivers at
     their speeds with SUMO's checks on (so they never run into the controlled vehicle of the
-    group ahead). The whole user path is timed: subscriptions, ground-truth leaders, the
-    controller, setSpeed and the logging.
+    group ahead). The whole user path is timed: the reads, ground-truth leaders, the
+    controller, setSpeed and the logging. ``sumo_alone_sim_s_per_wall_s`` is SUMO stepping the
+    same route file by itself for as long (every vehicle driven by SUMO, nothing read): what
+    no loop around SUMO can beat.
     """
     traffic = SyntheticTraffic.build(n, np.random.default_rng(n))
     start_m = 50.0  # the first ego's front bumper
@@ -105,6 +108,7 @@ def many_closed_loop(base: scenario.Scenario, n: int, duration_s: float) -> dict
         sc = scenario.from_mapping(data, Path(f"bench_many_{n}.toml"))
         roads.build_network(sc.road)  # built and cached outside the timed run
         result = loop.run(sc)
+        alone_s = _sumo_alone_s(sc)
     finally:  # the timed name must not outlive the measurement (nor show in error messages)
         registry.unregister(TIMED_CONTROLLER)
     wall = result.wall_s
@@ -117,8 +121,22 @@ def many_closed_loop(base: scenario.Scenario, n: int, duration_s: float) -> dict
         "sim_s": sim_s,
         "wall_s": wall,
         "sim_s_per_wall_s": sim_s / wall if wall > 0 else math.inf,
+        "sumo_alone_sim_s_per_wall_s": sc.duration_s / alone_s if alone_s > 0 else math.inf,
         "controller_share": control_s / wall if wall > 0 else 0.0,
         "us_per_vehicle_step": wall / max(steps, 1) / n * 1e6,
         "collisions": len(result.collisions),
         "ended_early": result.ended_early,
     }
+
+
+def _sumo_alone_s(sc: scenario.Scenario) -> float:
+    """Wall seconds of SUMO stepping ``sc``'s files by itself (started as a run starts it)."""
+    simulation = sim.start(sc)
+    try:
+        t0 = time.perf_counter()
+        for _ in range(sc.steps + 1):
+            simulation.step()
+        return time.perf_counter() - t0
+    finally:
+        simulation.close()
+        simulation.cleanup()

@@ -1,7 +1,7 @@
 """SUMO's own cost per vehicle per step: its ACC driving, and vehicles commanded by ``setSpeed``.
 
 The setSpeed case is what the co-simulation loop pays on top of the controller: SUMO's step plus
-the subscription read and one ``setSpeed`` per vehicle. Both start SUMO exactly as a run does
+the world read and one ``setSpeed`` per vehicle. Both start SUMO exactly as a run does
 (:func:`sumo_cavoid.sim.launch`, :mod:`sumo_cavoid.sim.routes`).
 """
 
@@ -87,7 +87,7 @@ def sumo_cost(n: int, steps: int, warmup_steps: int) -> dict[str, Any]:
         step_t, read_t, write_t = [], [], []
         for k in range(warmup_steps + steps):
             t0 = time.perf_counter()
-            world = simulation.world()  # subscriptions, as the loop reads them
+            world = simulation.world()  # as the loop reads it
             t1 = time.perf_counter()
             simulation.set_speeds(ids, speeds)
             t2 = time.perf_counter()
@@ -100,7 +100,7 @@ def sumo_cost(n: int, steps: int, warmup_steps: int) -> dict[str, Any]:
     per = 1e6 / n
     out["setspeed_vehicles"] = len(world.ids)
     out["setspeed_step_us_per_vehicle_step"] = float(np.median(step_t)) * per
-    # reading the world (one bulk subscription read) and writing speeds (one setSpeed per
+    # reading the world (the getters of sim.Simulation.world) and writing speeds (one setSpeed per
     # vehicle, the call SUMO's API forces), each on its own
     out["setspeed_read_us_per_vehicle_step"] = float(np.median(read_t)) * per
     out["setspeed_write_us_per_vehicle_step"] = float(np.median(write_t)) * per

@@ -25,7 +25,7 @@ def ratios(out: dict[str, Any]) -> dict[str, Any]:
         if ctrl is not None and acc > 0:
             r["controller_per_acc"][key] = ctrl["us_per_vehicle_step"] / acc
             # What one controlled vehicle costs in the co-simulation (controller + SUMO step +
-            # subscriptions + setSpeed) against one vehicle SUMO drives itself with its ACC.
+            # the reads + setSpeed) against one vehicle SUMO drives itself with its ACC.
             r["loop_per_acc"][key] = (
                 ctrl["us_per_vehicle_step"] + sumo["setspeed_us_per_vehicle_step"]
             ) / acc
@@ -88,7 +88,7 @@ def format_table(out: dict[str, Any]) -> str:
         "",
         "## SUMO per vehicle per step [µs]",
         "",
-        "| N | ACC (SUMO's model) | setSpeed: SUMO step | read (subscriptions) | write (setSpeed) "
+        "| N | ACC (SUMO's model) | setSpeed: SUMO step | read (world) | write (setSpeed) "
         "| setSpeed total | controller / ACC | co-sim vehicle / ACC |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
@@ -135,18 +135,20 @@ def format_table(out: dict[str, Any]) -> str:
         "",
         "## Closed loop: simulated seconds per wall second",
         "",
-        "| run | controlled | sim s | wall s | sim s / wall s | controller share | collisions |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| run | controlled | sim s | wall s | sim s / wall s | SUMO alone: sim s / wall s "
+        "| controller share | collisions |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, p in out["closed_loop"]["paper"].items():
         lines.append(
             f"| {name} | 1 | {_fmt(p['sim_s'])} | {_fmt(p['wall_s'])} | "
-            f"{_fmt(p['sim_s_per_wall_s'])} | - | {p['collisions']} |"
+            f"{_fmt(p['sim_s_per_wall_s'])} | - | - | {p['collisions']} |"
         )
     for c in out["closed_loop"]["many"].values():
         lines.append(
             f"| multi-vehicle co-sim ({c['vehicles']} vehicles) | {c['n']} | {_fmt(c['sim_s'])} | "
             f"{_fmt(c['wall_s'])} | {_fmt(c['sim_s_per_wall_s'])} | "
+            f"{_fmt(c.get('sumo_alone_sim_s_per_wall_s'))} | "
             f"{_fmt(100 * c['controller_share'])} % | {c['collisions']} |"
         )
     lines += _traffic_lines(out)

@@ -1,7 +1,7 @@
 """Driving vehicles with a controller from one's own libsumo or TraCI loop (docs/api.md section 1).
 
 The caller starts SUMO and steps it. After each ``simulationStep`` one :meth:`Driver.step` reads
-every vehicle's state (the subscriptions, read in bulk), asks the controller for the acceleration
+every vehicle's state (``sim.Simulation.world``), asks the controller for the acceleration
 of each driven vehicle over the next step, and tells SUMO the speed each must have at its end.
 Driven vehicles keep SUMO's lane changing and junction rules while the controller drives them
 longitudinally, as a study's controlled vehicles do: the study loop drives its controlled vehicles

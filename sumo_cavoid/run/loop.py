@@ -216,7 +216,7 @@ def _groups(simulation: sim.Simulation, scenario: Scenario) -> list[_Group]:
             else:
                 simulation.take_control(vid)
         # the ground truth the selection is scored against: SUMO's lane leader within radar
-        # range (subscribed when each vehicle first appears, so later arrivals get it too)
+        # range (later arrivals included)
         simulation.watch_leaders(tuple(members), scenario.sensors.radar_range_m)
         factory = None if name in SUMO_MODELS else registry.resolve(name)
         groups.append(_Group(members, factory(scenario, ids) if factory else None, ids))
