@@ -452,3 +452,61 @@ def test_the_world_names_each_vehicles_lane_and_the_map_has_the_roads_lanes(tmp_
         span = slice(m.first[m.chain[k]], m.first[m.chain[k] + 1])
         assert m.y[span] == pytest.approx(np.full(m.y[span].size, y), abs=1e-4)
         assert m.s[span][-1] == pytest.approx(3000.0, abs=1e-3)
+
+
+def test_libsumo_getters_read_what_tracis_subscriptions_read(tmp_path):
+    """Through libsumo a step is read by getter calls, through TraCI by subscriptions
+    (docs/performance.md section 1, "Reading SUMO"): stepped side by side on a signalised grid
+    with turning traffic (internal lanes, lane changes, vehicles coming and going), both give
+    the same world and the same lane leaders, and the lane index read from the lane's id is
+    SUMO's own ``getLaneIndex``."""
+    from sumo_cavoid import sim
+    from sumo_cavoid.sim.roads import sumo_binary, sumo_env, sumo_home
+
+    subprocess.run(
+        [sumo_binary("netgenerate"), "--grid", "--grid.number", "3", "--grid.length", "120",
+         "-L", "2", "--default-junction-type", "traffic_light", "-o", "g.net.xml"],
+        cwd=tmp_path, env=sumo_env(), check=True, capture_output=True,
+    )  # fmt: skip
+    subprocess.run(
+        [sys.executable, str(Path(sumo_home()) / "tools" / "randomTrips.py"), "-n", "g.net.xml",
+         "-o", "g.rou.xml", "-e", "60", "-p", "1", "--seed", "3", "--validate"],
+        cwd=tmp_path, env=sumo_env(), check=True, capture_output=True,
+    )  # fmt: skip
+    routes = (tmp_path / "g.rou.xml").read_text()
+    runs = [sim.launch(tmp_path / "g.net.xml", lambda _ssm: routes, 0.1, backend=b)
+            for b in ("libsumo", "traci")]  # fmt: skip
+    fields = ("x_m", "y_m", "heading_rad", "speed_mps", "accel_mps2", "lane", "lane_pos_m",
+              "length_m", "width_m")  # fmt: skip
+    try:
+        assert runs[0].by_call and not runs[1].by_call
+        for s in runs:
+            s.watch_all_m = 80.0
+        internal = changed = 0
+        lanes: dict[str, str] = {}
+        for _ in range(600):
+            worlds = []
+            for s in runs:
+                s.step()
+                worlds.append(s.world())
+            a, b = worlds
+            assert a.ids == b.ids and a.lane_id == b.lane_id
+            for name in fields:
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+            index = [runs[0].api.vehicle.getLaneIndex(v) for v in a.ids]
+            assert a.lane.tolist() == index
+            (la, ga), (lb, gb) = (s.leaders(a.ids) for s in runs)
+            assert la == lb
+            np.testing.assert_array_equal(ga, gb)
+            internal += sum(lane.startswith(":") for lane in a.lane_id)
+            changed += sum(
+                lanes.get(v, lane) != lane
+                and lanes[v].rpartition("_")[0] == lane.rpartition("_")[0]
+                for v, lane in zip(a.ids, a.lane_id, strict=True)
+            )
+            lanes = dict(zip(a.ids, a.lane_id, strict=True))
+        assert internal > 100 and changed > 0  # the grid's junctions and lane changes were read
+    finally:
+        for s in runs:
+            s.close()
+            s.cleanup()

@@ -108,8 +108,7 @@ class Simulation:
         self._watched: dict[str, float] = {}  # vehicles whose lane leader is subscribed too
         self.watch_all_m: float | None = None  # a study: every vehicle's leader within this
         self._results: dict = {}  # the last world()'s subscription results by vehicle
-        self._world_ids: tuple[str, ...] = ()  # and its vehicles, with their minGaps
-        self._min_gap = np.zeros(0)
+        self._world_ids: tuple[str, ...] = ()  # and its vehicles
         self._dims = np.zeros((2, 0))
         self._lane_index = _LaneIndex()
         # libsumo: getters (no subscriptions); TraCI: subscriptions (one round trip per vehicle)
@@ -181,7 +180,7 @@ class Simulation:
         self._world_ids = ids
         dims = np.array(list(map(self._body.__getitem__, ids)), dtype=float).reshape(-1, 3).T.copy()
         dims.flags.writeable = False  # shared by every step's World until the vehicles change
-        self._dims, self._min_gap = dims[:2], dims[2]
+        self._dims = dims[:2]
 
     def _subscribe_new(self, ids: tuple[str, ...]) -> None:
         vehicle, body = self.api.vehicle, self._body
@@ -218,14 +217,12 @@ class Simulation:
         else:
             results = self._results
             pairs = [results[v].get(tc.VAR_LEADER) or _NO_LEADER for v in ids]
-        if ids is self._world_ids or ids == self._world_ids:
-            min_gap = self._min_gap
-        else:
-            min_gap = np.array([self._body[v][2] for v in ids], dtype=float)
-        # SUMO's leader gap excludes the minGap
-        gaps = np.array([g if name else math.nan for name, g in pairs], dtype=float)
-        gaps += min_gap
-        return [name or None for name, _ in pairs], gaps
+        # SUMO's leader gap excludes the minGap; one Python pass and one array, whatever n
+        body = self._body
+        gaps = [
+            g + body[v][2] if name else math.nan for (name, g), v in zip(pairs, ids, strict=True)
+        ]
+        return [name or None for name, _ in pairs], np.array(gaps, dtype=float)
 
     def take_control(self, vid: str) -> None:
         """Switch SUMO's safety guard and lane changing off for a vehicle this package drives."""
