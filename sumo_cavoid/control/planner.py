@@ -680,18 +680,21 @@ def plan(
     values = (ego_speed_mps, set_speed_mps, gap_m, leader_speed_mps, mu, leader_accel_mps2,
               prev_accel_mps2, risk_latched)  # fmt: skip
     shape = np.shape(ego_speed_mps) or (1,)
-    if any(np.shape(v) not in (shape, ()) for v in values[1:] if v is not None):
-        shape = np.broadcast_shapes(shape, *(np.shape(v) for v in values if v is not None))
+    for v in values:  # the usual call: arrays of one shape, floats and Nones (no broadcasting)
+        if not (v is None or type(v) is float or (type(v) is np.ndarray and v.shape == shape)):
+            shape = np.broadcast_shapes(shape, *(np.shape(v) for v in values if v is not None))
+            break
     n = math.prod(shape)
     # the inputs as the rows of one array (one argument for the kernel, one allocation)
     inputs = np.empty((len(_PLAN_FILLS), n))
-    for row, value, fill in zip(inputs, values, _PLAN_FILLS, strict=True):
+    flat = len(shape) == 1
+    for r, value in enumerate(values):
         if value is None:
-            row.fill(fill)
-        elif len(shape) == 1:
-            row[:] = value  # a scalar, or an array of the vehicles' shape
+            inputs[r] = _PLAN_FILLS[r]
+        elif flat:
+            inputs[r] = value  # a scalar, or an array of the vehicles' shape
         else:
-            row[:] = np.broadcast_to(np.asarray(value, dtype=float), shape).ravel()
+            inputs[r] = np.broadcast_to(np.asarray(value, dtype=float), shape).ravel()
     k_ = _plan_constants(params, params.dt_s if dt_s is None else float(dt_s))
     floats = np.empty((3, n))  # one allocation for the three float outputs
     out = PlanResult(
