@@ -197,11 +197,10 @@ class CavoidController:
         return command
 
     def _mu_of(self, mu: float) -> np.ndarray:
-        """``mu`` for every vehicle, kept while it and the vehicles are the same (read only)."""
+        """``mu`` for every vehicle, kept while it and the vehicles are the same (the planner
+        and the plant only read it; writable, as a read-only array compiles a kernel again)."""
         if self._mu[0] != mu or self._mu[1].size != self.n:
-            values = np.full(self.n, mu)
-            values.flags.writeable = False
-            self._mu = (mu, values)
+            self._mu = (mu, np.full(self.n, mu))
         return self._mu[1]
 
     def _target_ids(self, ids: tuple[str, ...]) -> np.ndarray:

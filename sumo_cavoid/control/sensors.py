@@ -309,7 +309,7 @@ def radar_arrays(
         keep = j != exclude[i]
         i, j = i[keep], j[keep]
     k = i.size
-    noise = np.zeros((4, 0))
+    noise = _NO_NOISE
     if (
         params.range_noise_m
         or params.bearing_noise_deg
@@ -332,6 +332,11 @@ def radar_arrays(
     )  # fmt: skip
     return Detections((n, m), ego, obj, rho, theta, rate)
 
+
+# The noise-free scan's draws (range, bearing, rate, dropout) and yaw rate's: empty, so never
+# written (and writable: a read-only array would compile the kernels a second time).
+_NO_NOISE = np.zeros((4, 0))
+_NO_YAW_NOISE = np.zeros(0)
 
 # The kernels return few arrays: each one returned costs Numba about a microsecond.
 _jit = njit(cache=True, nogil=True, error_model="numpy")
@@ -635,7 +640,7 @@ class CurvatureEstimator:
         yaw, n = self.yaw, self._c.size
         h = np.asarray(heading_rad, dtype=float).reshape(n)
         v = np.asarray(speed_mps, dtype=float).reshape(n)
-        noise = np.zeros(0)
+        noise = _NO_YAW_NOISE
         if yaw.params.yaw_rate_noise_radps > 0.0:
             noise = yaw.params.yaw_rate_noise_radps * yaw.rng.standard_normal(n)
         _curvature_kernel(

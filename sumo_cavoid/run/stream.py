@@ -167,7 +167,14 @@ class FrameSink(_Chunked):
     def __init__(self, scenario: Scenario) -> None:
         super().__init__(scenario)
         self.kept: list[dict[str, np.ndarray]] = []
-        self.frame = frame(None)
+        self._frame: pd.DataFrame | None = None
+
+    @property
+    def frame(self) -> pd.DataFrame:
+        """The time series; empty before a successful close (built then: a frame costs ms)."""
+        if self._frame is None:
+            self._frame = frame(None)
+        return self._frame
 
     def _write(self, chunk):
         if chunk is not None:
@@ -177,7 +184,7 @@ class FrameSink(_Chunked):
         if ok:
             self.flush()
             kept = self.kept
-            self.frame = frame(
+            self._frame = frame(
                 {c: np.concatenate([k[c] for k in kept]) for c in COLUMNS} if kept else None
             )
         self.kept = []
