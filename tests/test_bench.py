@@ -46,6 +46,9 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert many and all(m["sim_s"] > 0 for m in many.values())
     # the controller runs inside the timed loop, which also starts SUMO and logs
     assert all(0.0 < m["controller_share"] < 1.0 for m in many.values())
+    # SUMO alone on the same route file: SUMO's steps without anything around them, so faster
+    # than the loop that contains them (the loop also starts SUMO and runs the controller)
+    assert all(m["sumo_alone_sim_s_per_wall_s"] > m["sim_s_per_wall_s"] for m in many.values())
     assert set(out["ratios"]["controller_per_acc"]) == set(out["sumo"]) & set(out["controller"])
 
     for s in out["sumo"].values():  # the SUMO I/O on its own: reading plus writing
