@@ -762,6 +762,8 @@ def _constants_array(params: PlannerParams, jerk_dt_s: float) -> FloatArray:
         p.dt_s, round(p.horizon_s / p.dt_s), SIGMOID_SLOPE_PER_M, p.k_v, p.v_eps_mps,
         p.gap_recovery_s,
     ], dtype=float)  # fmt: skip
+    if k_.size != _K_SOLVER + len(solver.Constants._fields):  # a parameter added above them
+        raise AssertionError(f"_K_SOLVER is {_K_SOLVER}; the solver's constants start elsewhere")
     k_.flags.writeable = False
     return k_
 

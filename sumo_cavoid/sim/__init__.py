@@ -105,9 +105,9 @@ class Simulation:
         self.ssm_file = ssm_file
         self._tmp = tmp
         self._body: dict[str, tuple[float, float, float]] = {}  # length, width, minGap
-        self._watched: dict[str, float] = {}  # vehicles whose lane leader is subscribed too
+        self._watched: dict[str, float] = {}  # vehicles whose lane leader is read too, and range
         self.watch_all_m: float | None = None  # a study: every vehicle's leader within this
-        self._results: dict = {}  # the last world()'s subscription results by vehicle
+        self._results: dict = {}  # TraCI: the last world()'s subscription results by vehicle
         self._world_ids: tuple[str, ...] = ()  # and its vehicles
         self._dims = np.zeros((2, 0))
         self._lane_index = _LaneIndex()
