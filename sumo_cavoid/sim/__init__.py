@@ -113,6 +113,8 @@ class Simulation:
         self._lane_index = _LaneIndex()
         # libsumo: getters (no subscriptions); TraCI: subscriptions (one round trip per vehicle)
         self.calls = _Calls(api)
+        self._dt = float(api.simulation.getDeltaT())  # SUMO's TS, for the accelerations
+        self._last_speeds: tuple[tuple[str, ...], np.ndarray, float] = ((), np.zeros(0), math.nan)
         self.by_call = self.calls.libsumo
         self.time_s = float(api.simulation.getTime())
 
@@ -126,10 +128,10 @@ class Simulation:
 
         The columns are gathered without a Python loop of ours: through libsumo one ``map`` of a
         getter over the ids per variable, the lane index from the lane's id (SUMO names a lane
-        ``<edge>_<index>``); through TraCI one ``getSubscriptionResults`` per vehicle
-        (libsumo's ``getAllSubscriptionResults`` grows faster than linearly: twice as slow at
-        3000 vehicles), the columns taken by ``itemgetter``. Bodies are cached as each vehicle
-        appears.
+        ``<edge>_<index>``), the acceleration from the speeds (:meth:`_accelerations`); through
+        TraCI one ``getSubscriptionResults`` per vehicle (libsumo's ``getAllSubscriptionResults``
+        grows faster than linearly: twice as slow at 3000 vehicles), the columns taken by
+        ``itemgetter``. Bodies are cached as each vehicle appears.
         """
         vehicle = self.api.vehicle
         ids = tuple(vehicle.getIDList())
@@ -142,9 +144,10 @@ class Simulation:
             position = list(map(c.getPosition, ids))
             values = [p[0] for p in position]
             values += [p[1] for p in position]
-            for get in (c.getAngle, c.getSpeed, c.getAcceleration, c.getLanePosition):
+            for get in (c.getAngle, c.getSpeed, c.getLanePosition):
                 values += map(get, ids)
-            x, y, angle, speed, accel, lane_pos = np.array(values, dtype=float).reshape(6, n)
+            x, y, angle, speed, lane_pos = np.array(values, dtype=float).reshape(5, n)
+            accel = self._accelerations(ids, speed)
             lane_id = tuple(map(c.getLaneID, ids))
             lane = np.fromiter(map(self._lane_index.__getitem__, lane_id), int, n)
         else:
@@ -171,6 +174,25 @@ class Simulation:
             width_m=width,
             lane_id=lane_id,
         )
+
+    def _accelerations(self, ids: tuple[str, ...], speed: np.ndarray) -> np.ndarray:
+        """Each vehicle's acceleration over the last step: SUMO's own ``(v - v_before) / TS``
+        (``MSVehicle::executeMove``), from the speeds this read and the last one, bit for bit;
+        read from SUMO for a vehicle the last read did not see, or after more than one step."""
+        last_ids, last_speed, last_time = self._last_speeds
+        self._last_speeds = (ids, speed, self.time_s)
+        if not abs(self.time_s - last_time - self._dt) <= 1e-9:  # not the next step (or the first)
+            return np.fromiter(map(self.calls.getAcceleration, ids), float, len(ids))
+        if ids == last_ids:
+            return (speed - last_speed) / self._dt
+        row = {vid: k for k, vid in enumerate(last_ids)}
+        rows = [row.get(vid, -1) for vid in ids]
+        get = self.calls.getAcceleration
+        return np.array(
+            [(v - last_speed[r]) / self._dt if r >= 0 else get(vid)
+             for vid, v, r in zip(ids, speed.tolist(), rows, strict=True)],
+            dtype=float,
+        )  # fmt: skip
 
     def _new_vehicles(self, ids: tuple[str, ...]) -> None:
         """The vehicles on the road changed: read the bodies of new ones (and through TraCI
