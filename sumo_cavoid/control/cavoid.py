@@ -85,7 +85,7 @@ def from_scenario(scenario: Any, ids: tuple[str, ...]) -> CavoidController:
 class CavoidController:
     """The paper's controller for the vehicles ``ids`` (``controller = "cavoid"``)."""
 
-    VEHICLE_STATE = ("prev_a_des", "risk_latched", "leader_id", "leader_speed", "leader_accel")
+    VEHICLE_STATE = ("prev_a_des", "risk_latched", "leader_speed", "leader_accel")
     VEHICLE_PARTS = ("curvature", "tracker", "actuator")
 
     def __init__(
@@ -103,12 +103,12 @@ class CavoidController:
         self.actuator = None  # built at the first step, from the speed SUMO reports
         self.prev_a_des = np.zeros(n)
         self.risk_latched = np.zeros(n, dtype=bool)  # the last step was Mode.RISK
-        self.leader_id = np.full(n, None, dtype=object)  # whom the leader estimate is of
         self.leader_speed = np.full(n, np.nan)
         self.leader_accel = np.zeros(n)
         self._ids_of: tuple[str, ...] | None = None
         self._ids_none = np.array((None,), dtype=object)
         self._mu: tuple[float, np.ndarray] = (math.nan, np.zeros(0))
+        self._gains: tuple[float, float, float] = (math.nan, 0.0, 0.0)  # dt, alpha, beta
 
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
         """Drive ``ids`` from now on: kept vehicles keep their state (filters, targets, PID,
@@ -161,7 +161,7 @@ class CavoidController:
         leader_accel = None  # the paper's constant-speed leader needs no acceleration estimate
         if cfg.planner.leader_model == "constant_accel":
             leader_accel = self._leader_accel(
-                target, speed + sel.range_rate_mps, sel.held, obs.step_s
+                sel.same, speed + sel.range_rate_mps, sel.held, obs.step_s
             )
         if timer is not None:
             timer.lap("other")
@@ -235,23 +235,25 @@ class CavoidController:
         return make_actuator(cfg.actuation, cfg.actuation_params, self.n, cfg.step_s, speed_mps)
 
     def _leader_accel(
-        self, target: np.ndarray, speed_mps: np.ndarray, held: np.ndarray, dt: float
+        self, same_target: np.ndarray, speed_mps: np.ndarray, held: np.ndarray, dt: float
     ) -> np.ndarray:
         """The target's acceleration: an alpha-beta filter on its measured speed (ego speed +
         range rate), docs/method.md section 3.
 
         Critically damped (double pole ``p = exp(-dt / LEADER_FILTER_TIME_CONSTANT_S)``:
         ``alpha = 1 - p^2``, ``beta = (1 - p)^2``). A held target (a dropout) is predicted, not
-        measured; a new target starts at its measured speed with acceleration 0, so a target
-        switch (a cut-in, a cut-out) never reads as a jump of the range rate.
+        measured; a new target (``same_target`` False: the tracker's) starts at its measured
+        speed with acceleration 0, so a target switch (a cut-in, a cut-out) never reads as a
+        jump of the range rate.
         """
-        p = np.exp(-dt / LEADER_FILTER_TIME_CONSTANT_S)
-        alpha, beta = 1.0 - p * p, (1.0 - p) ** 2
-        seen = np.isfinite(speed_mps) & (target != None)  # noqa: E711 (elementwise)
-        same = seen & (target == self.leader_id) & np.isfinite(self.leader_speed)
+        if self._gains[0] != dt:
+            p = np.exp(-dt / LEADER_FILTER_TIME_CONSTANT_S)
+            self._gains = (dt, 1.0 - p * p, (1.0 - p) ** 2)
+        _, alpha, beta = self._gains
+        same = same_target & np.isfinite(speed_mps)
+        same &= np.isfinite(self.leader_speed)
         predicted = self.leader_speed + self.leader_accel * dt
         residual = np.where(same & ~held, speed_mps - predicted, 0.0)
         self.leader_speed = np.where(same, predicted + alpha * residual, speed_mps)
         self.leader_accel = np.where(same, self.leader_accel + beta * residual / dt, 0.0)
-        self.leader_id = np.where(seen, target, None)
         return self.leader_accel

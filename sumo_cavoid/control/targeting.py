@@ -119,6 +119,9 @@ class Selection:
         the compensation mode, it says why this object won.
     held : bool array
         True where the target was not measured this step and its gap is a prediction.
+    same : bool array
+        True where the target is the one selected in the last step (False for a new target,
+        after a switch, and without one): what a filter of the target's motion may carry over.
     """
 
     index: NDArray[np.int64]
@@ -126,6 +129,7 @@ class Selection:
     range_rate_mps: NDArray[np.float64]
     lateral_m: NDArray[np.float64]
     held: NDArray[np.bool_]
+    same: NDArray[np.bool_]
 
     @property
     def has_target(self) -> NDArray[np.bool_]:
@@ -297,7 +301,11 @@ class TargetTracker:
         self._index_of = None if known is None else self._ids_of
         self._gap, self._rate, self._lateral = last[0], last[1], last[2]  # the caller's are copies
         self._target_speed, self._unseen_s = target_speed, unseen_s
-        return Selection(index=col, gap_m=gap, range_rate_mps=rate, lateral_m=lat, held=held)
+        same = col >= 0
+        same &= col == prev
+        return Selection(
+            index=col, gap_m=gap, range_rate_mps=rate, lateral_m=lat, held=held, same=same
+        )
 
     def _select_numpy(self, detections, c, mode, w, v_ego, placement, prev):
         """The NumPy reference of ``_track_kernel`` (tests/test_targeting_compiled.py)."""
