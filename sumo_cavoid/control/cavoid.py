@@ -222,7 +222,8 @@ class CavoidController:
         A detection goes back to the network frame through the radar's own pose; the ego's
         place on its path is SUMO's lane and lane position (its front bumper's).
         """
-        lane = lane_map.lookup([world.lane_id[r] for r in i])
+        lane_ids = world.lane_id
+        lane = lane_map.lookup([lane_ids[r] for r in i.tolist()])
         e = det.ego
         bearing = heading_rad[e] + det.theta_rad
         px = world.x_m[i][e] + det.rho_m * np.cos(bearing)

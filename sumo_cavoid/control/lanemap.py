@@ -173,6 +173,7 @@ class LaneMap:
     first: NDArray[np.int64]
     spacing_m: float = SPACING_M
     _index: dict[str, int] = field(default_factory=dict, repr=False)
+    _pairs: dict[tuple[int, str], int] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def from_lanes(cls, lanes: Sequence[Lane], spacing_m: float = SPACING_M) -> LaneMap:
@@ -319,12 +320,14 @@ class BoundLaneMap:
     routes: tuple[int, ...]  # each ego's route key
 
     def lookup(self, lane_ids: Sequence[str]) -> NDArray[np.int64]:
-        index = self.lane_map._index
-        return np.array(
-            [index.get(f"{r}{ROUTE_SEP}{lane}", -1)
-             for r, lane in zip(self.routes, lane_ids, strict=True)],
-            dtype=np.int64,
-        )  # fmt: skip
+        pairs = self.lane_map._pairs  # (route, lane) -> index, filled as pairs are met
+        found = [pairs.get(key, None) for key in zip(self.routes, lane_ids, strict=True)]
+        if None in found:
+            index = self.lane_map._index
+            for k, key in enumerate(zip(self.routes, lane_ids, strict=True)):
+                if found[k] is None:
+                    found[k] = pairs[key] = index.get(f"{key[0]}{ROUTE_SEP}{key[1]}", -1)
+        return np.array(found, dtype=np.int64)
 
     def place(self, *args, **kwargs):
         """:meth:`LaneMap.place`."""
