@@ -12,7 +12,6 @@ and the sinks the rows of the time series.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ from sumo_cavoid.control import registry
 from sumo_cavoid.control.interface import Observation, World
 from sumo_cavoid.run.embed import Driver
 from sumo_cavoid.run.loop import _close, _GroupStep, _rows, _speeds
-from sumo_cavoid.run.stream import Sink
+from sumo_cavoid.run.stream import Sink, StepRows
 from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import Study
 from sumo_cavoid.sim import study as sim_study
@@ -158,8 +157,10 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
         # them has no rows for the default [output] (vehicles = "controlled")
         if sinks and (controlled.any() or study.output.vehicles != "controlled"):
             step = round(simulation.time_s / study.step_s)  # logged at SUMO times period_s apart
-            rows = _rows(step, simulation.time_s, world, parts)
-            rows = dataclasses.replace(rows, driven=controlled, controlled=controlled, ego_row=-1)
+            r = _rows(step, simulation.time_s, world, parts)  # a study's: no ego
+            rows = StepRows(
+                r.step, r.time_s, r.world, r.floats, r.texts, controlled, controlled, -1
+            )
             for sink in sinks:
                 sink.step(rows)
         if last:
