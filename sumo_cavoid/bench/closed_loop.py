@@ -33,12 +33,16 @@ def paper_scenario_paths() -> list[Path]:
     return sorted(folder.glob("*.toml"))
 
 
-def paper_closed_loop(duration_s: float | None, scenarios: int | None) -> dict[str, Any]:
+def paper_closed_loop(
+    duration_s: float | None, scenarios: int | None, repeats: int = 1
+) -> dict[str, Any]:
     """Simulated s per wall s of the first ``scenarios`` shipped scenarios (None: all), each for
-    ``duration_s`` (None: its own duration).
+    ``duration_s`` (None: its own duration), the fastest of ``repeats`` runs.
 
     ``wall_s`` is the run's whole wall time (SUMO start, the loop with its logging, SUMO close):
-    what a user waits for. The network is built (and cached) before the clock starts.
+    what a user waits for. A run of a fraction of a second is at the mercy of whatever else the
+    machine does, so the fastest of a few (as ``timeit`` reports) is the run's own cost. The
+    network is built (and cached) before the clock starts.
     """
     from sumo_cavoid.run import loop  # pandas: only when the closed loop is measured
 
@@ -49,13 +53,14 @@ def paper_closed_loop(duration_s: float | None, scenarios: int | None) -> dict[s
             sc = dataclasses.replace(sc, duration_s=duration_s)
         if sc.net_path is None:
             roads.build_network(sc.road)  # built and cached outside the timed run
-        result = loop.run(sc)
+        result = min((loop.run(sc) for _ in range(repeats)), key=lambda r: r.wall_s)
         sim_s = sc.steps * sc.step_s
         out[sc.name] = {
             "sim_s": sim_s,
             "wall_s": result.wall_s,
             "sim_s_per_wall_s": sim_s / result.wall_s,
             "collisions": len(result.collisions),
+            "repeats": repeats,
         }
     return out
 

@@ -63,6 +63,7 @@ class Sizes:
     solver: dict[str, Any] = dataclasses.field(default_factory=dict)
     paper_duration_s: float | None = None  # None: each scenario's own duration
     paper_scenarios: int | None = None  # None: all shipped scenarios
+    paper_repeats: int = 3  # each paper run's figure: the fastest of this many
     loop_n: tuple[int, ...] = (100, 1000)
     loop_duration_s: float = 20.0
     warmup_steps: int = 5
@@ -81,6 +82,7 @@ QUICK = Sizes(
     solver={"sizes": (1, 10), "repeats": 1, "slsqp_states": 3, "grid_step_mps2": 1e-2},
     paper_duration_s=1.0,
     paper_scenarios=1,
+    paper_repeats=1,
     loop_n=(2, 3),
     loop_duration_s=0.5,
     warmup_steps=2,
@@ -131,7 +133,9 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
     out["machine"]["sumo_runtime"] = _sumo_runtime_version()
     out["solver"] = solver_cost(sizes.solver)
     out["closed_loop"] = {
-        "paper": paper_closed_loop(sizes.paper_duration_s, sizes.paper_scenarios),
+        "paper": paper_closed_loop(
+            sizes.paper_duration_s, sizes.paper_scenarios, sizes.paper_repeats
+        ),
         "many": {str(n): many_closed_loop(base, n, sizes.loop_duration_s) for n in sizes.loop_n},
     }
     out["long_run"] = long_run(*sizes.long_run)
