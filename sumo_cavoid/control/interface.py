@@ -26,7 +26,8 @@ if TYPE_CHECKING:  # the interface imports without Numba
 
 @dataclass(frozen=True)
 class World:
-    """Ground truth of every vehicle at one instant (arrays in the order of ``ids``)."""
+    """Ground truth of every vehicle at one instant (arrays in the order of ``ids``; read them,
+    never write them: ``sim.Simulation`` shares the bodies' arrays between steps)."""
 
     time_s: float
     ids: tuple[str, ...]
