@@ -70,6 +70,7 @@ class Sizes:
     # long run: (sim s, lanes, road length m, veh/h): about 400 vehicles on the road at once
     long_run: tuple[float, int, float, float] = (300.0, 4, 6000.0, 7200.0)
     study_end_s: float = 120.0  # the example study's files, to this time
+    study_repeats: int = 3  # each of its three runs: the fastest of this many
 
 
 FULL = Sizes()
@@ -88,6 +89,7 @@ QUICK = Sizes(
     warmup_steps=2,
     long_run=(10.0, 1, 500.0, 1800.0),
     study_end_s=10.0,
+    study_repeats=1,
 )
 
 
@@ -139,7 +141,7 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
         "many": {str(n): many_closed_loop(base, n, sizes.loop_duration_s) for n in sizes.loop_n},
     }
     out["long_run"] = long_run(*sizes.long_run)
-    out["study"] = study_cost(sizes.study_end_s)
+    out["study"] = study_cost(sizes.study_end_s, repeats=sizes.study_repeats)
     out["ratios"] = ratios(out)
     out["growth"] = growth(out)
     out["wall_s"] = time.perf_counter() - wall

@@ -135,9 +135,10 @@ def sumo_alone_s(config: Path, end_s: float) -> float:
     return time.perf_counter() - wall
 
 
-def study_cost(end_s: float, path: Path = EXAMPLE_STUDY) -> dict[str, Any]:
+def study_cost(end_s: float, path: Path = EXAMPLE_STUDY, repeats: int = 1) -> dict[str, Any]:
     """The example study's files to ``end_s``: SUMO alone, and study runs at share 0 and 0.3
-    with the default measures; wall seconds and their ratios to SUMO alone."""
+    with the default measures; wall seconds (each the fastest of ``repeats`` runs, as for the
+    paper runs) and their ratios to SUMO alone."""
     from sumo_cavoid.study.traffic import run_study
 
     if not path.exists():
@@ -151,12 +152,14 @@ def study_cost(end_s: float, path: Path = EXAMPLE_STUDY) -> dict[str, Any]:
         roads.build_plain(files, "motorway")
         config = study_file.load(files / path.name).config_file
         out: dict[str, Any] = {"files": str(path.parent / config.name), "end_s": end_s}
-        out["sumo_alone_s"] = sumo_alone_s(config, end_s)
+        out["sumo_alone_s"] = min(sumo_alone_s(config, end_s) for _ in range(repeats))
         for key, share in (("share0", 0.0), ("share30", 0.3)):
-            summary, outcome = run_study(_study(config, key, share, end_s), Path(tmp))
+            runs = [run_study(_study(config, key, share, end_s), Path(tmp)) for _ in range(repeats)]
+            summary, outcome = min(runs, key=lambda run: run[1].wall_s)
             out[f"{key}_s"] = outcome.wall_s
             out[f"{key}_vehicles"] = summary["vehicles"]
             out[f"{key}_controlled"] = summary["controlled"]
+    out["repeats"] = repeats
     alone = out["sumo_alone_s"]
     out["share0_per_sumo"] = out["share0_s"] / alone
     out["share30_per_sumo"] = out["share30_s"] / alone
