@@ -147,6 +147,29 @@ def test_removed_vehicles_are_sumos_to_drive_again(road):
     assert max(speeds) < 0.1  # all stand, each behind the one ahead
 
 
+def test_a_removed_vehicle_without_a_leader_is_sumos_again(road):
+    """The front vehicle has no leader to ignore; ``remove`` still gives it back to SUMO:
+    SUMO's default speed mode (every check on) and no command held."""
+    api = libsumo()
+    api.start(_cmd(road))
+    try:
+        driver = Driver.attach(api)
+        driver.add("lead")
+        while api.simulation.getTime() < 20.0:
+            api.simulationStep()
+            driver.step()
+        assert driver.ids == ("lead",)
+        assert api.vehicle.getSpeedMode("lead") != 31  # driven: SUMO's checks partly off
+        driver.remove("lead")
+        api.simulationStep()
+        assert driver.step().ids == ()
+        mode = api.vehicle.getSpeedMode("lead")
+        ignored = api.vehicle.getParameter("lead", "carFollowModel.ignoreIDs")
+    finally:
+        api.close()
+    assert mode == 31 and ignored == ""
+
+
 def test_vehicles_leave_the_driver_when_they_arrive(road):
     """Past the road's end the vehicles are gone; the driver lets them go and goes on."""
     api = libsumo()

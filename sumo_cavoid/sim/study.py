@@ -168,7 +168,9 @@ class StudySimulation(Simulation):
     def let_go(self, vid: str, on_road: bool = False) -> None:
         """Forget a controlled vehicle; one still ``on_road`` is SUMO's to drive again."""
         self._route.pop(vid, None)
-        if self._ignored.pop(vid, None) is not None and on_road:
+        taken = vid in self._ignored  # (its ignored leader may be None: it had none)
+        self._ignored.pop(vid, None)
+        if taken and on_road:
             vehicle = self.api.vehicle
             vehicle.setParameter(vid, CF_IGNORE_IDS, "")
             vehicle.setSpeedMode(vid, SPEED_MODE_SUMO)
