@@ -188,7 +188,6 @@ class TargetTracker:
         self._ids_of: tuple[str, ...] | None = None
         self._ids: tuple[NDArray[np.str_], ...] | None = None
         self._index_of: tuple[str, ...] | None = None  # the ids ``_index`` is a column of
-        self._width: tuple[float, NDArray[np.float64]] = (math.nan, np.zeros(0))
 
     def _object_ids(self, object_ids: Sequence[str]):
         """The ids as an array, its sort order, the sorted array, and the ids with a trailing
@@ -269,17 +268,11 @@ class TargetTracker:
             raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
 
         prev = self._previous_column(m, known)
-        c = _per_ego(curvature_1pm, n)
-        if type(lane_width_m) is not float:
-            w = _per_ego(lane_width_m, n)
-        else:  # a run's one width: its array is kept (the kernel only reads it)
-            if self._width[0] != lane_width_m or self._width[1].size != n:
-                self._width = (lane_width_m, _per_ego(lane_width_m, n))
-            w = self._width[1]
+        c, w = _per_ego(curvature_1pm, n), _per_ego(lane_width_m, n)
         v_ego = None if ego_speed_mps is None else _per_ego(ego_speed_mps, n)
         if compiled:
             d, p = detections, placement or _NO_PLACEMENT
-            col, held, out = _track_kernel(
+            col, held, (gap, rate, lat, target_speed, unseen_s, *last) = _track_kernel(
                 d.ego, d.obj, d.rho_m, d.theta_rad, d.rho_rate_mps, c,
                 COMPENSATION_MODES.index(mode), w, p.along_m,
                 p.lateral_m, p.width_m, p.mapped, prev, self._gap, self._rate, self._lateral,
@@ -287,8 +280,6 @@ class TargetTracker:
                 _NONE if v_ego is None else v_ego, self.dt_s,
                 self.params.target_hold_s,
             )  # fmt: skip
-            gap, rate, lat, target_speed, unseen_s = out[0], out[1], out[2], out[3], out[4]
-            last = out[5:]
         else:
             col, gap, rate, lat, held, target_speed, unseen_s = self._select_numpy(
                 detections, c, mode, w, v_ego, placement, prev
@@ -299,7 +290,7 @@ class TargetTracker:
         self._index = col
         self._id = known[3][col] if known is not None else np.full(n, "")
         self._index_of = None if known is None else self._ids_of
-        self._gap, self._rate, self._lateral = last[0], last[1], last[2]  # the caller's are copies
+        self._gap, self._rate, self._lateral = last  # copies: the selection's own are the caller's
         self._target_speed, self._unseen_s = target_speed, unseen_s
         same = col >= 0
         same &= col == prev

@@ -157,10 +157,11 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
         # them has no rows for the default [output] (vehicles = "controlled")
         if sinks and (controlled.any() or study.output.vehicles != "controlled"):
             step = round(simulation.time_s / study.step_s)  # logged at SUMO times period_s apart
-            r = _rows(step, simulation.time_s, world, parts)  # a study's: no ego
+            r = _rows(step, simulation.time_s, world, parts)  # a study's rows: no ego
             rows = StepRows(
-                r.step, r.time_s, r.world, r.floats, r.texts, controlled, controlled, -1
-            )
+                step=r.step, time_s=r.time_s, world=r.world, floats=r.floats, texts=r.texts,
+                driven=controlled, controlled=controlled, ego_row=-1,
+            )  # fmt: skip
             for sink in sinks:
                 sink.step(rows)
         if last:

@@ -181,18 +181,18 @@ class Simulation:
         read from SUMO for a vehicle the last read did not see, or after more than one step."""
         last_ids, last_speed, last_time = self._last_speeds
         self._last_speeds = (ids, speed, self.time_s)
-        if not abs(self.time_s - last_time - self._dt) <= 1e-9:  # not the next step (or the first)
+        one_step = abs(self.time_s - last_time - self._dt) <= 1e-9  # False for the first read
+        if not (one_step and last_ids):  # nothing to derive from
             return np.fromiter(map(self.calls.getAcceleration, ids), float, len(ids))
         if ids == last_ids:
             return (speed - last_speed) / self._dt
         row = {vid: k for k, vid in enumerate(last_ids)}
-        rows = [row.get(vid, -1) for vid in ids]
-        get = self.calls.getAcceleration
-        return np.array(
-            [(v - last_speed[r]) / self._dt if r >= 0 else get(vid)
-             for vid, v, r in zip(ids, speed.tolist(), rows, strict=True)],
-            dtype=float,
-        )  # fmt: skip
+        rows = np.fromiter(map(row.get, ids, itertools.repeat(-1)), np.intp, len(ids))
+        accel = (speed - last_speed[rows]) / self._dt  # rows -1: replaced below
+        new = np.flatnonzero(rows < 0)
+        if new.size:
+            accel[new] = list(map(self.calls.getAcceleration, map(ids.__getitem__, new.tolist())))
+        return accel
 
     def _new_vehicles(self, ids: tuple[str, ...]) -> None:
         """The vehicles on the road changed: read the bodies of new ones (and through TraCI
