@@ -19,7 +19,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from sumo_cavoid.control.actuation import ActuationParams, make_actuator
-from sumo_cavoid.control.interface import Command, Observation, World, reindex_state
+from sumo_cavoid.control.interface import Command, Observation, World, reindex_state, rows_of
 from sumo_cavoid.control.lanemap import LaneMap
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.params import PlannerParams
@@ -113,8 +113,7 @@ class CavoidController:
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
         """Drive ``ids`` from now on: kept vehicles keep their state (filters, targets, PID,
         pedals, powertrain), new ones start as at a run's start, at ``speed_mps``."""
-        where = {vid: k for k, vid in enumerate(self.ids)}
-        rows = np.array([where.get(vid, -1) for vid in ids], dtype=np.intp)
+        rows = rows_of(self.ids, ids)
         added = rows < 0
         fresh = CavoidController(self.config, tuple(np.array(ids, dtype=object)[added]))
         if self.actuator is not None:

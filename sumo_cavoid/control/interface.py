@@ -14,7 +14,8 @@ the user's own (docs/design.md section 5).
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping
+import itertools
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -100,6 +101,13 @@ class Controller(Protocol):
     """Drives a set of vehicles; ``reindex`` (optional) lets the set change during a run."""
 
     def step(self, obs: Observation) -> Command: ...
+
+
+def rows_of(among: Sequence[str], ids: Sequence[str]) -> np.ndarray:
+    """The row of each of ``ids`` in ``among`` (-1 where absent): how per-vehicle arrays of one
+    set of vehicles are carried over to another (``reindex_state``'s ``rows``)."""
+    row = {vid: k for k, vid in enumerate(among)}
+    return np.fromiter(map(row.get, ids, itertools.repeat(-1)), np.intp, len(ids))
 
 
 def can_reindex(controller: Controller) -> bool:

@@ -18,7 +18,13 @@ from types import ModuleType, SimpleNamespace
 import numpy as np
 
 from sumo_cavoid.control.cavoid import CavoidConfig, CavoidController
-from sumo_cavoid.control.interface import Controller, Observation, World, can_reindex
+from sumo_cavoid.control.interface import (
+    Controller,
+    Observation,
+    World,
+    can_reindex,
+    rows_of,
+)
 from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap, merged
 from sumo_cavoid.sim import lanemap as sim_lanemap
 from sumo_cavoid.sim.study import StudySimulation
@@ -216,8 +222,7 @@ class Driver:
         sent_ids, sent = self._sent
         before = self._shortfall
         if sent_ids is not ids:  # the group changed: align by id (newcomers were not sent any)
-            at = {v: k for k, v in enumerate(sent_ids)}
-            rows = np.array([at.get(v, -1) for v in ids], dtype=np.intp)
+            rows = rows_of(sent_ids, ids)
             known = rows >= 0
             sent = np.where(known, sent[rows] if len(sent) else 0.0, speed_mps)
             before = np.where(known, before[rows] if len(before) else 0.0, 0.0)

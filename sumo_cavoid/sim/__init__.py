@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 
-from sumo_cavoid.control.interface import World
+from sumo_cavoid.control.interface import World, rows_of
 from sumo_cavoid.scenario import Scenario
 from sumo_cavoid.sim import protocol as tc
 from sumo_cavoid.sim.roads import build_network, sumo_binary, sumo_home
@@ -186,8 +186,7 @@ class Simulation:
             return np.fromiter(map(self.calls.getAcceleration, ids), float, len(ids))
         if ids == last_ids:
             return (speed - last_speed) / self._dt
-        row = {vid: k for k, vid in enumerate(last_ids)}
-        rows = np.fromiter(map(row.get, ids, itertools.repeat(-1)), np.intp, len(ids))
+        rows = rows_of(last_ids, ids)
         accel = (speed - last_speed[rows]) / self._dt  # rows -1: replaced below
         new = np.flatnonzero(rows < 0)
         if new.size:
