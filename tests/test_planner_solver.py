@@ -93,6 +93,21 @@ def test_compiled_objective_where_the_sigmoid_saturates():
         )
 
 
+def test_compiled_exp_is_numpys_exp():
+    """The solver's own exp (a rounding by 1.5 * 2^52, the float 2^k written as bits, a Taylor
+    polynomial) is NumPy's to a few ulps: across its range, at the ties of x / ln 2 where the
+    rounding turns, at and beyond the +-700 cap and at the float extremes."""
+    rng = np.random.default_rng(3)
+    ties = (np.arange(-1010, 1010) + 0.5) * np.log(2.0)
+    ends = [-700.0, 700.0, -700.5, 700.5, -1e308, 1e308, 0.0, -0.0, 1e-300]
+    x = np.concatenate([rng.uniform(-60, 60, 20000), rng.uniform(-700, 700, 20000), ties, ends])
+    bits = np.empty(x.size, np.int64)
+    scale, mant = bits.view(np.float64), np.empty(x.size)
+    scale[:] = x
+    solver._exp_in_place(bits, scale, mant)
+    np.testing.assert_allclose(scale * mant, np.exp(np.clip(x, -700, 700)), rtol=1e-15, atol=0)
+
+
 @pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
 def test_compiled_feasible_bound_is_the_closed_form(leader_model):
     """solver.feasible_accel is prediction.max_accel_within_reach (eq. 20) to the last bit."""

@@ -884,15 +884,14 @@ def _plan_kernel(start, end, inputs, k_, floats, mode, active):
     inputs as rows (_PLAN_FILLS' order), ``k_`` the parameters (_plan_constants), ``floats``
     the command, cost and d_des as rows."""
     c = _constants_of(k_)
-    size = 2 * c.n_steps + 2
-    pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
+    s = solver.scratch(c.n_steps)
     w = solver.work(c.n_steps)
     x = np.zeros(solver.N_FIELDS)
     v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in = inputs
     accel, cost, d_des = floats[0], floats[1], floats[2]
     for k in range(start, end):
         _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_,
-                      c, accel, cost, mode, active, d_des, pts, q1, q2, w, x)  # fmt: skip
+                      c, accel, cost, mode, active, d_des, s, w, x)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy", parallel=True)
@@ -908,7 +907,7 @@ def _plan_kernel_parallel(inputs, k_, floats, mode, active, chunks):
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latched_in, k_, c,
-                  accel, cost, mode, active, d_des, pts, q1, q2, w, x):  # fmt: skip
+                  accel, cost, mode, active, d_des, s, w, x):  # fmt: skip
     """plan() for vehicle ``k`` (the body of :func:`_plan_kernel`'s loop)."""
     t_h, d0, k_buf, d_min, d_max, k_s, v_eps, v_max_f, gain, dt_p = k_[:10]
     tau_r, d_s, s_min, jerk_dt, t_sum, half_t2_sum, k_v = k_[10:17]
@@ -973,8 +972,7 @@ def _plan_vehicle(k, v1_in, vdes_in, s0_in, v2_in, mu_in, a2_in, prev_in, latche
         ok = not (a_feas < -mu_g) and not (latched and a_feas < -lim_decel)
         solver.set_vehicle(x, c, w)
         if ok:
-            a, j = solver._minimise(x, c, w, lo, top, pts, q1, q2)
-            solver.set_vehicle(x, c, w)  # as solver.cost, from a fresh scratch
+            a, j = solver._minimise(x, c, w, s, lo, top)
         else:
             a = -mu_g
         held = hold and ok and v1 <= STANDSTILL_MPS and v2 <= STANDSTILL_MPS and a > 0.0

@@ -117,22 +117,34 @@ def set_vehicle(x, c, w):
         g[i] = (x[S0] + ((v2 + a2 * tau2) * t[i] - 0.5 * a2 * tau2 * tau2)) - ci
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _exp_parts(x):
-    """``exp(min(max(x, -700), 700))`` as ``(bits, mantissa)``: the float with ``bits`` times
-    ``mantissa``.
+# Round to nearest by adding 1.5 * 2^52: the sum's low mantissa bits are then the integer
+# itself. Only without reassociation, which would cancel the addition: hence its own function.
+_ROUND = 6755399441055744.0
+_ROUND_BITS = 0x4338000000000000  # the bits of _ROUND
 
-    Without a library call, so that the loops calling it run in SIMD lanes: ``exp(x) = 2^k
-    exp(r)`` with ``k = round(x / ln 2)`` (written as the bits of a float) and a degree-12
-    Taylor polynomial on ``|r| <= ln 2 / 2`` (relative error 2e-15 for |x| < 50, 3e-14 at 700).
+
+@njit(cache=True, nogil=True, error_model="numpy", fastmath={"nsz", "contract"})
+def _exp_in_place(bits, scale, mant):
+    """``exp(min(max(x, -700), 700))`` of every ``x`` in ``scale``, as ``scale * mant``.
+
+    Without a library call or a float-to-integer conversion (AVX2 has none for 64 bits), so that
+    both loops run in SIMD lanes: ``exp(x) = 2^k exp(r)`` with ``k`` the integer nearest
+    ``x / ln 2``, written into ``scale`` (``bits`` is the same memory as integers) as the float
+    ``2^k``, and a degree-12 Taylor polynomial of ``exp(r)`` on ``|r| <= ln 2 / 2`` into
+    ``mant`` (within 4e-16 of NumPy's exp, relative, over the whole range).
     """
-    xi = min(max(x, -EXP_CAP), EXP_CAP)
-    k = math.floor(xi * _INV_LN2 + 0.5)
-    r = (xi - k * _LN2_HI) - k * _LN2_LO
-    p = _E[12]
-    for j in range(11, -1, -1):
-        p = p * r + _E[j]
-    return (np.int64(k) + 1023) << 52, p
+    for i in range(scale.size):
+        xi = min(max(scale[i], -EXP_CAP), EXP_CAP)
+        y = xi * _INV_LN2 + _ROUND
+        k = y - _ROUND
+        r = (xi - k * _LN2_HI) - k * _LN2_LO
+        p = _E[12]
+        for j in range(11, -1, -1):
+            p = p * r + _E[j]
+        scale[i] = y
+        mant[i] = p
+    for i in range(bits.size):
+        bits[i] = (bits[i] - (_ROUND_BITS - 1023)) << 52
 
 
 @_jit_sums
@@ -153,9 +165,10 @@ def evaluate_into(x, a, c, deriv, w):
         tau = min(ti, t_lim)
         v = a * tau + v1
         s1 = (tau * tau) * (-0.5 * a) + v * ti  # eqs. 10-11 with the stop or cap
-        bits[i], mant[i] = _exp_parts(n * (g[i] - s1))
+        scale[i] = n * (g[i] - s1)
         speed[i] = v
         tau_at[i] = tau
+    _exp_in_place(bits, scale, mant)
     j1 = j2 = dj1 = d2j1 = dj2 = d2j2 = tail = 0.0
     if not deriv:
         for i in range(t.size):
@@ -264,8 +277,9 @@ def _slope_bound(x, c, w, a, b):
         xb = n * (g[i] - ((tau * tau) * (-0.5 * b) + vb * ti))
         if tau >= ti and vb > eps:
             dj1 += ti / (vb * vb * vb)
-        bits[i], mant[i] = _exp_parts(xb if xb > 0.0 else (xa if xa < 0.0 else 0.0))
+        scale[i] = xb if xb > 0.0 else (xa if xa < 0.0 else 0.0)
         speed[i] = 0.5 * ti * ti
+    _exp_in_place(bits, scale, mant)
     dj2 = 0.0
     for i in range(t.size):
         e = scale[i] * mant[i]
@@ -374,7 +388,24 @@ def _kink_range(cc, lo, hi, dt, n_steps):
 
 
 @_jit
-def _minimise(x, c, w, lo, hi, pts, q1, q2):
+def scratch(n_steps):
+    """Scratch for :func:`_minimise`, allocated once per call of many vehicles: a segment's
+    points and their J1, J2 (the ends and every kink, ``2 N + 2``), the grid and its J1, J2,
+    and the stack of segments."""
+    size = 2 * n_steps + 2
+    return (
+        np.empty(size),
+        np.empty(size),
+        np.empty(size),
+        np.empty(GRID_POINTS + 1),
+        np.empty(GRID_POINTS + 1),
+        np.empty(GRID_POINTS + 1),
+        np.empty((64 + 4 * MAX_LEVELS, 7)),
+    )
+
+
+@_jit
+def _minimise(x, c, w, s, lo, hi):
     """Global minimum ``(a, J)`` of J over ``[lo, hi]`` for one vehicle (branch and bound).
 
     J1 is non-increasing and J2 non-decreasing in a (a larger a never lowers a predicted speed
@@ -401,16 +432,13 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
 
     The result is the global minimum provided no other smooth piece (between kinks, at most one
     coarse cell wide) holds a minimum that neither end's slope points to; everything else is
-    excluded by bounds. ``pts``, ``q1``, ``q2`` are scratch arrays of at least
-    ``2 N + 2`` entries.
+    excluded by bounds. ``s`` is the scratch of :func:`scratch`.
     """
+    pts, q1, q2, grid, g1, g2, seg = s
     dt, n_steps = c.dt_s, c.n_steps
     eps = c.v_eps_mps
     kinks_c = (eps - x[V1], x[VC] - x[V1])
     # 1. the grid, with a = 0 in its sorted place
-    grid = np.empty(GRID_POINTS + 1)
-    g1 = np.empty(GRID_POINTS + 1)
-    g2 = np.empty(GRID_POINTS + 1)
     with_zero = lo < 0.0 < hi  # else 0 is an end (or outside): no extra point
     m = 0
     for j in range(GRID_POINTS):
@@ -456,8 +484,7 @@ def _minimise(x, c, w, lo, hi, pts, q1, q2):
             best_a, best_j = ra, rj
     # 2. the cells still in doubt, as a stack of segments (a, b, J1(a), J2(a), J1(b), J2(b),
     # depth), searched lowest bound first
-    cap = 64 + 4 * MAX_LEVELS
-    seg = np.empty((cap, 7))
+    cap = seg.shape[0]
     top = 0
     for j in range(m - 1):
         covered = kl <= j < kr
@@ -568,12 +595,11 @@ def solve(x, c, lo, hi):
     n = x.shape[0]
     a = np.empty(n)
     j = np.empty(n)
-    size = 2 * c.n_steps + 2  # the ends and every kink of a segment
-    pts, q1, q2 = np.empty(size), np.empty(size), np.empty(size)
     w = work(c.n_steps)
+    s = scratch(c.n_steps)
     for k in range(n):
         set_vehicle(x[k], c, w)
-        a[k], j[k] = _minimise(x[k], c, w, lo[k], hi[k], pts, q1, q2)
+        a[k], j[k] = _minimise(x[k], c, w, s, lo[k], hi[k])
     return a, j
 
 
