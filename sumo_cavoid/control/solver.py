@@ -44,6 +44,7 @@ GAIN_RTOL = 1e-12  # a Newton step that would lower J by less than this (relativ
 CERT_RTOL = 1e-11  # a cell whose monotone lower bound is within this of J* needs no search
 TIE_RTOL = 1e-13  # grid values this close are ties, resolved toward the smallest |a|
 ENUM_KINKS = 8  # a cell with more kinks than this is halved first (branch and bound)
+PEEL = 0.25  # ... at its outermost kink when the kink-free end beyond it is wider than this
 
 # Columns of the per-vehicle state array ``x`` (one row per vehicle): ego speed, its cap, gap,
 # leader speed and acceleration, the weight k_s d_des of J2, and S_j's centre c, gap deficit D
@@ -388,6 +389,20 @@ def _kink_range(cc, lo, hi, dt, n_steps):
 
 
 @_jit
+def _kink_span(kinks_c, n0, i0, n1, i1, lo, hi, dt):
+    """The lowest and the highest kink strictly inside ``(lo, hi)`` of the two families'
+    step ranges (:func:`_kink_range`); ``(hi, lo)`` when there is none."""
+    k_lo, k_hi = hi, lo
+    for fam in range(2):
+        cnt, first = (n0, i0) if fam == 0 else (n1, i1)
+        for idx in range(first, first + cnt):
+            kv = kinks_c[fam] / (idx * dt)
+            if lo < kv < hi:
+                k_lo, k_hi = min(k_lo, kv), max(k_hi, kv)
+    return k_lo, k_hi
+
+
+@_jit
 def scratch(n_steps):
     """Scratch for :func:`_minimise`, allocated once per call of many vehicles: a segment's
     points and their J1, J2 (the ends and every kink, ``2 N + 2``), the grid and its J1, J2,
@@ -421,14 +436,15 @@ def _minimise(x, c, w, s, lo, hi):
        the grid point is the incumbent and both cells are searched as in step 2.
     2. Every other cell whose lower bound is below the best J found (less a relative
        ``CERT_RTOL``) is searched, lowest bound first: a segment with more than ``ENUM_KINKS``
-       kinks is halved at its middle kink, keeping a half only while its bound is below the
-       best J; a segment with fewer is split at all of its kinks into smooth pieces. Every
-       kink is a candidate, and a piece whose bound is still below the best J is refined if
-       J' points inward at both of its ends (from the minimiser of its cubic Hermite
-       interpolant). A piece whose end slopes both point right may still dip inside and fall
-       again to its right end: it is skipped only if :func:`_slope_bound` proves J' < 0
-       across it, else refined from its left end's Newton point when that lies inside. Any
-       other piece has its minimum at an end, already a candidate.
+       kinks is split in two, at its outermost kink when the kink-free end beyond it is wider
+       than ``PEEL`` of the segment, else at its middle kink, keeping a half only while its
+       bound is below the best J; a segment with fewer is split at all of its kinks into
+       smooth pieces. Every kink is a candidate, and a piece whose bound is still below the
+       best J is refined if J' points inward at both of its ends (from the minimiser of its
+       cubic Hermite interpolant). A piece whose end slopes both point right may still dip
+       inside and fall again to its right end: it is skipped only if :func:`_slope_bound`
+       proves J' < 0 across it, else refined from its left end's Newton point when that lies
+       inside. Any other piece has its minimum at an end, already a candidate.
 
     The result is the global minimum provided no other smooth piece (between kinks, at most one
     coarse cell wide) holds a minimum that neither end's slope points to; everything else is
@@ -518,8 +534,15 @@ def _minimise(x, c, w, s, lo, hi):
         n0, i0 = _kink_range(kinks_c[0], A, B, dt, n_steps)
         n1, i1 = _kink_range(kinks_c[1], A, B, dt, n_steps)
         if n0 + n1 > ENUM_KINKS and depth < MAX_LEVELS and top + 2 <= cap:
-            # halve at the middle kink of the denser family
-            if n1 > n0:
+            # a kink-free end wider than PEEL of the segment is split off at the outermost
+            # kink (a smooth piece, searched by its slopes); else halve at the middle kink
+            # of the denser family
+            k_lo, k_hi = _kink_span(kinks_c, n0, i0, n1, i1, A, B, dt)
+            if B - k_hi > PEEL * (B - A) and B - k_hi >= k_lo - A:
+                kv = k_hi
+            elif k_lo - A > PEEL * (B - A):
+                kv = k_lo
+            elif n1 > n0:
                 mid = (2 * i1 + n1 - 1) // 2
                 kv = kinks_c[1] / (mid * dt)
             else:
