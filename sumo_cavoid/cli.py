@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -113,6 +114,7 @@ def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
     from sumo_cavoid.scenario import study as study_mod
     from sumo_cavoid.study import results
 
+    _plan_threads()
     status = EXIT_OK
     backend = "traci" if args.gui else args.backend
     for sc in scenarios:
@@ -147,6 +149,17 @@ def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
             + (f"; ended early at {_end_s(result)} s" if result.ended_early else "")
         )
     return status
+
+
+def _plan_threads() -> None:
+    """``run`` has the machine to itself: plan() solves in one thread per CPU, unless
+    ``SUMO_CAVOID_THREADS`` says how many (docs/performance.md, "Threads")."""
+    if os.environ.get("SUMO_CAVOID_THREADS"):
+        return
+    from sumo_cavoid.control import planner
+    from sumo_cavoid.run.process import cpus
+
+    planner.set_threads(cpus())
 
 
 def _run_study(study, out: Path, backend: str, progress: Progress) -> None:

@@ -7,6 +7,7 @@ No figure is checked against a threshold (the machine may be busy).
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import numpy as np
@@ -32,6 +33,10 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     for c in out["controller"].values():
         assert set(c["stage_us_per_vehicle_step"]) == {*STAGES, "other"}
         assert c["us_per_vehicle_step"] > 0
+    threaded = out["controller_threads"]  # the largest size again, planned as `run` plans
+    assert threaded["n"] == max(int(n) for n in out["controller"])
+    assert threaded["threads"] == len(os.sched_getaffinity(0))
+    assert f"With plan() in {threaded['threads']} threads" in (tmp_path / "bench.md").read_text()
     for s in out["sumo"].values():
         assert s["acc_vehicles"] == s["setspeed_vehicles"] == s["n"]
         assert s["acc_us_per_vehicle_step"] > 0 and s["setspeed_us_per_vehicle_step"] > 0

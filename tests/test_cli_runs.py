@@ -115,6 +115,24 @@ def test_one_failing_scenario_of_three_exits_1_and_the_others_are_written_whole(
         assert summary["collisions"] == 0
 
 
+def test_run_plans_in_a_thread_per_cpu_unless_the_environment_says(tmp_path, monkeypatch):
+    """``run`` has the machine to itself: plan() in one thread per CPU the process may use;
+    ``SUMO_CAVOID_THREADS``, when set, is what it says (docs/performance.md, "Threads")."""
+    from sumo_cavoid.control import planner
+
+    path = straight_scenario(tmp_path, "one", duration_s=0.5, step_s=0.1, controller="cavoid")
+    for env, expected in ((None, len(os.sched_getaffinity(0))), ("1", 1), ("3", 3)):
+        monkeypatch.setattr(planner, "_THREADS", [5])
+        if env is None:
+            monkeypatch.delenv("SUMO_CAVOID_THREADS", raising=False)
+        else:
+            monkeypatch.setenv("SUMO_CAVOID_THREADS", env)
+            planner.set_threads(int(env))  # as at import, where the variable is read
+        out = tmp_path / f"out{env}"
+        assert cli.main(["run", str(path), "--out", str(out), "--no-figures"]) == 0
+        assert planner._THREADS[0] == expected
+
+
 # Ctrl-C: SIGINT to the command's process group, as a terminal sends it.
 
 

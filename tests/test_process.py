@@ -80,9 +80,12 @@ def planner_threads(_job) -> int:
     return planner._THREADS[0]
 
 
-def test_workers_plan_in_one_thread_whatever_the_environment_asks(monkeypatch):
-    """A batch already runs a worker per core: threads inside each would oversubscribe them."""
-    monkeypatch.setenv("SUMO_CAVOID_THREADS", "2")
-    ends = []
-    run_isolated(planner_threads, [0], 1, ends.append)
-    assert [end.result for end in ends] == [1]
+def test_workers_plan_in_their_share_of_the_cpus_whatever_the_environment_asks(monkeypatch):
+    """A worker per CPU plans in one thread each (threads inside each would oversubscribe
+    the CPUs); a lone worker in as many threads as the process may use CPUs."""
+    monkeypatch.setenv("SUMO_CAVOID_THREADS", "7")
+    cpus = len(os.sched_getaffinity(0))
+    for workers, expected in ((cpus, 1), (1, cpus)):
+        ends = []
+        run_isolated(planner_threads, list(range(workers)), workers, ends.append)
+        assert [end.result for end in ends] == [expected] * workers

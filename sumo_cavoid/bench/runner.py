@@ -109,6 +109,7 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
     -------
     dict
         ``machine``, ``controller`` (per ``n``: µs per vehicle step, total and by stage),
+        ``controller_threads`` (the largest ``n`` with plan() in a thread per CPU),
         ``sumo`` (per ``N``: µs per vehicle step, ACC and setSpeed), ``solver``,
         ``closed_loop`` (``paper`` per scenario and ``many`` per ``n``: simulated s per wall s),
         ``long_run`` (steady traffic through the study loop: speed and memory), ``study`` (the
@@ -128,6 +129,7 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
         )
         for n in sizes.controller_n
     }
+    out["controller_threads"] = threaded_controller_cost(base, sizes)
     out["sumo"] = {
         str(n): sumo_cost(n, steps=sizes.sumo_steps, warmup_steps=sizes.warmup_steps)
         for n in sizes.sumo_n
@@ -154,6 +156,23 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
         write_text(Path(out_dir) / "bench.md", table + "\n")
         scaling_plot(out, Path(out_dir) / PLOT_FILE)
     return out
+
+
+def threaded_controller_cost(base, sizes: Sizes) -> dict[str, Any]:
+    """:func:`controller_cost` at the largest size with plan() in one thread per CPU, as
+    ``sumo-cavoid run`` plans (docs/performance.md, "Threads"); the other figures are of one
+    thread, the library's default."""
+    from sumo_cavoid.control import planner
+    from sumo_cavoid.run.process import cpus
+
+    n, before = max(sizes.controller_n), planner._THREADS[0]
+    planner.set_threads(cpus())
+    try:
+        steps = sizes.controller_steps_small if n <= 10 else sizes.controller_steps_large
+        figures = controller_cost(base, n, steps=steps, warmup_steps=sizes.warmup_steps)
+    finally:
+        planner.set_threads(before)
+    return {"threads": cpus(), **figures}
 
 
 def machine() -> dict[str, Any]:

@@ -84,6 +84,13 @@ def format_table(out: dict[str, Any]) -> str:
             + " | ".join(_fmt(s[k]) for k in (*STAGES, "other"))
             + f" | {_fmt(c['ms_per_step'])} |"
         )
+    if (t := out.get("controller_threads")) is not None:
+        lines += [
+            "",
+            f"With plan() in {t['threads']} threads (one per CPU, as `sumo-cavoid run` plans): "
+            f"n = {t['n']}: {_fmt(t['us_per_vehicle_step'])} µs per vehicle step, planner "
+            f"{_fmt(t['stage_us_per_vehicle_step']['planner'])}",
+        ]
     lines += [
         "",
         "## SUMO per vehicle per step [µs]",

@@ -88,6 +88,7 @@ def run_isolated(
     ended and ``on_abandon`` is called for each job they were running before it re-raises.
     """
     ctx = multiprocessing.get_context("spawn")
+    threads = max(cpus() // max(workers, 1), 1)  # plan()'s threads in each worker
     waiting = deque(jobs)
     idle: list[_Worker] = []
     busy: dict[mp_connection.Connection, tuple[_Worker, J]] = {}
@@ -96,7 +97,7 @@ def run_isolated(
     try:
         while waiting or busy:
             while waiting and len(busy) < workers:
-                worker = idle.pop() if idle else _start(ctx, fn, scratch)
+                worker = idle.pop() if idle else _start(ctx, fn, scratch, threads)
                 job = waiting.popleft()
                 try:
                     worker.pipe.send(job)
@@ -146,10 +147,18 @@ def _running(pid: int) -> bool:
     return True
 
 
-def _start(ctx, fn, scratch: str) -> _Worker:
+def cpus() -> int:
+    """The CPUs this process may run on (its affinity, which containers and ``taskset`` set)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _start(ctx, fn, scratch: str, threads: int) -> _Worker:
     receive, send = ctx.Pipe()
     tmp = tempfile.mkdtemp(dir=scratch)
-    process = ctx.Process(target=_serve, args=(fn, send, os.getpid(), tmp), daemon=True)
+    args = (fn, send, os.getpid(), tmp, threads)
+    process = ctx.Process(target=_serve, args=args, daemon=True)
     if threading.current_thread() is threading.main_thread():
         # SIGINT ignored is inherited through exec; only the main thread may change handlers
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -201,15 +210,16 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _serve(fn, pipe, parent: int, tmp: str) -> None:
+def _serve(fn, pipe, parent: int, tmp: str, threads: int) -> None:
     """A worker: run the jobs the parent sends, one at a time, until it sends None (or ends);
-    its temporary files go to ``tmp``, which the parent removes."""
+    its temporary files go to ``tmp``, which the parent removes; plan() solves in ``threads``
+    threads, the worker's share of the CPUs, whatever the environment asks (more would
+    oversubscribe them; docs/performance.md, "Threads")."""
     _die_with_parent(parent)
     tempfile.tempdir = os.environ["TMPDIR"] = tmp  # TMPDIR: for the programs it starts too
-    # one worker per core already: plan() solves in this one thread (docs/performance.md)
-    os.environ["SUMO_CAVOID_THREADS"] = "1"
+    os.environ["SUMO_CAVOID_THREADS"] = str(threads)
     if (planner := sys.modules.get("sumo_cavoid.control.planner")) is not None:
-        planner.set_threads(1)
+        planner.set_threads(threads)
     while True:
         try:
             job = pipe.recv()
