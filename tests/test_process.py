@@ -82,10 +82,11 @@ def planner_threads(_job) -> int:
 
 def test_workers_plan_in_their_share_of_the_cpus_whatever_the_environment_asks(monkeypatch):
     """A worker per CPU plans in one thread each (threads inside each would oversubscribe
-    the CPUs); a lone worker in as many threads as the process may use CPUs."""
+    the CPUs); a lone worker, or the one worker a single job needs, in as many threads as the
+    process may use CPUs."""
     monkeypatch.setenv("SUMO_CAVOID_THREADS", "7")
     cpus = len(os.sched_getaffinity(0))
-    for workers, expected in ((cpus, 1), (1, cpus)):
+    for workers, jobs, expected in ((cpus, cpus, 1), (1, 1, cpus), (cpus, 1, cpus)):
         ends = []
-        run_isolated(planner_threads, list(range(workers)), workers, ends.append)
-        assert [end.result for end in ends] == [expected] * workers
+        run_isolated(planner_threads, list(range(jobs)), workers, ends.append)
+        assert [end.result for end in ends] == [expected] * jobs

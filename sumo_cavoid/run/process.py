@@ -88,8 +88,9 @@ def run_isolated(
     ended and ``on_abandon`` is called for each job they were running before it re-raises.
     """
     ctx = multiprocessing.get_context("spawn")
-    threads = max(cpus() // max(workers, 1), 1)  # plan()'s threads in each worker
     waiting = deque(jobs)
+    # plan()'s threads in each worker: its share of the CPUs among the workers that will run
+    threads = max(cpus() // max(min(workers, len(waiting)), 1), 1)
     idle: list[_Worker] = []
     busy: dict[mp_connection.Connection, tuple[_Worker, J]] = {}
     _sweep_scratch()
