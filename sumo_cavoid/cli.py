@@ -364,6 +364,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if os.environ.get("SUMO_CAVOID_THREADS", "").strip():
+        from sumo_cavoid.control import planner
+
+        try:
+            planner.threads_from_environment()
+        except ValueError as e:
+            return _fail(str(e))
     try:
         return args.func(args)
     except KeyboardInterrupt:  # every output is published whole or not at all

@@ -167,6 +167,21 @@ def test_an_error_is_one_line_on_stderr_and_nothing_on_stdout(folder, case, capf
             holder.__exit__(None, None, None)
 
 
+@pytest.mark.parametrize("value", ["two", "0", "-1", "1.5"])
+def test_a_bad_thread_count_in_the_environment_is_one_line(folder, value, capfd, monkeypatch):
+    """``SUMO_CAVOID_THREADS`` (docs/performance.md, "Threads") is checked before anything runs."""
+    monkeypatch.setenv("SUMO_CAVOID_THREADS", value)
+    before = _state(folder)
+    capfd.readouterr()
+    status = cli.main(["run", str(folder / f"{GOOD}.toml"), "--out", str(folder / "out")])
+    captured = capfd.readouterr()
+    assert (status, captured.out) == (2, "")
+    assert captured.err == (
+        f"error: SUMO_CAVOID_THREADS: must be a whole number of threads, got {value!r}\n"
+    )
+    assert _state(folder) == before
+
+
 @pytest.mark.parametrize("case", ["scenario bad value", "gui without display", "run locked"])
 def test_the_same_through_a_process(folder, case):
     """A sample as a user meets it: the installed entry point's interpreter, a fresh process."""

@@ -717,11 +717,25 @@ def plan(
 _PLAN_FILLS = (0.0, 0.0, np.nan, 0.0, MU_FALLBACK, 0.0, np.nan, 0.0)
 
 
-# Threads of plan() (docs/performance.md section 1): one unless set, because a batch or a
-# reproduction already runs one process per core; from PARALLEL_FROM vehicles on, where the
-# start of a parallel region (tens of microseconds) is small against the work.
+# Threads of plan() (docs/performance.md, "Threads"): the library's default is one (`run` and
+# the batch workers set their own); from PARALLEL_FROM vehicles on, where the start of a
+# parallel region (tens of microseconds) is small against the work.
 PARALLEL_FROM = 64
-_THREADS = [max(int(os.environ.get("SUMO_CAVOID_THREADS", "1") or 1), 1)]
+
+
+def threads_from_environment() -> int:
+    """``SUMO_CAVOID_THREADS`` (unset or empty: 1); ValueError unless a whole number >= 1."""
+    text = os.environ.get("SUMO_CAVOID_THREADS", "").strip() or "1"
+    try:
+        count = int(text)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise ValueError(f"SUMO_CAVOID_THREADS: must be a whole number of threads, got {text!r}")
+    return count
+
+
+_THREADS = [threads_from_environment()]
 
 
 def set_threads(count: int) -> None:
