@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 import numpy as np
+from numba import njit
 
 from sumo_cavoid.control.actuation import ActuationParams, make_actuator
 from sumo_cavoid.control.interface import Command, Observation, World, reindex_state, rows_of
@@ -250,10 +251,26 @@ class CavoidController:
             p = np.exp(-dt / LEADER_FILTER_TIME_CONSTANT_S)
             self._gains = (dt, 1.0 - p * p, (1.0 - p) ** 2)
         _, alpha, beta = self._gains
-        same = same_target & np.isfinite(speed_mps)
-        same &= np.isfinite(self.leader_speed)
-        predicted = self.leader_speed + self.leader_accel * dt
-        residual = np.where(same & ~held, speed_mps - predicted, 0.0)
-        self.leader_speed = np.where(same, predicted + alpha * residual, speed_mps)
-        self.leader_accel = np.where(same, self.leader_accel + beta * residual / dt, 0.0)
+        self.leader_speed, self.leader_accel = _alpha_beta(
+            same_target, speed_mps, held, self.leader_speed, self.leader_accel, dt, alpha, beta
+        )
         return self.leader_accel
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _alpha_beta(same_target, speed, held, last_speed, last_accel, dt, alpha, beta):
+    """One step of :meth:`CavoidController._leader_accel`'s filter, vehicle by vehicle (in
+    one compiled call: its dozen NumPy calls cost a study step some 20 us): the new speed and
+    acceleration estimates as the rows of one array."""
+    out = np.empty((2, speed.size))
+    for k in range(speed.size):
+        same = same_target[k] and math.isfinite(speed[k]) and math.isfinite(last_speed[k])
+        if same:
+            predicted = last_speed[k] + last_accel[k] * dt
+            residual = 0.0 if held[k] else speed[k] - predicted
+            out[0, k] = predicted + alpha * residual
+            out[1, k] = last_accel[k] + beta * residual / dt
+        else:
+            out[0, k] = speed[k]
+            out[1, k] = 0.0
+    return out
