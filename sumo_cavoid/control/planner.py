@@ -679,22 +679,23 @@ def plan(
     """
     values = (ego_speed_mps, set_speed_mps, gap_m, leader_speed_mps, mu, leader_accel_mps2,
               prev_accel_mps2, risk_latched)  # fmt: skip
-    shape = np.shape(ego_speed_mps) or (1,)
-    for v in values:  # the usual call: arrays of one shape, floats and Nones (no broadcasting)
-        if not (v is None or type(v) is float or (type(v) is np.ndarray and v.shape == shape)):
-            shape = np.broadcast_shapes(shape, *(np.shape(v) for v in values if v is not None))
-            break
-    n = math.prod(shape)
-    # the inputs as the rows of one array (one argument for the kernel, one allocation)
-    inputs = np.empty((len(_PLAN_FILLS), n))
-    flat = len(shape) == 1
-    for r, value in enumerate(values):
-        if value is None:
-            inputs[r] = _PLAN_FILLS[r]
-        elif flat:
-            inputs[r] = value  # a scalar, or an array of the vehicles' shape
-        else:
-            inputs[r] = np.broadcast_to(np.asarray(value, dtype=float), shape).ravel()
+    # the inputs as the rows of one array (one argument for the kernel, one allocation); the
+    # usual call (arrays of the ego speed's one dimension, floats, Nones) fills them directly
+    inputs = None
+    if np.ndim(ego_speed_mps) == 1:
+        inputs = np.empty((len(_PLAN_FILLS), np.shape(ego_speed_mps)[0]))
+        try:
+            for r, value in enumerate(values):
+                inputs[r] = _PLAN_FILLS[r] if value is None else value
+        except ValueError:  # another shape among them: broadcast below
+            inputs = None
+    if inputs is None:
+        shape = np.broadcast_shapes(*(np.shape(v) for v in values if v is not None)) or (1,)
+        inputs = np.empty((len(_PLAN_FILLS), math.prod(shape)))
+        for r, value in enumerate(values):
+            v = _PLAN_FILLS[r] if value is None else value
+            inputs[r] = np.broadcast_to(np.asarray(v, dtype=float), shape).ravel()
+    n = inputs.shape[1]
     k_ = _plan_constants(params, params.dt_s if dt_s is None else float(dt_s))
     floats = np.empty((3, n))  # one allocation for the three float outputs
     out = PlanResult(
