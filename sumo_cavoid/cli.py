@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from sumo_cavoid.common import config
 from sumo_cavoid.scenario import ScenarioError
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -111,10 +111,14 @@ def _locked(out: Path, command: str, work: Callable[[], int]) -> int:
 
 
 def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
+    with _planner_threads():
+        return _run_each(scenarios, args)
+
+
+def _run_each(scenarios: list, args: argparse.Namespace) -> int:
     from sumo_cavoid.scenario import study as study_mod
     from sumo_cavoid.study import results
 
-    _plan_threads()
     status = EXIT_OK
     backend = "traci" if args.gui else args.backend
     for sc in scenarios:
@@ -151,15 +155,20 @@ def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
     return status
 
 
-def _plan_threads() -> None:
+@contextlib.contextmanager
+def _planner_threads():
     """``run`` has the machine to itself: plan() solves in one thread per CPU, unless
-    ``SUMO_CAVOID_THREADS`` says how many (docs/performance.md, "Threads")."""
-    if os.environ.get("SUMO_CAVOID_THREADS"):
-        return
+    ``SUMO_CAVOID_THREADS`` says how many (docs/performance.md, "Threads"); the count before
+    comes back after (``main`` called as a function leaves the library's default)."""
     from sumo_cavoid.control import planner
     from sumo_cavoid.run.process import cpus
 
-    planner.set_threads(cpus())
+    before = planner._THREADS[0]
+    planner.set_threads(config.threads_from_environment() or cpus())
+    try:
+        yield
+    finally:
+        planner.set_threads(before)
 
 
 def _run_study(study, out: Path, backend: str, progress: Progress) -> None:
@@ -364,13 +373,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if os.environ.get("SUMO_CAVOID_THREADS", "").strip():
-        from sumo_cavoid.control import planner
-
-        try:
-            planner.threads_from_environment()
-        except ValueError as e:
-            return _fail(str(e))
+    try:  # before anything imports the planner, which reads it
+        config.threads_from_environment()
+    except config.ConfigError as e:
+        return _fail(str(e))
     try:
         return args.func(args)
     except KeyboardInterrupt:  # every output is published whole or not at all

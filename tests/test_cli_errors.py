@@ -15,6 +15,7 @@ from sumo_cavoid.study import lock
 from tests.conftest import straight_scenario, write
 
 GOOD = "good"  # a valid scenario file, written by the fixture below
+THREADS_ERROR = "error: SUMO_CAVOID_THREADS: must be a whole number of threads, got "
 
 
 def _cases() -> dict[str, tuple[list[str], str]]:
@@ -176,21 +177,24 @@ def test_a_bad_thread_count_in_the_environment_is_one_line(folder, value, capfd,
     status = cli.main(["run", str(folder / f"{GOOD}.toml"), "--out", str(folder / "out")])
     captured = capfd.readouterr()
     assert (status, captured.out) == (2, "")
-    assert captured.err == (
-        f"error: SUMO_CAVOID_THREADS: must be a whole number of threads, got {value!r}\n"
-    )
+    assert captured.err == f"{THREADS_ERROR}{value!r}\n"
     assert _state(folder) == before
 
 
-@pytest.mark.parametrize("case", ["scenario bad value", "gui without display", "run locked"])
+@pytest.mark.parametrize(
+    "case", ["scenario bad value", "gui without display", "run locked", "bad thread count"]
+)
 def test_the_same_through_a_process(folder, case):
-    """A sample as a user meets it: the installed entry point's interpreter, a fresh process."""
+    """A sample as a user meets it: the installed entry point's interpreter, a fresh process
+    (where nothing is imported yet: the thread count is checked before the planner reads it)."""
     import os
     import subprocess
 
-    argv, start = CASES[case]
+    argv, start = CASES.get(case, (["run", "{t}/good.toml", "--out", "{o}"], THREADS_ERROR))
     fill = {"t": str(folder), "o": str(folder / "out"), "port": "1"}
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    if case == "bad thread count":
+        env["SUMO_CAVOID_THREADS"] = "two"
     root = Path(__file__).resolve().parents[1]
     with lock.hold(folder / "locked", "batch"):
         before = _state(folder)

@@ -117,20 +117,31 @@ def test_one_failing_scenario_of_three_exits_1_and_the_others_are_written_whole(
 
 def test_run_plans_in_a_thread_per_cpu_unless_the_environment_says(tmp_path, monkeypatch):
     """``run`` has the machine to itself: plan() in one thread per CPU the process may use;
-    ``SUMO_CAVOID_THREADS``, when set, is what it says (docs/performance.md, "Threads")."""
-    from sumo_cavoid.control import planner
+    ``SUMO_CAVOID_THREADS``, when set, is what it says (docs/performance.md, "Threads"); the
+    library's count comes back after."""
+    from sumo_cavoid.control import cavoid, planner
+    from sumo_cavoid.run.process import cpus
 
+    seen = set()
+    plan = cavoid.plan
+
+    def spy(*args, **kwargs):
+        seen.add(planner._THREADS[0])
+        return plan(*args, **kwargs)
+
+    monkeypatch.setattr(cavoid, "plan", spy)
+    monkeypatch.setattr(planner, "_THREADS", [5])
     path = straight_scenario(tmp_path, "one", duration_s=0.5, step_s=0.1, controller="cavoid")
-    for env, expected in ((None, len(os.sched_getaffinity(0))), ("1", 1), ("3", 3)):
-        monkeypatch.setattr(planner, "_THREADS", [5])
+    for env, expected in ((None, cpus()), ("1", 1), ("3", 3), ("  ", cpus())):
+        seen.clear()
         if env is None:
             monkeypatch.delenv("SUMO_CAVOID_THREADS", raising=False)
         else:
             monkeypatch.setenv("SUMO_CAVOID_THREADS", env)
-            planner.set_threads(int(env))  # as at import, where the variable is read
-        out = tmp_path / f"out{env}"
+        out = tmp_path / f"out{len(env or '')}{env}"
         assert cli.main(["run", str(path), "--out", str(out), "--no-figures"]) == 0
-        assert planner._THREADS[0] == expected
+        assert seen == {expected}
+        assert planner._THREADS[0] == 5
 
 
 # Ctrl-C: SIGINT to the command's process group, as a terminal sends it.

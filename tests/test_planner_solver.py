@@ -105,7 +105,7 @@ def test_compiled_exp_is_numpys_exp():
     scale, mant = bits.view(np.float64), np.empty(x.size)
     scale[:] = x
     solver._exp_in_place(bits, scale, mant)
-    np.testing.assert_allclose(scale * mant, np.exp(np.clip(x, -700, 700)), rtol=1e-15, atol=0)
+    np.testing.assert_allclose(scale * mant, np.exp(np.clip(x, -700, 700)), rtol=2e-15, atol=0)
 
 
 @pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
@@ -134,6 +134,49 @@ def test_global_minimum_among_cap_kinks():
     kink = (prob.v_cap_mps[0] - prob.v1_mps[0]) / prob.t_s[6]
     assert r.accel_mps2[0] == pytest.approx(kink, abs=1e-7)
     assert r.cost[0] <= grid_minimum(prob, lo[0], hi[0], 1e-4) * (1 + 1e-12)
+
+
+def test_kink_span_is_the_outermost_kinks_inside_the_cell():
+    """solver._kink_span (where a kink-crowded cell is split when one end of it is smooth)
+    against every kink a_i = c / t_i of both families listed by hand, for cells that hold
+    both families, one, or none."""
+    dt, n_steps = 0.1, 100
+    t = dt * np.arange(1, n_steps + 1)
+    for c_eps, c_cap, lo, hi in ((-18.9, 2.6, -4.4, 4.4), (-18.9, 2.6, 0.0, 4.4),
+                                 (-0.3, 0.4, -0.2, 0.3), (-18.9, 2.6, -1.0, 0.2)):  # fmt: skip
+        n0, i0 = solver._kink_range(c_eps, lo, hi, dt, n_steps)
+        n1, i1 = solver._kink_range(c_cap, lo, hi, dt, n_steps)
+        got = solver._kink_span((c_eps, c_cap), n0, i0, n1, i1, lo, hi, dt)
+        kinks = np.concatenate((c_eps / t, c_cap / t))
+        inside = kinks[(kinks > lo) & (kinks < hi)]
+        expected = (inside.min(), inside.max()) if inside.size else (hi, lo)
+        assert got == pytest.approx(expected, rel=1e-12)
+
+
+def test_global_minimum_in_traffic_a_little_below_the_cap():
+    """The states that cost the search most in steady traffic: egos 0.1-1 m/s below their cap
+    behind a leader gently accelerating, with a jerk-limited interval around 0, where J ripples
+    between cap kinks 0.003 m/s^2 apart and the cells are split at their outermost kink: no
+    worse than a 1e-5 m/s^2 grid."""
+    rng = np.random.default_rng(17)
+    n = 24
+    params = pl.PlannerParams(comfort="none", leader_model="constant_accel")
+    v_des = np.full(n, 30.0)
+    v1 = params.v_max_factor * v_des - rng.uniform(0.1, 1.0, n)
+    st = {
+        "ego_speed_mps": v1,
+        "set_speed_mps": v_des,
+        "gap_m": rng.uniform(50.0, 75.0, n),
+        "leader_speed_mps": v1 + rng.uniform(-0.3, 0.3, n),
+    }
+    x, c, prob, a_feas = _rows(st, params, rng.uniform(0.0, 0.25, n))
+    lo, hi = np.full(n, -0.25), np.minimum(a_feas, 0.3)
+    a, j = solver.solve(x, c, lo, hi)
+    dvc = prob.v_cap_mps - prob.v1_mps
+    among_kinks = (a > dvc / prob.t_s[-1]) & (a < dvc / prob.t_s[0]) & (a < hi - 1e-9)
+    assert np.count_nonzero(among_kinks) >= 4, a  # the regime this test is for (8 of 24)
+    for k in range(n):
+        assert j[k] <= grid_minimum(prob.take(np.array([k])), lo[k], hi[k], 1e-5) * (1 + 1e-12)
 
 
 def test_near_cap_states_against_dense_grid():

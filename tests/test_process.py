@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from sumo_cavoid.run.process import run_isolated
+from sumo_cavoid.run.process import cpus, run_isolated
 
 
 def job(x):
@@ -90,3 +90,22 @@ def test_workers_plan_in_their_share_of_the_cpus_whatever_the_environment_asks(m
         ends = []
         run_isolated(planner_threads, list(range(jobs)), workers, ends.append)
         assert [end.result for end in ends] == [expected] * jobs
+
+
+def test_cpus_are_the_affinity_held_to_a_cgroup_quota(tmp_path):
+    """``docker --cpus=1.5`` sets a quota, not an affinity: the planner's threads follow it
+    (rounded up), in either cgroup version; no quota, or an unreadable one: the affinity."""
+    mine = len(os.sched_getaffinity(0))
+    v2, v1, none = tmp_path / "v2", tmp_path / "v1", tmp_path / "none"
+    v2.mkdir()
+    (v1 / "cpu").mkdir(parents=True)
+    none.mkdir()
+    (v1 / "cpu" / "cpu.cfs_quota_us").write_text("150000\n")
+    (v1 / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
+    for text, expected in (("150000 100000\n", 2), ("50000 100000\n", 1), ("max 100000\n", mine)):
+        (v2 / "cpu.max").write_text(text)
+        assert cpus(v2) == min(mine, expected)
+    assert cpus(v1) == min(mine, 2)
+    (v1 / "cpu" / "cpu.cfs_quota_us").write_text("-1\n")  # v1's "no quota"
+    assert cpus(v1) == mine
+    assert cpus(none) == mine

@@ -14,6 +14,7 @@ import difflib
 import functools
 import json
 import math
+import os
 import types
 import typing
 from collections.abc import Mapping
@@ -167,3 +168,21 @@ def _fields_of(cls: type) -> tuple[dict[str, Any], list[str]]:
     thousands of vehicles was most of its loading)."""
     names = [f.name for f in dataclasses.fields(cls) if f.init]  # type: ignore[arg-type]
     return typing.get_type_hints(cls), names
+
+
+THREADS_VARIABLE = "SUMO_CAVOID_THREADS"
+
+
+def threads_from_environment() -> int | None:
+    """The planner's thread count ``SUMO_CAVOID_THREADS`` asks for (None: unset or blank);
+    :class:`ConfigError` unless a whole number >= 1 (docs/performance.md, "Threads")."""
+    text = os.environ.get(THREADS_VARIABLE, "").strip()
+    if not text:
+        return None
+    try:
+        count = int(text)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise ConfigError(THREADS_VARIABLE, f"must be a whole number of threads, got {text!r}")
+    return count

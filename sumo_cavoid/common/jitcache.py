@@ -5,7 +5,9 @@ functions and constants it calls from other modules (the planner's kernel holds 
 whole search): edit ``control/solver.py`` alone and the planner would keep running the old
 search from its cache. So every function of ``control`` and ``common`` is cached with a stamp
 of all their modules; a change to any of them recompiles them all. ``control`` installs it on
-import (its ``__init__``), before any kernel is defined (docs/performance.md, "Compiling").
+import (its ``__init__``), before any kernel is defined (docs/performance.md, "Compiling");
+``common`` has no kernel of its own. ``NUMBA_CACHE_LOCATOR_CLASSES``, when a user sets it,
+replaces Numba's locators and these with them.
 """
 
 from __future__ import annotations

@@ -262,8 +262,11 @@ def _alpha_beta(same_target, speed, held, last_speed, last_accel, dt, alpha, bet
     """One step of :meth:`CavoidController._leader_accel`'s filter, vehicle by vehicle (in
     one compiled call: its dozen NumPy calls cost a study step some 20 us): the new speed and
     acceleration estimates as the rows of one array."""
-    out = np.empty((2, speed.size))
-    for k in range(speed.size):
+    n = speed.size
+    if not (same_target.size == held.size == last_speed.size == last_accel.size == n):
+        raise ValueError("the leader filter's arrays differ in length")
+    out = np.empty((2, n))
+    for k in range(n):
         same = same_target[k] and math.isfinite(speed[k]) and math.isfinite(last_speed[k])
         if same:
             predicted = last_speed[k] + last_accel[k] * dt

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -17,6 +16,7 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import ArrayLike, NDArray
 
+from sumo_cavoid.common import config
 from sumo_cavoid.common.units import G_MPS2
 from sumo_cavoid.control import solver
 from sumo_cavoid.control.comfort import (
@@ -724,19 +724,7 @@ _PLAN_FILLS = (0.0, 0.0, np.nan, 0.0, MU_FALLBACK, 0.0, np.nan, 0.0)
 PARALLEL_FROM = 64
 
 
-def threads_from_environment() -> int:
-    """``SUMO_CAVOID_THREADS`` (unset or empty: 1); ValueError unless a whole number >= 1."""
-    text = os.environ.get("SUMO_CAVOID_THREADS", "").strip() or "1"
-    try:
-        count = int(text)
-    except ValueError:
-        count = 0
-    if count < 1:
-        raise ValueError(f"SUMO_CAVOID_THREADS: must be a whole number of threads, got {text!r}")
-    return count
-
-
-_THREADS = [threads_from_environment()]
+_THREADS = [config.threads_from_environment() or 1]
 
 
 def set_threads(count: int) -> None:

@@ -538,9 +538,9 @@ def _minimise(x, c, w, s, lo, hi):
             # kink (a smooth piece, searched by its slopes); else halve at the middle kink
             # of the denser family
             k_lo, k_hi = _kink_span(kinks_c, n0, i0, n1, i1, A, B, dt)
-            if B - k_hi > PEEL * (B - A) and B - k_hi >= k_lo - A:
+            if k_lo <= k_hi and B - k_hi > PEEL * (B - A) and B - k_hi >= k_lo - A:
                 kv = k_hi
-            elif k_lo - A > PEEL * (B - A):
+            elif k_lo <= k_hi and k_lo - A > PEEL * (B - A):
                 kv = k_lo
             elif n1 > n0:
                 mid = (2 * i1 + n1 - 1) // 2

@@ -23,6 +23,7 @@ left by a parent that was itself killed is removed by the next runner on the sam
 from __future__ import annotations
 
 import ctypes
+import math
 import multiprocessing
 import os
 import shutil
@@ -148,11 +149,29 @@ def _running(pid: int) -> bool:
     return True
 
 
-def cpus() -> int:
-    """The CPUs this process may run on (its affinity, which containers and ``taskset`` set)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
+def cpus(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
+    """The CPUs this process may use: those it may run on (its affinity: ``taskset``,
+    ``docker --cpuset-cpus``), and no more than its cgroup's CPU quota (``docker --cpus``)
+    allows, rounded up."""
+    count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    quota = _cpu_quota(cgroup)
+    return max(min(count or 1, math.ceil(quota) if quota else count or 1), 1)
+
+
+def _cpu_quota(cgroup: Path) -> float | None:
+    """CPUs' worth of the cgroup's quota (v2 ``cpu.max``; v1 ``cpu.cfs_quota_us`` over
+    ``cpu.cfs_period_us``), None without one."""
+    try:
+        quota, period = (cgroup / "cpu.max").read_text().split()[:2]
+        return None if quota == "max" else int(quota) / int(period)
+    except (OSError, ValueError):
+        pass
+    try:
+        quota = int((cgroup / "cpu" / "cpu.cfs_quota_us").read_text())
+        period = int((cgroup / "cpu" / "cpu.cfs_period_us").read_text())
+    except (OSError, ValueError):
+        return None
+    return quota / period if quota > 0 and period > 0 else None
 
 
 def _start(ctx, fn, scratch: str, threads: int) -> _Worker:
