@@ -111,7 +111,12 @@ def _locked(out: Path, command: str, work: Callable[[], int]) -> int:
 
 
 def _run_scenarios(scenarios: list, args: argparse.Namespace) -> int:
-    with _planner_threads():
+    from sumo_cavoid.control import planner
+    from sumo_cavoid.run.process import cpus
+
+    # `run` has the machine to itself: plan() solves in one thread per CPU, unless
+    # SUMO_CAVOID_THREADS says how many (docs/performance.md, "Threads")
+    with planner.using_threads(config.threads_from_environment() or cpus()):
         return _run_each(scenarios, args)
 
 
@@ -153,22 +158,6 @@ def _run_each(scenarios: list, args: argparse.Namespace) -> int:
             + (f"; ended early at {_end_s(result)} s" if result.ended_early else "")
         )
     return status
-
-
-@contextlib.contextmanager
-def _planner_threads():
-    """``run`` has the machine to itself: plan() solves in one thread per CPU, unless
-    ``SUMO_CAVOID_THREADS`` says how many (docs/performance.md, "Threads"); the count before
-    comes back after (``main`` called as a function leaves the library's default)."""
-    from sumo_cavoid.control import planner
-    from sumo_cavoid.run.process import cpus
-
-    before = planner._THREADS[0]
-    planner.set_threads(config.threads_from_environment() or cpus())
-    try:
-        yield
-    finally:
-        planner.set_threads(before)
 
 
 def _run_study(study, out: Path, backend: str, progress: Progress) -> None:

@@ -165,13 +165,10 @@ def threaded_controller_cost(base, sizes: Sizes) -> dict[str, Any]:
     from sumo_cavoid.control import planner
     from sumo_cavoid.run.process import cpus
 
-    n, before = max(sizes.controller_n), planner._THREADS[0]
-    planner.set_threads(cpus())
-    try:
-        steps = sizes.controller_steps_small if n <= 10 else sizes.controller_steps_large
+    n = max(sizes.controller_n)
+    steps = sizes.controller_steps_small if n <= 10 else sizes.controller_steps_large
+    with planner.using_threads(cpus()):
         figures = controller_cost(base, n, steps=steps, warmup_steps=sizes.warmup_steps)
-    finally:
-        planner.set_threads(before)
     return {"threads": cpus(), **figures}
 
 

@@ -108,7 +108,7 @@ class CavoidController:
         self.leader_accel = np.zeros(n)
         self._ids_of: tuple[str, ...] | None = None
         self._ids_none = np.array((None,), dtype=object)
-        self._mu: tuple[float, np.ndarray] = (math.nan, np.zeros(0))
+        self._kept: dict[str, tuple[float, np.ndarray]] = {}  # _full's arrays
         self._gains: tuple[float, float, float] = (math.nan, 0.0, 0.0)  # dt, alpha, beta
 
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
@@ -151,9 +151,8 @@ class CavoidController:
         if cfg.compensation == "map" and obs.lane_map is not None and world.lane_id:
             placement = self._placement(obs.lane_map, world, i, heading, detections)
         yaw_mode = "exact" if cfg.compensation == "map" else cfg.compensation  # off the map
-        sel = self.tracker.update(
-            detections, c, yaw_mode, cfg.lane_width_m, speed, world.ids, placement
-        )
+        width = self._full("lane_width", cfg.lane_width_m)
+        sel = self.tracker.update(detections, c, yaw_mode, width, speed, world.ids, placement)
         if timer is not None:
             timer.lap("tracking")
         leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
@@ -165,7 +164,7 @@ class CavoidController:
             )
         if timer is not None:
             timer.lap("other")
-        mu = self._mu_of(obs.mu)
+        mu = self._full("mu", obs.mu)
         result = plan(
             speed, obs.set_speed_mps, sel.gap_m, leader_speed, mu,
             cfg.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
@@ -196,12 +195,13 @@ class CavoidController:
             timer.lap("other")
         return command
 
-    def _mu_of(self, mu: float) -> np.ndarray:
-        """``mu`` for every vehicle, kept while it and the vehicles are the same (the planner
-        and the plant only read it; writable, as a read-only array compiles a kernel again)."""
-        if self._mu[0] != mu or self._mu[1].size != self.n:
-            self._mu = (mu, np.full(self.n, mu))
-        return self._mu[1]
+    def _full(self, name: str, value: float) -> np.ndarray:
+        """``value`` for every vehicle, kept while it and the vehicles are the same (the
+        stages only read it; writable, as a read-only array compiles a kernel again)."""
+        kept = self._kept.get(name)
+        if kept is None or kept[0] != value or kept[1].size != self.n:
+            kept = self._kept[name] = (value, np.full(self.n, value))
+        return kept[1]
 
     def _target_ids(self, ids: tuple[str, ...]) -> np.ndarray:
         """The object ids and a trailing None (index -1: no target), kept while ``ids`` is."""

@@ -6,6 +6,7 @@ runs the same decisions compiled with Numba (``_plan_kernel``), one call per ste
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 from dataclasses import dataclass
@@ -734,6 +735,17 @@ def set_threads(count: int) -> None:
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count!r}")
     _THREADS[0] = int(count)
+
+
+@contextlib.contextmanager
+def using_threads(count: int):
+    """:func:`set_threads` for the block; the count before comes back after it."""
+    before = _THREADS[0]
+    set_threads(count)
+    try:
+        yield
+    finally:
+        _THREADS[0] = before
 
 
 def _plan_constants(params: PlannerParams, jerk_dt_s: float) -> FloatArray:

@@ -185,7 +185,6 @@ class TargetTracker:
         self._target_speed = np.full(self.n, np.nan)
         self._unseen_s = np.zeros(self.n)
         # the last object ids, as an array and sorted: the same world gives the same ids
-        self._width: tuple[object, NDArray[np.float64]] = (None, np.zeros(0))
         self._ids_of: tuple[str, ...] | None = None
         self._ids: tuple[NDArray[np.str_], ...] | None = None
         self._index_of: tuple[str, ...] | None = None  # the ids ``_index`` is a column of
@@ -223,17 +222,6 @@ class TargetTracker:
         pos = np.minimum(np.searchsorted(ordered, self._id), m - 1)
         present = (ordered[pos] == self._id) & (self._id != "")
         return np.where(present, order[pos], -1).astype(np.int64)
-
-    def _lane_widths(self, lane_width_m: ArrayLike, n: int) -> NDArray[np.float64]:
-        """:func:`_per_ego` of the lane width, kept while the same float comes (the usual call:
-        the controller's configured width; the kernel only reads it)."""
-        if type(lane_width_m) is not float:
-            return _per_ego(lane_width_m, n)
-        last, widths = self._width
-        if last != lane_width_m or widths.size != n:
-            widths = _per_ego(lane_width_m, n)
-            self._width = (lane_width_m, widths)
-        return widths
 
     def update(
         self,
@@ -280,7 +268,7 @@ class TargetTracker:
             raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
 
         prev = self._previous_column(m, known)
-        c, w = _per_ego(curvature_1pm, n), self._lane_widths(lane_width_m, n)
+        c, w = _per_ego(curvature_1pm, n), _per_ego(lane_width_m, n)
         v_ego = None if ego_speed_mps is None else _per_ego(ego_speed_mps, n)
         if compiled:
             d, p = detections, placement or _NO_PLACEMENT

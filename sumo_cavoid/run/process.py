@@ -39,6 +39,8 @@ from multiprocessing import connection as mp_connection
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
+from sumo_cavoid.common import config
+
 J = TypeVar("J")
 R = TypeVar("R")
 
@@ -237,7 +239,7 @@ def _serve(fn, pipe, parent: int, tmp: str, threads: int) -> None:
     oversubscribe them; docs/performance.md, "Threads")."""
     _die_with_parent(parent)
     tempfile.tempdir = os.environ["TMPDIR"] = tmp  # TMPDIR: for the programs it starts too
-    os.environ["SUMO_CAVOID_THREADS"] = str(threads)
+    os.environ[config.THREADS_VARIABLE] = str(threads)
     if (planner := sys.modules.get("sumo_cavoid.control.planner")) is not None:
         planner.set_threads(threads)
     while True:
