@@ -206,3 +206,49 @@ def test_leader_estimate_reads_a_braking_onset_within_two_steps_and_restarts_at_
     w = dataclasses.replace(w, ids=("ego", "cut"), time_s=1.5)
     ctrl.step(observe(1.5, w, ("ego",)))
     assert ctrl.leader_accel[0] == 0.0
+
+
+class _Laps:
+    """A stage timer that keeps nothing: it makes the controller take its staged step."""
+
+    def start(self) -> None: ...
+
+    def lap(self, stage: str) -> None: ...
+
+
+@pytest.mark.parametrize("compensation", ["exact", "paper", "none"])
+@pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
+@pytest.mark.parametrize("n", [1, 5])
+def test_the_fused_step_commands_what_the_staged_step_does_bit_for_bit(
+    compensation, leader_model, n
+):
+    """``_step_fused`` is the stages' arithmetic in two compiled calls: every command and log
+    value equals the staged step's (stage by stage, as the benchmark times it), through
+    following and, once the leaders stand just ahead, collision-risk braking."""
+    from sumo_cavoid.bench.worlds import SyntheticTraffic, load_base_scenario
+    from sumo_cavoid.control import cavoid
+
+    base = load_base_scenario()
+    cfg = dataclasses.replace(
+        cavoid.config_of(base),
+        compensation=compensation,
+        planner=dataclasses.replace(base.planner, leader_model=leader_model),
+    )
+    traffic = SyntheticTraffic.build(n, np.random.default_rng(7))
+    fused = cavoid.CavoidController(cfg, traffic.ids[:n])
+    staged = cavoid.CavoidController(cfg, traffic.ids[:n], timer=_Laps())
+    assert fused._fused and not staged._fused
+    modes = set()
+    for k in range(160):
+        if k == 60:  # the leaders stand some 15 m ahead: too close to stop comfortably
+            traffic.x_m[n : 2 * n] = traffic.x_m[:n] + 15.0 + 4.5
+            traffic.speed_mps[n : 2 * n] = 0.0
+        obs = traffic.observation(base)
+        a, b = fused.step(obs), staged.step(obs)
+        np.testing.assert_array_equal(a.accel_mps2, b.accel_mps2)
+        assert a.log.keys() == b.log.keys()
+        for key in a.log:
+            np.testing.assert_array_equal(a.log[key], b.log[key], err_msg=f"{key} at step {k}")
+        modes |= set(a.log["mode"])
+        traffic.advance(a.accel_mps2, base.step_s)
+    assert {"follow", "risk"} <= modes

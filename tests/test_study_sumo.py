@@ -313,6 +313,46 @@ def test_share0_is_sumo_alone(merge, tmp_path):
     }
 
 
+def test_a_study_drives_as_the_staged_controller_would(merge, tmp_path, monkeypatch):
+    """The controller's fused step (the lane map's placement between its two compiled calls,
+    vehicles taken on and let go) gives a study the time series and measures of its staged
+    step, value for value."""
+    from sumo_cavoid.control import cavoid
+
+    path = _study(merge, "fused", """
+        [sumo]
+        config = "m.sumocfg"
+        end_s = 40.0
+        [control]
+        controller = "cavoid"
+        share = 0.5
+        seed = 3
+    """)  # fmt: skip
+    fused_steps = []
+    step_fused = cavoid.CavoidController._step_fused
+
+    def counted(self, obs, speed):
+        fused_steps.append(len(obs.ids))
+        return step_fused(self, obs, speed)
+
+    runs = []
+    for name, dense_pairs in (("fused", cavoid.DENSE_PAIRS), ("staged", 0)):
+        monkeypatch.setattr(cavoid, "DENSE_PAIRS", dense_pairs)  # 0: no step is fused
+        monkeypatch.setattr(cavoid.CavoidController, "_step_fused", counted)
+        summary, _ = traffic.run_study(st.load(path), tmp_path / name)
+        runs.append((summary, pd.read_parquet(tmp_path / name / "fused" / "timeseries.parquet")))
+        if name == "fused":
+            assert len(fused_steps) > 300 and max(fused_steps) > 1
+            fused_steps.clear()
+    assert not fused_steps  # the staged run took no fused step
+    (fused, fused_ts), (staged, staged_ts) = runs
+    assert fused["controlled"] > 5 and len(fused_ts) > 1000
+    pd.testing.assert_frame_equal(fused_ts, staged_ts)
+    assert {k: v for k, v in fused.items() if k != "wall_s"} == {
+        k: v for k, v in staged.items() if k != "wall_s"
+    }
+
+
 def test_no_controlled_vehicle_passes_a_red_light(crossing, tmp_path):
     path = _study(crossing, "red", """
         [sumo]

@@ -393,11 +393,16 @@ class PlantActuator:
             model.speed_mps, model.throttle_lag_pct, model.brake_lag_mpa,
             t_delay.buffer, t_delay.head, b_delay.buffer, b_delay.head, out,
         )  # fmt: skip
-        for delay in (t_delay, b_delay):
-            delay.head = (delay.head + self.substeps) % max(delay.buffer.shape[0], 1)
+        self.advance_delays()
         throttle, brake, accel, speed = out
         return ActuationStep(accel_mps2=accel, speed_mps=speed, throttle_pct=throttle,
                              brake_mpa=brake)  # fmt: skip
+
+    def advance_delays(self) -> None:
+        """Move the pedals' dead-time rings on by the step's substeps (after :func:`_plant_step`,
+        which reads and writes them from the heads as they were)."""
+        for delay in (self.model._throttle_delay, self.model._brake_delay):
+            delay.head = (delay.head + self.substeps) % max(delay.buffer.shape[0], 1)
 
     @functools.cached_property
     def _constants(self) -> FloatArray:

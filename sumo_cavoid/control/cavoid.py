@@ -19,14 +19,24 @@ from typing import Any, Literal, Protocol
 import numpy as np
 from numba import njit
 
-from sumo_cavoid.control.actuation import ActuationParams, make_actuator
+from sumo_cavoid.control.actuation import ActuationParams, _plant_step, make_actuator
+from sumo_cavoid.control.geometry import COMPENSATION_MODES
 from sumo_cavoid.control.interface import Command, Observation, World, reindex_state, rows_of
 from sumo_cavoid.control.lanemap import LaneMap
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.params import PlannerParams
-from sumo_cavoid.control.planner import plan
-from sumo_cavoid.control.sensors import CurvatureEstimator, Detections, SensorParams, radar_arrays
-from sumo_cavoid.control.targeting import Placement, TargetTracker
+from sumo_cavoid.control.planner import _plan_constants, _plan_kernel, plan
+from sumo_cavoid.control.sensors import (
+    DENSE_PAIRS,
+    CurvatureEstimator,
+    Detections,
+    SensorParams,
+    _curvature_kernel,
+    _dense_pairs,
+    _scan_kernel,
+    radar_arrays,
+)
+from sumo_cavoid.control.targeting import Placement, TargetTracker, _per_ego, _track_kernel
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
 # The leader estimator's alpha-beta filter has a double pole at exp(-dt / this): an 8 m/s^2
@@ -110,6 +120,14 @@ class CavoidController:
         self._ids_none = np.array((None,), dtype=object)
         self._kept: dict[str, tuple[float, np.ndarray]] = {}  # _full's arrays
         self._gains: tuple[float, float, float] = (math.nan, 0.0, 0.0)  # dt, alpha, beta
+        s = config.sensors
+        noisy = s.range_noise_m or s.bearing_noise_deg or s.range_rate_noise_mps or s.dropout
+        # the fused step (_step_fused) where it gives the staged step's commands
+        self._fused = (
+            timer is None and config.actuation == "plant" and not noisy
+            and not s.yaw_rate_noise_radps > 0.0
+        )  # fmt: skip
+        self._half_fov = math.radians(s.radar_fov_deg) / 2.0
 
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
         """Drive ``ids`` from now on: kept vehicles keep their state (filters, targets, PID,
@@ -124,12 +142,19 @@ class CavoidController:
         self.ids = tuple(ids)
 
     def step(self, obs: Observation) -> Command:
-        cfg, world, i, timer = self.config, obs.world, obs.index, self.timer
-        if timer is not None:
-            timer.start()
+        world, i = obs.world, obs.index
+        if self.timer is not None:
+            self.timer.start()
         speed = world.speed_mps[i]
         if self.actuator is None:
             self.actuator = self._make_actuator(speed)
+        if self._fused and i.size * world.speed_mps.size < DENSE_PAIRS:
+            return self._step_fused(obs, speed)
+        return self._step_staged(obs, speed)
+
+    def _step_staged(self, obs: Observation, speed: np.ndarray) -> Command:
+        """The step stage by stage: each stage's own call (and the timer's laps between)."""
+        cfg, world, i, timer = self.config, obs.world, obs.index, self.timer
         heading = world.heading_rad[i]
         c = self.curvature.update(heading, speed)
         # SUMO's heading is the back-to-front chord; on a curve the front bumper, where the radar
@@ -177,23 +202,72 @@ class CavoidController:
         act = self.actuator.step(result.accel_mps2, result.mode, mu)
         if timer is not None:
             timer.lap("actuation")
-        command = Command(
-            accel_mps2=act.accel_mps2,
-            log={
-                "target": target,
-                "gap_m": sel.gap_m,
-                "range_rate_mps": sel.range_rate_mps,
-                "d_des_m": result.d_des_m,
-                "a_des_mps2": result.accel_mps2,
-                "throttle_pct": act.throttle_pct,
-                "brake_mpa": act.brake_mpa,
-                "mode": MODE_NAMES[result.mode],
-                "target_lateral_m": sel.lateral_m,
-            },
-        )
+        command = _command(
+            act.accel_mps2, target, sel.gap_m, sel.range_rate_mps, result.d_des_m,
+            result.accel_mps2, act.throttle_pct, act.brake_mpa, result.mode, sel.lateral_m,
+        )  # fmt: skip
         if timer is not None:
             timer.lap("other")
         return command
+
+    def _step_fused(self, obs: Observation, speed: np.ndarray) -> Command:
+        """The same step in two compiled calls, :func:`_sense` and :func:`_act` (the lane
+        map's placement, where it applies, between them): at a few vehicles the stages' own
+        calls, checks and results cost several times their arithmetic (docs/performance.md
+        section 1). The same arithmetic in the same order, so the same commands bit for bit
+        (tests/test_cavoid_fused.py); taken where that holds: no noise (its draws sit between
+        the stages), the plant, and the radar's dense pairs."""
+        cfg, world, i = self.config, obs.world, obs.index
+        curv, yaw, sensors, tracker, act = (
+            self.curvature, self.curvature.yaw, cfg.sensors, self.tracker, self.actuator
+        )  # fmt: skip
+        x, y = world.x_m[i], world.y_m[i]
+        sensed, pairs, values = _sense(
+            x, y, world.heading_rad[i], speed, world.length_m[i], cfg.compensation != "none",
+            world.x_m, world.y_m, world.heading_rad, world.speed_mps, world.length_m,
+            world.width_m, i, yaw._heading, yaw._stages, yaw._seeded, curv._speed, curv._seeded,
+            curv._c, yaw.alpha, yaw.dt_s, sensors.min_speed_for_curvature_mps,
+            sensors.radar_range_m, self._half_fov,
+        )  # fmt: skip
+        c, heading = sensed
+        n, m = i.size, world.x_m.size
+        place = _NO_PLACEMENT
+        if cfg.compensation == "map" and obs.lane_map is not None and world.lane_id:
+            det = Detections((n, m), pairs[0], pairs[1], values[0], values[1], values[2])
+            place = self._placement(obs.lane_map, world, i, heading, det)
+        known, prev = tracker.begin(m, world.ids)
+        mode = COMPENSATION_MODES.index("exact" if cfg.compensation == "map" else cfg.compensation)
+        gains = self._filter_gains(obs.step_s)
+        t, b, model, pid = act.tables.throttle, act.tables.brake, act.model, act.pid
+        t_delay, b_delay = model._throttle_delay, model._brake_delay
+        floats, ints = _act(
+            pairs[0], pairs[1], values[0], values[1], values[2], c, mode,
+            self._full("lane_width", cfg.lane_width_m), place.along_m, place.lateral_m,
+            place.width_m, place.mapped, prev, tracker._gap, tracker._rate, tracker._lateral,
+            tracker._target_speed, tracker._unseen_s, speed, tracker.dt_s,
+            tracker.params.target_hold_s,
+            cfg.planner.leader_model == "constant_accel", self.leader_speed, self.leader_accel,
+            obs.step_s, gains[1], gains[2],
+            _per_ego(obs.set_speed_mps, n), self._full("mu", obs.mu), self.prev_a_des,
+            self.risk_latched,
+            _plan_constants(cfg.planner, obs.step_s),
+            act._constants, t.speed_mps, t.accel_mps2, t._corners, b.speed_mps, b.accel_mps2,
+            b._corners, pid.integral_mps2, pid.previous_error_mps2, act.previous_mode,
+            act.pedal, act.measured_accel_mps2, act._blocked_up, act._blocked_down,
+            model.speed_mps, model.throttle_lag_pct, model.brake_lag_mpa, t_delay.buffer,
+            t_delay.head, b_delay.buffer, b_delay.head,
+        )  # fmt: skip
+        col, mode_of = ints
+        tracker.end(col, known, floats[5:8], floats[3], floats[4])
+        if cfg.planner.leader_model == "constant_accel":
+            self.leader_speed, self.leader_accel = floats[8], floats[9]
+        self.prev_a_des = floats[10]
+        self.risk_latched = mode_of == _RISK
+        act.advance_delays()
+        return _command(
+            floats[15], self._target_ids(world.ids)[col], floats[0], floats[1], floats[12],
+            floats[10], floats[13], floats[14], mode_of, floats[2],
+        )  # fmt: skip
 
     def _full(self, name: str, value: float) -> np.ndarray:
         """``value`` for every vehicle, kept while it and the vehicles are the same (the
@@ -235,6 +309,13 @@ class CavoidController:
         cfg = self.config
         return make_actuator(cfg.actuation, cfg.actuation_params, self.n, cfg.step_s, speed_mps)
 
+    def _filter_gains(self, dt: float) -> tuple[float, float, float]:
+        """The leader filter's ``(dt, alpha, beta)`` (:meth:`_leader_accel`), kept per ``dt``."""
+        if self._gains[0] != dt:
+            p = np.exp(-dt / LEADER_FILTER_TIME_CONSTANT_S)
+            self._gains = (dt, 1.0 - p * p, (1.0 - p) ** 2)
+        return self._gains
+
     def _leader_accel(
         self, same_target: np.ndarray, speed_mps: np.ndarray, held: np.ndarray, dt: float
     ) -> np.ndarray:
@@ -247,10 +328,7 @@ class CavoidController:
         speed with acceleration 0, so a target switch (a cut-in, a cut-out) never reads as a
         jump of the range rate.
         """
-        if self._gains[0] != dt:
-            p = np.exp(-dt / LEADER_FILTER_TIME_CONSTANT_S)
-            self._gains = (dt, 1.0 - p * p, (1.0 - p) ** 2)
-        _, alpha, beta = self._gains
+        _, alpha, beta = self._filter_gains(dt)
         self.leader_speed, self.leader_accel = _alpha_beta(
             same_target, speed_mps, held, self.leader_speed, self.leader_accel, dt, alpha, beta
         )
@@ -277,3 +355,105 @@ def _alpha_beta(same_target, speed, held, last_speed, last_accel, dt, alpha, bet
             out[0, k] = speed[k]
             out[1, k] = 0.0
     return out
+
+
+def _command(accel, target, gap, rate, d_des, a_des, throttle, brake, mode, lateral) -> Command:
+    """The step's command and its log columns (docs/outputs.md section 1)."""
+    return Command(
+        accel_mps2=accel,
+        log={
+            "target": target,
+            "gap_m": gap,
+            "range_rate_mps": rate,
+            "d_des_m": d_des,
+            "a_des_mps2": a_des,
+            "throttle_pct": throttle,
+            "brake_mpa": brake,
+            "mode": MODE_NAMES[mode],
+            "target_lateral_m": lateral,
+        },
+    )
+
+
+_NO_PLACEMENT = Placement(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _sense(
+    ex, ey, h, v, length, compensate, ox, oy, oh, ov, olen, owid, exclude,
+    prev_h, stages, yaw_seeded, speed_stages, seeded, c, alpha, dt, min_speed, radar_range,
+    half_fov,
+):  # pragma: no cover (compiled)  # fmt: skip
+    """The staged step's yaw-rate sensor and curvature (``CurvatureEstimator.update``), the
+    radar's turn with the front bumper and its noise-free dense scan (``radar_arrays``): the
+    curvature and radar heading as rows, the detections' pairs and values."""
+    _curvature_kernel(h, v, np.zeros(0), prev_h, stages, yaw_seeded, speed_stages, seeded, c,
+                      alpha, dt, min_speed)  # fmt: skip
+    out = np.empty((2, h.size))
+    out[0] = c
+    for e in range(h.size):
+        out[1, e] = h[e] + c[e] * length[e] / 2.0 if compensate else h[e]
+    ij = _dense_pairs(ex, ey, ox, oy, olen, owid, radar_range, exclude)
+    pairs, values = _scan_kernel(ij[0], ij[1], ex, ey, out[1], v, ox, oy, oh, ov, olen, owid,
+                                 radar_range, half_fov, np.zeros((4, 0)), False, 0.0)  # fmt: skip
+    return out, pairs, values
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _act(
+    ego, obj, rho, theta, rho_rate, c, mode, width, map_along, map_lateral, map_width, mapped,
+    prev, last_gap, last_rate, last_lateral, last_speed, last_unseen, v_ego, dt, hold_s,
+    const_accel, leader_speed, leader_accel, step_s, alpha, beta,
+    v_des, mu, prev_a_des, risk_latched, plan_k,
+    plant_k, t_speed, t_accel, t_corners, b_speed, b_accel, b_corners, integral, previous_error,
+    previous_mode, pedal, measured, blocked_up, blocked_down, speed, throttle_lag, brake_lag,
+    throttle_buffer, throttle_head, brake_buffer, brake_head,
+):  # pragma: no cover (compiled)  # fmt: skip
+    """The staged step's tracking (``TargetTracker.update``), leader filter, planner (``plan``)
+    and plant (``PlantActuator.step``) in one call, the state updated as they update it.
+
+    Returns the float rows: the tracker's 8 (gap, rate, lateral, target speed, unseen time,
+    copies of the first three), the filter's 2, the plan's 3 (command, cost, d_des), the
+    plant's 4 (throttle, brake, acceleration, end speed); and the int rows: target column and
+    mode."""
+    n = c.size
+    col, held, tracked = _track_kernel(
+        ego, obj, rho, theta, rho_rate, c, mode, width, map_along, map_lateral, map_width,
+        mapped, prev, last_gap, last_rate, last_lateral, last_speed, last_unseen, v_ego, dt,
+        hold_s,
+    )  # fmt: skip
+    floats = np.full((17, n), np.nan)
+    floats[0:8] = tracked
+    gap, rate = tracked[0], tracked[1]
+    inputs = np.empty((8, n))  # plan()'s rows (planner._PLAN_FILLS' order)
+    inputs[0], inputs[1], inputs[2] = v_ego, v_des, gap
+    inputs[4], inputs[6] = mu, prev_a_des
+    inputs[5] = 0.0
+    for k in range(n):
+        s = v_ego[k] + rate[k]
+        inputs[3, k] = s if (s >= 0.0 or s != s) else 0.0  # np.maximum(s, 0): NaN stays
+        inputs[7, k] = 1.0 if risk_latched[k] else 0.0
+    if const_accel:
+        same = np.empty(n, dtype=np.bool_)
+        for k in range(n):
+            same[k] = col[k] >= 0 and col[k] == prev[k]
+        filtered = _alpha_beta(same, v_ego + rate, held, leader_speed, leader_accel, step_s,
+                               alpha, beta)  # fmt: skip
+        floats[8:10] = filtered
+        inputs[5] = filtered[1]
+    planned = np.empty((3, n))
+    plan_mode = np.empty(n, dtype=np.int8)
+    _plan_kernel(0, n, inputs, plan_k, planned, plan_mode, np.empty(n, dtype=np.bool_))
+    floats[10:13] = planned
+    actuated = np.empty((4, n))
+    _plant_step(
+        planned[0], plan_mode.astype(np.int64), mu, plant_k, t_speed, t_accel, t_corners,
+        b_speed, b_accel, b_corners, integral, previous_error, previous_mode, pedal, measured,
+        blocked_up, blocked_down, speed, throttle_lag, brake_lag, throttle_buffer,
+        throttle_head, brake_buffer, brake_head, actuated,
+    )  # fmt: skip
+    floats[13:17] = actuated
+    ints = np.empty((2, n), dtype=np.int64)
+    ints[0] = col
+    ints[1] = plan_mode
+    return floats, ints

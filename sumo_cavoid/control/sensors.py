@@ -299,7 +299,7 @@ def radar_arrays(
     compiled path: the pairs and their geometry in two calls of Numba kernels, noise (when
     switched on) drawn from ``rng`` in between, in the same order as :func:`_radar_numpy`."""
     n, m = ego_x.size, obj_x.size
-    if n * m < _DENSE_PAIRS:  # rows of one array
+    if n * m < DENSE_PAIRS:  # rows of one array
         i, j = _dense_pairs(
             ego_x, ego_y, obj_x, obj_y, obj_length_m, obj_width_m, params.radar_range_m, exclude
         )
@@ -476,14 +476,14 @@ def _radar_numpy(
     return Detections((n, m), i[seen], j[seen], rho[seen], bearing[seen], range_rate[seen])
 
 
-_DENSE_PAIRS = 4096  # below this many (ego, object) pairs the plain n x m test is cheaper
+DENSE_PAIRS = 4096  # below this many (ego, object) pairs the plain n x m test is cheaper
 
 
 def _gated_pairs(
     ego_xy: NDArray[np.float64],
     obj_xy: NDArray[np.float64],
     reach_m: NDArray[np.float64],
-    dense_below: int = _DENSE_PAIRS,
+    dense_below: int = DENSE_PAIRS,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """The (ego, object) pairs, row-major, whose front bumpers are within ``reach_m[object]``.
 

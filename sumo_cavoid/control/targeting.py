@@ -199,6 +199,24 @@ class TargetTracker:
             self._ids_of, self._ids = key, (ids, order, ids[order], np.append(ids, ""))
         return self._ids
 
+    def begin(self, m: int, object_ids: Sequence[str] | None):
+        """A step's start: the ids' lookup (:meth:`_object_ids`, None without ids) and the
+        column of each ego's previous target (``_track_kernel``'s ``prev``)."""
+        known = None if object_ids is None else self._object_ids(object_ids)
+        if known is not None and known[0].shape != (m,):
+            raise ValueError(f"object_ids has {known[0].shape[0]} entries for {m} object columns")
+        return known, self._previous_column(m, known)
+
+    def end(self, col, known, last, target_speed, unseen_s) -> None:
+        """A step's end: keep ``_track_kernel``'s selection as the state the next step holds
+        and predicts from (``last``: copies of the gap, rate and lateral rows, since the
+        selection's own are the caller's)."""
+        self._index = col
+        self._id = known[3][col] if known is not None else np.full(self.n, "")
+        self._index_of = None if known is None else self._ids_of
+        self._gap, self._rate, self._lateral = last
+        self._target_speed, self._unseen_s = target_speed, unseen_s
+
     def reset(self, mask: ArrayLike | None = None) -> None:
         """Forget the targets of the egos in ``mask`` (all if None)."""
         sel = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
@@ -262,12 +280,7 @@ class TargetTracker:
         n, m = detections.shape
         if n != self.n:
             raise ValueError(f"detections have {n} egos, tracker has {self.n}")
-        known = None if object_ids is None else self._object_ids(object_ids)
-        ids = None if known is None else known[0]
-        if ids is not None and ids.shape != (m,):
-            raise ValueError(f"object_ids has {ids.shape[0]} entries for {m} object columns")
-
-        prev = self._previous_column(m, known)
+        known, prev = self.begin(m, object_ids)
         c, w = _per_ego(curvature_1pm, n), _per_ego(lane_width_m, n)
         v_ego = None if ego_speed_mps is None else _per_ego(ego_speed_mps, n)
         if compiled:
@@ -287,11 +300,7 @@ class TargetTracker:
             last = np.array((gap, rate, lat))
 
         # Remember for the next step.
-        self._index = col
-        self._id = known[3][col] if known is not None else np.full(n, "")
-        self._index_of = None if known is None else self._ids_of
-        self._gap, self._rate, self._lateral = last  # copies: the selection's own are the caller's
-        self._target_speed, self._unseen_s = target_speed, unseen_s
+        self.end(col, known, last, target_speed, unseen_s)
         same = col >= 0
         same &= col == prev
         return Selection(

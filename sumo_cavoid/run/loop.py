@@ -9,6 +9,7 @@ Profile-driven vehicles get their profile's speed at ``t + dt`` the same way.
 
 from __future__ import annotations
 
+import math
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from numba import njit
 
 from sumo_cavoid import sim
 from sumo_cavoid.control import registry
@@ -290,13 +292,10 @@ def _steps(
             if change.vehicle in seen:
                 pending.remove(change)
         present = [vid for vid in profiled if vid in world.id_set]
-        simulation.set_speeds(
-            present, np.array([profiled[v].speed_mps_at(t + dt) for v in present])
-        )
+        simulation.set_speeds(present, [profiled[v].speed_mps_at(t + dt) for v in present])
         for part in parts:
             if part.accel_mps2 is not None:
-                v_next = part.obs.speed_mps + part.accel_mps2 * dt
-                simulation.set_speeds(part.obs.ids, np.maximum(v_next, 0.0))
+                simulation.set_speeds(part.obs.ids, _next_speeds(part, dt))
         simulation.step()
         for c in simulation.collisions():
             key = (c.collider, c.victim)
@@ -309,9 +308,29 @@ def _steps(
 
 
 def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
-    """Speeds of ``ids`` (NaN for None: no leader)."""
-    index = world.index([i if i is not None else "" for i in ids])
-    return np.where(index >= 0, world.speed_mps[index], np.nan)
+    """Speeds of ``ids`` (NaN for None: no leader), in one pass (at a few vehicles each NumPy
+    call costs more than the pass)."""
+    row, speed = world._where.get, world.speed_mps.tolist()
+    return np.array([speed[r] if (r := row(v, -1)) >= 0 else math.nan for v in ids], float)
+
+
+@njit(cache=True, nogil=True)
+def _ttc_s(gap_m: np.ndarray, rate_mps: np.ndarray) -> np.ndarray:
+    """max(gap, 0) / closing speed while closing in (a gap <= 0 is contact); infinite otherwise
+    (no target, or not closing). One compiled pass: NumPy's masked divide costs some 10 us."""
+    out = np.empty(gap_m.size)
+    for k in range(gap_m.size):
+        closing = -rate_mps[k]
+        hit = closing > 0.0 and gap_m[k] == gap_m[k]
+        out[k] = max(gap_m[k], 0.0) / closing if hit else np.inf
+    return out
+
+
+def _next_speeds(part: _GroupStep, dt: float) -> list[float]:
+    """The speed each of the group's vehicles has after its acceleration over the next step
+    (never below 0), in one pass."""
+    speed, accel = part.obs.speed_mps.tolist(), part.accel_mps2.tolist()
+    return [max(v + a * dt, 0.0) for v, a in zip(speed, accel, strict=True)]
 
 
 _LOGGED = ("d_des_m", "a_des_mps2", "throttle_pct", "brake_mpa")  # FLOAT_ROWS[3:7]
@@ -338,11 +357,7 @@ def _rows(k: int, t: float, world: World, parts: list[_GroupStep]) -> StepRows:
         gap = np.asarray(log["gap_m"] if "gap_m" in log else obs.leader_gap_m, dtype=float)
         rate = log.get("range_rate_mps")
         rate = np.asarray(obs.leader_speed_mps - obs.speed_mps if rate is None else rate, float)
-        closing = -rate
-        hit = closing > 0
-        hit &= gap == gap  # not NaN
-        # max(gap, 0) / closing while closing (a gap <= 0 is contact); infinite otherwise
-        ttc = np.divide(np.maximum(gap, 0.0), closing, out=np.full(n, np.inf), where=hit)
+        ttc = _ttc_s(gap, rate)
         logged = [log.get(c) for c in (*_LOGGED, "target_lateral_m")]
         if any(v is None for v in logged):  # (`None in` would compare arrays)
             nan = np.full(n, np.nan)

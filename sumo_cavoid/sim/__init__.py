@@ -253,10 +253,14 @@ class Simulation:
     def hold_lane(self, vid: str) -> None:
         self.api.vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
 
-    def set_speeds(self, ids: list[str] | tuple[str, ...], speeds_mps: np.ndarray) -> None:
+    def set_speeds(
+        self, ids: list[str] | tuple[str, ...], speeds_mps: np.ndarray | list[float]
+    ) -> None:
         """The speed each vehicle has at the end of the next step (held until changed)."""
         set_speed = self.calls.setSpeed
-        for vid, v in zip(ids, speeds_mps.tolist(), strict=True):
+        if isinstance(speeds_mps, np.ndarray):
+            speeds_mps = speeds_mps.tolist()
+        for vid, v in zip(ids, speeds_mps, strict=True):
             set_speed(vid, v)
 
     def change_lane(self, vid: str, lane: int) -> None:
