@@ -16,6 +16,7 @@ from sumo_cavoid.control.sensors import (
     SensorParams,
     YawRateSensor,
     _gated_pairs,
+    _sorted_pairs,
     curvature,
     nearest_body_point,
     radar,
@@ -166,6 +167,14 @@ def test_pair_search_finds_the_dense_gate_pairs_in_row_major_order(n, m, data):
         i, j = _gated_pairs(ego, obj, reach, dense_below=0)  # the sorted search
     np.testing.assert_array_equal(i, want[0])
     np.testing.assert_array_equal(j, want[1])
+    # compiled, less each ego's own column
+    exclude = data.draw(hnp.arrays(np.intp, (n,), elements=st.integers(-1, max(m - 1, -1))))
+    ego_x, ego_y = np.ascontiguousarray(ego[:, 0]), np.ascontiguousarray(ego[:, 1])
+    obj_x, obj_y = np.ascontiguousarray(obj[:, 0]), np.ascontiguousarray(obj[:, 1])
+    i, j = _sorted_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)
+    own = want[1] == exclude[want[0]]
+    np.testing.assert_array_equal(i, want[0][~own])
+    np.testing.assert_array_equal(j, want[1][~own])
 
 
 def test_range_rate_is_negative_closing_and_positive_opening():

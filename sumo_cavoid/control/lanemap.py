@@ -30,12 +30,15 @@ ARC_PER_CHORD = math.pi / 2.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _place(m, lane, lane_pos, ego, qx, qy, rho, step):  # pragma: no cover (compiled)
-    """:meth:`LaneMap.place` for the map's arrays ``m``: per point, the stretch of its ego's
-    chain to search, then the nearest of every ``step``-th sample there and the nearest point
-    of the ``2 step`` segments around it (a path's radius is far more than ``step`` samples, so
-    the foot is among them). NaN where a point is not placed."""
-    xs, ys, ss, ws, first, chain, start_s, scale, ds, half_w = m
+def _place(
+    xs, ys, ss, ws, first, chain, start_s, scale, ds, half_w, lane, lane_pos, ego, qx, qy, rho,
+    step,
+):  # pragma: no cover (compiled)  # fmt: skip
+    """:meth:`LaneMap.place` for the map's arrays (:attr:`LaneMap._arrays`, as arguments of
+    their own: Numba's dispatcher types a tuple in Python, some 15 us): per point, the stretch
+    of its ego's chain to search, then the nearest of every ``step``-th sample there and the
+    nearest point of the ``2 step`` segments around it (a path's radius is far more than
+    ``step`` samples, so the foot is among them). NaN where a point is not placed."""
     k = qx.size
     along, lateral, width = np.full(k, np.nan), np.full(k, np.nan), np.full(k, np.nan)
     for p in range(k):
@@ -217,7 +220,7 @@ class LaneMap:
 
     @functools.cached_property
     def _arrays(self) -> tuple:
-        """What the compiled search reads, as one tuple (``half_w``: the widest lane's half)."""
+        """What the compiled search reads, in its order (``half_w``: the widest lane's half)."""
         half_w = float(self.width.max()) / 2.0 if self.width.size else 0.0
         return (
             self.x, self.y, self.s, self.width, self.first, self.chain, self.start_s,
@@ -265,7 +268,7 @@ class LaneMap:
             end, too far off the path).
         """
         return _place(
-            self._arrays,
+            *self._arrays,
             np.asarray(lane, dtype=np.int64),
             np.asarray(lane_pos_m, dtype=float),
             np.asarray(ego, dtype=np.int64),

@@ -305,9 +305,7 @@ def radar_arrays(
         )
     else:
         reach = params.radar_range_m + obj_length_m + obj_width_m / 2.0
-        i, j = _gated_pairs(np.column_stack((ego_x, ego_y)), np.column_stack((obj_x, obj_y)), reach)
-        keep = j != exclude[i]
-        i, j = i[keep], j[keep]
+        i, j = _sorted_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)
     k = i.size
     noise = _NO_NOISE
     if (
@@ -519,6 +517,83 @@ def _gated_pairs(
     d2 += (obj_xy[j, 1] - ego_xy[i, 1]) ** 2
     near = d2 <= reach_m[j] ** 2
     return i[near], j[near]
+
+
+@_jit
+def _sorted_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled)
+    """:func:`_gated_pairs`' search compiled, less each ego's own column (``exclude``): the
+    finite objects binned along the axis they spread most along, in cells no narrower than the
+    largest reach (a counting sort, so each cell lists its objects in column order); each ego
+    takes the cells its reach can touch, in column order, and the exact test decides. The
+    same pairs in the same (row-major) order as the plain test."""
+    n, m = ex.size, ox.size
+    fin = np.empty(m, dtype=np.bool_)
+    far = 0.0
+    lo_x, hi_x, lo_y, hi_y = np.inf, -np.inf, np.inf, -np.inf
+    for o in range(m):
+        fin[o] = np.isfinite(ox[o]) and np.isfinite(oy[o]) and np.isfinite(reach[o])
+        if fin[o]:
+            far = max(far, reach[o])
+            lo_x, hi_x = min(lo_x, ox[o]), max(hi_x, ox[o])
+            lo_y, hi_y = min(lo_y, oy[o]), max(hi_y, oy[o])
+    pairs = np.empty((2, max(4 * n, 16)), dtype=np.intp)
+    k = 0
+    if n == 0 or not fin.any():
+        return pairs[:, :0].copy()
+    along_y = hi_y - lo_y > hi_x - lo_x
+    u, v = (oy, ey) if along_y else (ox, ex)
+    lo, span = (lo_y, hi_y - lo_y) if along_y else (lo_x, hi_x - lo_x)
+    # a little wider than the largest reach, so that no rounding (or underflow) of the exact
+    # squared-distance test below can pass a pair the cells left out
+    far = far * (1.0 + 1e-12) + 1e-150
+    width = max(far, span / m)  # at most m + 1 cells
+    cells = int(span / width) + 1
+    start = np.zeros(cells + 1, dtype=np.intp)
+    cell = np.full(m, -1, dtype=np.intp)
+    for o in range(m):
+        if fin[o]:
+            cell[o] = min(int((u[o] - lo) / width), cells - 1)
+            start[cell[o] + 1] += 1
+    for c in range(cells):
+        start[c + 1] += start[c]
+    members = np.empty(start[cells], dtype=np.intp)
+    fill = start[:cells].copy()
+    for o in range(m):  # in column order, so each cell lists its objects ascending
+        if cell[o] >= 0:
+            members[fill[cell[o]]] = o
+            fill[cell[o]] += 1
+    near = np.empty(start[cells], dtype=np.intp)
+    for e in range(n):
+        if not np.isfinite(v[e]):
+            continue
+        first = (v[e] - far - lo) / width
+        last = (v[e] + far - lo) / width
+        if last < 0.0 or first >= cells:
+            continue
+        c0, c1 = int(max(first, 0.0)), int(min(last, cells - 1.0))
+        count = 0
+        for t in range(start[c0], start[c1 + 1]):  # the cells' objects, then in column order
+            o = members[t]
+            q = count
+            while q > 0 and near[q - 1] > o:
+                near[q] = near[q - 1]
+                q -= 1
+            near[q] = o
+            count += 1
+        for t in range(count):
+            o = near[t]
+            if o == exclude[e]:
+                continue
+            d2 = (ox[o] - ex[e]) ** 2
+            d2 += (oy[o] - ey[e]) ** 2
+            if d2 <= reach[o] ** 2:
+                if k == pairs.shape[1]:
+                    grown = np.empty((2, 2 * k), dtype=np.intp)
+                    grown[:, :k] = pairs
+                    pairs = grown
+                pairs[0, k], pairs[1, k] = e, o
+                k += 1
+    return pairs[:, :k].copy()
 
 
 class YawRateSensor:
