@@ -32,7 +32,7 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert out["machine"]["cpu_count"] >= 1 and out["machine"]["numpy"]
     for c in out["controller"].values():
         assert set(c["stage_us_per_vehicle_step"]) == {*STAGES, "other"}
-        assert c["us_per_vehicle_step"] > 0
+        assert c["us_per_vehicle_step"] > 0 and c["staged_us_per_vehicle_step"] > 0
     threaded = out["controller_threads"]  # the largest size again, planned as `run` plans
     assert threaded["n"] == max(int(n) for n in out["controller"])
     assert threaded["threads"] == len(os.sched_getaffinity(0))

@@ -74,13 +74,18 @@ def format_table(out: dict[str, Any]) -> str:
         "",
         "## Controller cost per controlled vehicle per step [µs] (synthetic worlds)",
         "",
-        "| n | objects | total | radar | tracking | planner | actuation | other | ms/step |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "Total: the step as a run takes it (fused where it can be); staged: the step stage by "
+        "stage, with the stages' breakdown (docs/performance.md section 1).",
+        "",
+        "| n | objects | total | staged | radar | tracking | planner | actuation | other "
+        "| ms/step |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for c in out["controller"].values():
         s = c["stage_us_per_vehicle_step"]
         lines.append(
             f"| {c['n']} | {c['objects']} | {_fmt(c['us_per_vehicle_step'])} | "
+            f"{_fmt(c['staged_us_per_vehicle_step'])} | "
             + " | ".join(_fmt(s[k]) for k in (*STAGES, "other"))
             + f" | {_fmt(c['ms_per_step'])} |"
         )
