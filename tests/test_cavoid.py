@@ -252,3 +252,55 @@ def test_the_fused_step_commands_what_the_staged_step_does_bit_for_bit(
         modes |= set(a.log["mode"])
         traffic.advance(a.accel_mps2, base.step_s)
     assert {"follow", "risk"} <= modes
+
+
+def test_an_observation_of_other_vehicles_is_refused_before_any_state_changes():
+    """An observation whose vehicles are not the controller's (no reindex) is one ValueError,
+    on either path, and the controller goes on as if it had not been called."""
+    from sumo_cavoid.bench.worlds import SyntheticTraffic, load_base_scenario
+    from sumo_cavoid.control import cavoid
+
+    base = load_base_scenario()
+    cfg = cavoid.config_of(base)
+    for timer in (None, _Laps()):
+        traffic = SyntheticTraffic.build(2, np.random.default_rng(1))
+        ctl = cavoid.CavoidController(cfg, traffic.ids[:1], timer=timer)
+        twin = cavoid.CavoidController(cfg, traffic.ids[:1], timer=timer)
+        for _ in range(3):
+            obs = traffic.observation(base)
+            one = dataclasses.replace(obs, ids=obs.ids[:1], index=obs.index[:1],
+                                      set_speed_mps=obs.set_speed_mps[:1])  # fmt: skip
+            ctl.step(one), twin.step(one)
+            with pytest.raises(ValueError, match="reindex"):
+                ctl.step(obs)  # two vehicles for a controller of one
+        np.testing.assert_array_equal(ctl.step(one).accel_mps2, twin.step(one).accel_mps2)
+        assert ctl.curvature.yaw._heading.tolist() == twin.curvature.yaw._heading.tolist()
+
+
+def test_loosely_typed_inputs_command_what_float64_arrays_do():
+    """What a user's own loop may hand the controller (docs/api.md): a list of rows, an int
+    mu, a scalar set speed, float32 ground truth; the commands are those of the float64
+    arrays the loop builds."""
+    from sumo_cavoid.bench.worlds import SyntheticTraffic, load_base_scenario
+    from sumo_cavoid.control import cavoid
+
+    base = load_base_scenario()
+    cfg = cavoid.config_of(base)
+    traffic = SyntheticTraffic.build(3, np.random.default_rng(2))
+    strict = cavoid.CavoidController(cfg, traffic.ids[:3])
+    loose = cavoid.CavoidController(cfg, traffic.ids[:3])
+    for _ in range(20):
+        obs = dataclasses.replace(traffic.observation(base), mu=1, set_speed_mps=np.full(3, 30.0))
+        w = obs.world
+        world32 = dataclasses.replace(
+            w, **{f: getattr(w, f).astype(np.float32).astype(float) for f in ("x_m", "y_m")}
+        )
+        obs = dataclasses.replace(obs, world=world32)
+        lax = dataclasses.replace(
+            obs, index=obs.index.tolist(), set_speed_mps=30.0,
+            world=dataclasses.replace(world32, x_m=world32.x_m.astype(np.float32),
+                                      y_m=world32.y_m.astype(np.float32)),
+        )  # fmt: skip
+        a, b = strict.step(obs), loose.step(lax)
+        np.testing.assert_array_equal(a.accel_mps2, b.accel_mps2)
+        traffic.advance(a.accel_mps2, base.step_s)

@@ -15,8 +15,8 @@ from sumo_cavoid.common import config
 from sumo_cavoid.control.sensors import (
     SensorParams,
     YawRateSensor,
+    _binned_pairs,
     _gated_pairs,
-    _sorted_pairs,
     curvature,
     nearest_body_point,
     radar,
@@ -171,7 +171,7 @@ def test_pair_search_finds_the_dense_gate_pairs_in_row_major_order(n, m, data):
     exclude = data.draw(hnp.arrays(np.intp, (n,), elements=st.integers(-1, max(m - 1, -1))))
     ego_x, ego_y = np.ascontiguousarray(ego[:, 0]), np.ascontiguousarray(ego[:, 1])
     obj_x, obj_y = np.ascontiguousarray(obj[:, 0]), np.ascontiguousarray(obj[:, 1])
-    i, j = _sorted_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)
+    i, j = _binned_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)
     own = want[1] == exclude[want[0]]
     np.testing.assert_array_equal(i, want[0][~own])
     np.testing.assert_array_equal(j, want[1][~own])

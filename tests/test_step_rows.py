@@ -29,6 +29,16 @@ class HoldLoggingScalars:
         return Command(np.zeros(self.n), {"d_des_m": D_DES_M, "mode": "cruise"})
 
 
+class HoldLoggingScalarGap(HoldLoggingScalars):
+    """Also logs one perceived gap and range rate for all its vehicles (0-d values)."""
+
+    def step(self, obs: Observation) -> Command:
+        log = {"gap_m": np.float64(GAP_M), "range_rate_mps": np.float64(-2.0)}
+        return Command(np.zeros(self.n), log)
+
+
+GAP_M = 30.0
+
 SCENARIO = """\
 duration_s = 5.0
 step_s = 0.1
@@ -86,3 +96,12 @@ def test_range_rate_and_ttc_follow_their_definitions_from_ground_truth(frame):
     hit = closing > 0
     want_ttc[hit] = np.maximum(gap[hit], 0.0) / closing[hit]
     assert np.allclose(ego["ttc_s"], want_ttc, rtol=1e-12, atol=0)
+
+
+def test_a_scalar_perceived_gap_gives_every_vehicle_of_the_group_its_ttc(tmp_path):
+    text = SCENARIO.replace("HoldLoggingScalars", "HoldLoggingScalarGap")
+    frame = loop.run(scenario.load(write(tmp_path, "scalar_gap", text))).timeseries
+    driven = frame[frame["vehicle"].isin(["ego", "late"])]
+    assert (driven["vehicle"] == "late").any()  # two vehicles in the group once it joined
+    assert (driven["gap_m"] == GAP_M).all() and (driven["range_rate_mps"] == -2.0).all()
+    assert np.allclose(driven["ttc_s"], GAP_M / 2.0, rtol=1e-12, atol=0)

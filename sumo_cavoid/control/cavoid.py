@@ -36,7 +36,7 @@ from sumo_cavoid.control.sensors import (
     _scan_kernel,
     radar_arrays,
 )
-from sumo_cavoid.control.targeting import Placement, TargetTracker, _per_ego, _track_kernel
+from sumo_cavoid.control.targeting import Placement, TargetTracker, _track_kernel
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
 # The leader estimator's alpha-beta filter has a double pole at exp(-dt / this): an 8 m/s^2
@@ -142,19 +142,28 @@ class CavoidController:
         self.ids = tuple(ids)
 
     def step(self, obs: Observation) -> Command:
-        world, i = obs.world, obs.index
-        if self.timer is not None:
-            self.timer.start()
+        world, timer = obs.world, self.timer
+        if timer is not None:
+            timer.start()
+        i = np.asarray(obs.index, dtype=np.intp)
+        if i.shape != (self.n,):
+            raise ValueError(
+                f"the observation has {i.size} controlled vehicles and the controller drives "
+                f"{self.n}: reindex it first"
+            )
         speed = world.speed_mps[i]
         if self.actuator is None:
             self.actuator = self._make_actuator(speed)
-        if self._fused and i.size * world.speed_mps.size < DENSE_PAIRS:
-            return self._step_fused(obs, speed)
-        return self._step_staged(obs, speed)
+        if (
+            self._fused and timer is None and obs.set_speed_mps is not None
+            and i.size * world.speed_mps.size < DENSE_PAIRS
+        ):  # fmt: skip
+            return self._step_fused(obs, i)
+        return self._step_staged(obs, i, speed)
 
-    def _step_staged(self, obs: Observation, speed: np.ndarray) -> Command:
+    def _step_staged(self, obs: Observation, i: np.ndarray, speed: np.ndarray) -> Command:
         """The step stage by stage: each stage's own call (and the timer's laps between)."""
-        cfg, world, i, timer = self.config, obs.world, obs.index, self.timer
+        cfg, world, timer = self.config, obs.world, self.timer
         heading = world.heading_rad[i]
         c = self.curvature.update(heading, speed)
         # SUMO's heading is the back-to-front chord; on a curve the front bumper, where the radar
@@ -210,22 +219,27 @@ class CavoidController:
             timer.lap("other")
         return command
 
-    def _step_fused(self, obs: Observation, speed: np.ndarray) -> Command:
+    def _step_fused(self, obs: Observation, i: np.ndarray) -> Command:
         """The same step in two compiled calls, :func:`_sense` and :func:`_act` (the lane
         map's placement, where it applies, between them): at a few vehicles the stages' own
         calls, checks and results cost several times their arithmetic (docs/performance.md
         section 1). The same arithmetic in the same order, so the same commands bit for bit
-        (tests/test_cavoid_fused.py); taken where that holds: no noise (its draws sit between
-        the stages), the plant, and the radar's dense pairs."""
-        cfg, world, i = self.config, obs.world, obs.index
+        (tests/test_cavoid.py, tests/test_study_sumo.py); taken where that holds: no noise (its
+        draws sit between the stages), the plant, and the radar's dense pairs. The inputs go
+        in as float64 arrays, as the stages convert them (another type would compile the
+        kernels again)."""
+        cfg, world = self.config, obs.world
         curv, yaw, sensors, tracker, act = (
             self.curvature, self.curvature.yaw, cfg.sensors, self.tracker, self.actuator
         )  # fmt: skip
-        x, y = world.x_m[i], world.y_m[i]
+        ox, oy, oh, ov, olen, owid = (
+            np.asarray(a, dtype=float) for a in (world.x_m, world.y_m, world.heading_rad,
+                                                 world.speed_mps, world.length_m, world.width_m)
+        )  # fmt: skip
+        speed, step_s = ov[i], float(obs.step_s)
         sensed, pairs, values = _sense(
-            x, y, world.heading_rad[i], speed, world.length_m[i], cfg.compensation != "none",
-            world.x_m, world.y_m, world.heading_rad, world.speed_mps, world.length_m,
-            world.width_m, i, yaw._heading, yaw._stages, yaw._seeded, curv._speed, curv._seeded,
+            ox[i], oy[i], oh[i], speed, olen[i], cfg.compensation != "none", ox, oy, oh, ov,
+            olen, owid, i, yaw._heading, yaw._stages, yaw._seeded, curv._speed, curv._seeded,
             curv._c, yaw.alpha, yaw.dt_s, sensors.min_speed_for_curvature_mps,
             sensors.radar_range_m, self._half_fov,
         )  # fmt: skip
@@ -237,7 +251,7 @@ class CavoidController:
             place = self._placement(obs.lane_map, world, i, heading, det)
         known, prev = tracker.begin(m, world.ids)
         mode = COMPENSATION_MODES.index("exact" if cfg.compensation == "map" else cfg.compensation)
-        gains = self._filter_gains(obs.step_s)
+        gains = self._filter_gains(step_s)
         t, b, model, pid = act.tables.throttle, act.tables.brake, act.model, act.pid
         t_delay, b_delay = model._throttle_delay, model._brake_delay
         floats, ints = _act(
@@ -247,10 +261,10 @@ class CavoidController:
             tracker._target_speed, tracker._unseen_s, speed, tracker.dt_s,
             tracker.params.target_hold_s,
             cfg.planner.leader_model == "constant_accel", self.leader_speed, self.leader_accel,
-            obs.step_s, gains[1], gains[2],
-            _per_ego(obs.set_speed_mps, n), self._full("mu", obs.mu), self.prev_a_des,
+            step_s, gains[1], gains[2],
+            _floats(obs.set_speed_mps, n), self._full("mu", obs.mu), self.prev_a_des,
             self.risk_latched,
-            _plan_constants(cfg.planner, obs.step_s),
+            _plan_constants(cfg.planner, step_s),
             act._constants, t.speed_mps, t.accel_mps2, t._corners, b.speed_mps, b.accel_mps2,
             b._corners, pid.integral_mps2, pid.previous_error_mps2, act.previous_mode,
             act.pedal, act.measured_accel_mps2, act._blocked_up, act._blocked_down,
@@ -274,7 +288,7 @@ class CavoidController:
         stages only read it; writable, as a read-only array compiles a kernel again)."""
         kept = self._kept.get(name)
         if kept is None or kept[0] != value or kept[1].size != self.n:
-            kept = self._kept[name] = (value, np.full(self.n, value))
+            kept = self._kept[name] = (value, np.full(self.n, float(value)))
         return kept[1]
 
     def _target_ids(self, ids: tuple[str, ...]) -> np.ndarray:
@@ -357,6 +371,14 @@ def _alpha_beta(same_target, speed, held, last_speed, last_accel, dt, alpha, bet
     return out
 
 
+def _floats(values, n: int) -> np.ndarray:
+    """``values`` as a writable, contiguous float64 ``(n,)`` array (no copy if it is one)."""
+    a = np.asarray(values, dtype=float)
+    if a.shape != (n,) or not (a.flags.c_contiguous and a.flags.writeable):
+        a = np.array(np.broadcast_to(a, (n,)))
+    return a
+
+
 def _command(accel, target, gap, rate, d_des, a_des, throttle, brake, mode, lateral) -> Command:
     """The step's command and its log columns (docs/outputs.md section 1)."""
     return Command(
@@ -387,6 +409,11 @@ def _sense(
     """The staged step's yaw-rate sensor and curvature (``CurvatureEstimator.update``), the
     radar's turn with the front bumper and its noise-free dense scan (``radar_arrays``): the
     curvature and radar heading as rows, the detections' pairs and values."""
+    m = ox.size
+    if not (oy.size == oh.size == ov.size == olen.size == owid.size == m):
+        raise ValueError("the world's columns differ in length")
+    if not (prev_h.size == seeded.size == c.size == exclude.size == h.size):
+        raise ValueError("the observation's vehicles are not the controller's")
     _curvature_kernel(h, v, np.zeros(0), prev_h, stages, yaw_seeded, speed_stages, seeded, c,
                       alpha, dt, min_speed)  # fmt: skip
     out = np.empty((2, h.size))
@@ -431,7 +458,7 @@ def _act(
     inputs[5] = 0.0
     for k in range(n):
         s = v_ego[k] + rate[k]
-        inputs[3, k] = s if (s >= 0.0 or s != s) else 0.0  # np.maximum(s, 0): NaN stays
+        inputs[3, k] = s if (s > 0.0 or s != s) else 0.0  # as np.maximum(s, 0.0): NaN stays
         inputs[7, k] = 1.0 if risk_latched[k] else 0.0
     if const_accel:
         same = np.empty(n, dtype=np.bool_)

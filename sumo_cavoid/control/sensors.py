@@ -241,8 +241,8 @@ def radar(
 
     Only pairs whose front bumpers are within ``radar_range_m + length + width / 2`` (no body
     point can be nearer than that bound allows) go through the body geometry, and those pairs
-    are found by a sorted search (:func:`_gated_pairs`), so a large network costs about the
-    vehicles each radar can reach, not ``n x m``.
+    are found by binning the objects in cells as wide as that reach (:func:`_binned_pairs`),
+    so a large network costs about the vehicles each radar can reach, not ``n x m``.
 
     Noise (Gaussian, standard deviations in ``params``) and dropouts are drawn from ``rng``
     only for the terms that are switched on, one value per such pair in row-major order: range,
@@ -305,7 +305,7 @@ def radar_arrays(
         )
     else:
         reach = params.radar_range_m + obj_length_m + obj_width_m / 2.0
-        i, j = _sorted_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)
+        i, j = _binned_pairs(ego_x, ego_y, obj_x, obj_y, reach, exclude)
     k = i.size
     noise = _NO_NOISE
     if (
@@ -520,12 +520,12 @@ def _gated_pairs(
 
 
 @_jit
-def _sorted_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled)
-    """:func:`_gated_pairs`' search compiled, less each ego's own column (``exclude``): the
-    finite objects binned along the axis they spread most along, in cells no narrower than the
-    largest reach (a counting sort, so each cell lists its objects in column order); each ego
-    takes the cells its reach can touch, in column order, and the exact test decides. The
-    same pairs in the same (row-major) order as the plain test."""
+def _binned_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled)
+    """The pairs of :func:`_gated_pairs`, compiled, less each ego's own column (``exclude``): the
+    finite objects binned in square cells no narrower than the largest reach (a counting sort,
+    at most about ``4 m`` cells), each ego's exact test run on the objects of the 3 x 3 cells
+    its reach can touch, its pairs then put in column order. The same pairs in the same
+    (row-major) order as the plain test."""
     n, m = ex.size, ox.size
     fin = np.empty(m, dtype=np.bool_)
     far = 0.0
@@ -533,66 +533,77 @@ def _sorted_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled
     for o in range(m):
         fin[o] = np.isfinite(ox[o]) and np.isfinite(oy[o]) and np.isfinite(reach[o])
         if fin[o]:
-            far = max(far, reach[o])
+            far = max(far, abs(reach[o]))
             lo_x, hi_x = min(lo_x, ox[o]), max(hi_x, ox[o])
             lo_y, hi_y = min(lo_y, oy[o]), max(hi_y, oy[o])
     pairs = np.empty((2, max(4 * n, 16)), dtype=np.intp)
-    k = 0
     if n == 0 or not fin.any():
         return pairs[:, :0].copy()
-    along_y = hi_y - lo_y > hi_x - lo_x
-    u, v = (oy, ey) if along_y else (ox, ex)
-    lo, span = (lo_y, hi_y - lo_y) if along_y else (lo_x, hi_x - lo_x)
     # a little wider than the largest reach, so that no rounding (or underflow) of the exact
     # squared-distance test below can pass a pair the cells left out
     far = far * (1.0 + 1e-12) + 1e-150
-    width = max(far, span / m)  # at most m + 1 cells
-    cells = int(span / width) + 1
-    start = np.zeros(cells + 1, dtype=np.intp)
+    span_x, span_y = hi_x - lo_x, hi_y - lo_y
+    nx = ny = 1  # one cell where a span or the reach overflows: every object a candidate
+    width = far
+    if np.isfinite(far) and np.isfinite(span_x) and np.isfinite(span_y):
+        while (span_x / width + 1.0) * (span_y / width + 1.0) > 4.0 * m + 16.0:
+            width *= 2.0
+        nx, ny = int(span_x / width) + 1, int(span_y / width) + 1
+    start = np.zeros(nx * ny + 1, dtype=np.intp)
     cell = np.full(m, -1, dtype=np.intp)
     for o in range(m):
         if fin[o]:
-            cell[o] = min(int((u[o] - lo) / width), cells - 1)
+            cx = min(int((ox[o] - lo_x) / width), nx - 1) if nx > 1 else 0
+            cy = min(int((oy[o] - lo_y) / width), ny - 1) if ny > 1 else 0
+            cell[o] = cy * nx + cx
             start[cell[o] + 1] += 1
-    for c in range(cells):
+    for c in range(nx * ny):
         start[c + 1] += start[c]
-    members = np.empty(start[cells], dtype=np.intp)
-    fill = start[:cells].copy()
-    for o in range(m):  # in column order, so each cell lists its objects ascending
+    members = np.empty(start[nx * ny], dtype=np.intp)
+    fill = start[: nx * ny].copy()
+    for o in range(m):
         if cell[o] >= 0:
             members[fill[cell[o]]] = o
             fill[cell[o]] += 1
-    near = np.empty(start[cells], dtype=np.intp)
+    near = np.empty(m, dtype=np.intp)
+    k = 0
     for e in range(n):
-        if not np.isfinite(v[e]):
+        if not (np.isfinite(ex[e]) and np.isfinite(ey[e])):
             continue
-        first = (v[e] - far - lo) / width
-        last = (v[e] + far - lo) / width
-        if last < 0.0 or first >= cells:
-            continue
-        c0, c1 = int(max(first, 0.0)), int(min(last, cells - 1.0))
+        x0, x1, y0, y1 = 0, nx - 1, 0, ny - 1
+        if nx > 1:
+            x0 = int(max((ex[e] - far - lo_x) / width, -1.0))
+            x1 = int(min((ex[e] + far - lo_x) / width, nx - 1.0))
+        if ny > 1:
+            y0 = int(max((ey[e] - far - lo_y) / width, -1.0))
+            y1 = int(min((ey[e] + far - lo_y) / width, ny - 1.0))
         count = 0
-        for t in range(start[c0], start[c1 + 1]):  # the cells' objects, then in column order
-            o = members[t]
-            q = count
-            while q > 0 and near[q - 1] > o:
-                near[q] = near[q - 1]
-                q -= 1
-            near[q] = o
-            count += 1
-        for t in range(count):
-            o = near[t]
-            if o == exclude[e]:
-                continue
-            d2 = (ox[o] - ex[e]) ** 2
-            d2 += (oy[o] - ey[e]) ** 2
-            if d2 <= reach[o] ** 2:
-                if k == pairs.shape[1]:
-                    grown = np.empty((2, 2 * k), dtype=np.intp)
-                    grown[:, :k] = pairs
-                    pairs = grown
-                pairs[0, k], pairs[1, k] = e, o
-                k += 1
+        for cy in range(max(y0, 0), y1 + 1):
+            for cx in range(max(x0, 0), x1 + 1):
+                for t in range(start[cy * nx + cx], start[cy * nx + cx + 1]):
+                    o = members[t]
+                    if o == exclude[e]:
+                        continue
+                    d2 = (ox[o] - ex[e]) ** 2
+                    d2 += (oy[o] - ey[e]) ** 2
+                    if d2 <= reach[o] ** 2:
+                        near[count] = o
+                        count += 1
+        found = np.sort(near[:count]) if count > 16 else near[:count]
+        if count <= 16:  # few: an insertion sort
+            for q in range(1, count):
+                o, r = found[q], q
+                while r > 0 and found[r - 1] > o:
+                    found[r] = found[r - 1]
+                    r -= 1
+                found[r] = o
+        if k + count > pairs.shape[1]:
+            grown = np.empty((2, max(2 * pairs.shape[1], k + count)), dtype=np.intp)
+            grown[:, :k] = pairs[:, :k]
+            pairs = grown
+        for q in range(count):
+            pairs[0, k], pairs[1, k] = e, found[q]
+            k += 1
     return pairs[:, :k].copy()
 
 

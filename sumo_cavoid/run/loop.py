@@ -9,6 +9,7 @@ Profile-driven vehicles get their profile's speed at ``t + dt`` the same way.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 import xml.etree.ElementTree as ET
@@ -308,10 +309,11 @@ def _steps(
 
 
 def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
-    """Speeds of ``ids`` (NaN for None: no leader), in one pass (at a few vehicles each NumPy
-    call costs more than the pass)."""
-    row, speed = world._where.get, world.speed_mps.tolist()
-    return np.array([speed[r] if (r := row(v, -1)) >= 0 else math.nan for v in ids], float)
+    """Speeds of ``ids`` (NaN for None: no leader)."""
+    index = np.fromiter(map(world._where.get, ids, itertools.repeat(-1)), np.intp, len(ids))
+    speed = world.speed_mps[index]  # a -1 picks the last row: replaced
+    speed[index < 0] = math.nan
+    return speed
 
 
 @njit(cache=True, nogil=True)
@@ -319,18 +321,25 @@ def _ttc_s(gap_m: np.ndarray, rate_mps: np.ndarray) -> np.ndarray:
     """max(gap, 0) / closing speed while closing in (a gap <= 0 is contact); infinite otherwise
     (no target, or not closing). One compiled pass: NumPy's masked divide costs some 10 us."""
     out = np.empty(gap_m.size)
+    if rate_mps.size != gap_m.size:
+        raise ValueError("gap and range rate differ in length")
     for k in range(gap_m.size):
         closing = -rate_mps[k]
-        hit = closing > 0.0 and gap_m[k] == gap_m[k]
-        out[k] = max(gap_m[k], 0.0) / closing if hit else np.inf
+        gap = gap_m[k] if gap_m[k] > 0.0 else 0.0  # as np.maximum(gap, 0.0) where not NaN
+        out[k] = gap / closing if (closing > 0.0 and gap_m[k] == gap_m[k]) else np.inf
     return out
 
 
 def _next_speeds(part: _GroupStep, dt: float) -> list[float]:
     """The speed each of the group's vehicles has after its acceleration over the next step
     (never below 0), in one pass."""
-    speed, accel = part.obs.speed_mps.tolist(), part.accel_mps2.tolist()
-    return [max(v + a * dt, 0.0) for v, a in zip(speed, accel, strict=True)]
+    speed = part.obs.speed_mps
+    accel = np.broadcast_to(part.accel_mps2, speed.shape).tolist()
+    # as np.maximum(v, 0.0): NaN stays, -0.0 is 0.0
+    return [
+        v if (v := s + a * dt) > 0.0 or v != v else 0.0
+        for s, a in zip(speed.tolist(), accel, strict=True)
+    ]
 
 
 _LOGGED = ("d_des_m", "a_des_mps2", "throttle_pct", "brake_mpa")  # FLOAT_ROWS[3:7]
@@ -357,6 +366,8 @@ def _rows(k: int, t: float, world: World, parts: list[_GroupStep]) -> StepRows:
         gap = np.asarray(log["gap_m"] if "gap_m" in log else obs.leader_gap_m, dtype=float)
         rate = log.get("range_rate_mps")
         rate = np.asarray(obs.leader_speed_mps - obs.speed_mps if rate is None else rate, float)
+        if gap.shape != (n,) or rate.shape != (n,):  # a scalar holds for the whole group
+            gap, rate = (np.array(np.broadcast_to(v, (n,))) for v in (gap, rate))
         ttc = _ttc_s(gap, rate)
         logged = [log.get(c) for c in (*_LOGGED, "target_lateral_m")]
         if any(v is None for v in logged):  # (`None in` would compare arrays)
