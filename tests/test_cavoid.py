@@ -273,6 +273,10 @@ def test_an_observation_of_other_vehicles_is_refused_before_any_state_changes():
             ctl.step(one), twin.step(one)
             with pytest.raises(ValueError, match="reindex"):
                 ctl.step(obs)  # two vehicles for a controller of one
+            with pytest.raises(ValueError, match="reindex"):  # as many, but another one
+                ctl.step(dataclasses.replace(one, ids=obs.ids[1:], index=obs.index[1:]))
+            with pytest.raises(ValueError, match="not rows"):
+                ctl.step(dataclasses.replace(one, index=one.index + 0.9))
         np.testing.assert_array_equal(ctl.step(one).accel_mps2, twin.step(one).accel_mps2)
         assert ctl.curvature.yaw._heading.tolist() == twin.curvature.yaw._heading.tolist()
 
@@ -280,7 +284,7 @@ def test_an_observation_of_other_vehicles_is_refused_before_any_state_changes():
 def test_loosely_typed_inputs_command_what_float64_arrays_do():
     """What a user's own loop may hand the controller (docs/api.md): a list of rows, an int
     mu, a scalar set speed, float32 ground truth; the commands are those of the float64
-    arrays the loop builds."""
+    arrays the loop builds, on either path."""
     from sumo_cavoid.bench.worlds import SyntheticTraffic, load_base_scenario
     from sumo_cavoid.control import cavoid
 
@@ -289,6 +293,7 @@ def test_loosely_typed_inputs_command_what_float64_arrays_do():
     traffic = SyntheticTraffic.build(3, np.random.default_rng(2))
     strict = cavoid.CavoidController(cfg, traffic.ids[:3])
     loose = cavoid.CavoidController(cfg, traffic.ids[:3])
+    staged = cavoid.CavoidController(cfg, traffic.ids[:3], timer=_Laps())
     for _ in range(20):
         obs = dataclasses.replace(traffic.observation(base), mu=1, set_speed_mps=np.full(3, 30.0))
         w = obs.world
@@ -301,6 +306,7 @@ def test_loosely_typed_inputs_command_what_float64_arrays_do():
             world=dataclasses.replace(world32, x_m=world32.x_m.astype(np.float32),
                                       y_m=world32.y_m.astype(np.float32)),
         )  # fmt: skip
-        a, b = strict.step(obs), loose.step(lax)
+        a, b, c = strict.step(obs), loose.step(lax), staged.step(lax)
         np.testing.assert_array_equal(a.accel_mps2, b.accel_mps2)
+        np.testing.assert_array_equal(a.accel_mps2, c.accel_mps2)
         traffic.advance(a.accel_mps2, base.step_s)

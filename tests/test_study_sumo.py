@@ -331,9 +331,9 @@ def test_a_study_drives_as_the_staged_controller_would(merge, tmp_path, monkeypa
     fused_steps = []
     step_fused = cavoid.CavoidController._step_fused
 
-    def counted(self, obs, speed):
+    def counted(self, obs, index):
         fused_steps.append(len(obs.ids))
-        return step_fused(self, obs, speed)
+        return step_fused(self, obs, index)
 
     runs = []
     for name, dense_pairs in (("fused", cavoid.DENSE_PAIRS), ("staged", 0)):

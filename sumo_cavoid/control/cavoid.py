@@ -13,7 +13,7 @@ SUMO's own lane leader is never consulted (the loop reads it only to score the s
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -142,15 +142,20 @@ class CavoidController:
         self.ids = tuple(ids)
 
     def step(self, obs: Observation) -> Command:
-        world, timer = obs.world, self.timer
+        timer = self.timer
         if timer is not None:
             timer.start()
-        i = np.asarray(obs.index, dtype=np.intp)
-        if i.shape != (self.n,):
+        i = np.asarray(obs.index)
+        if i.size and i.dtype.kind not in "iu":
+            raise ValueError(f"the observation's index holds {i.dtype} values, not rows")
+        i = i.astype(np.intp, copy=False)
+        if i.shape != (self.n,) or (obs.ids is not self.ids and tuple(obs.ids) != self.ids):
             raise ValueError(
-                f"the observation has {i.size} controlled vehicles and the controller drives "
-                f"{self.n}: reindex it first"
+                f"the observation's vehicles ({i.size}) are not the {self.n} the controller "
+                "drives: reindex it first"
             )
+        obs = _in_float64(obs)
+        world = obs.world
         speed = world.speed_mps[i]
         if self.actuator is None:
             self.actuator = self._make_actuator(speed)
@@ -233,8 +238,8 @@ class CavoidController:
             self.curvature, self.curvature.yaw, cfg.sensors, self.tracker, self.actuator
         )  # fmt: skip
         ox, oy, oh, ov, olen, owid = (
-            np.asarray(a, dtype=float) for a in (world.x_m, world.y_m, world.heading_rad,
-                                                 world.speed_mps, world.length_m, world.width_m)
+            world.x_m, world.y_m, world.heading_rad, world.speed_mps, world.length_m,
+            world.width_m,
         )  # fmt: skip
         speed, step_s = ov[i], float(obs.step_s)
         sensed, pairs, values = _sense(
@@ -369,6 +374,23 @@ def _alpha_beta(same_target, speed, held, last_speed, last_accel, dt, alpha, bet
             out[0, k] = speed[k]
             out[1, k] = 0.0
     return out
+
+
+_F64 = np.dtype(np.float64)
+_WORLD_FLOATS = ("x_m", "y_m", "heading_rad", "speed_mps", "length_m", "width_m", "lane_pos_m")
+
+
+def _in_float64(obs: Observation) -> Observation:
+    """``obs`` with the world's columns the controller reads as float64 arrays (the sim layer's
+    are; a user's may be float32 or int), so both of its paths compute alike."""
+    w = obs.world
+    if (
+        w.x_m.dtype == w.y_m.dtype == w.heading_rad.dtype == w.speed_mps.dtype
+        == w.length_m.dtype == w.width_m.dtype == w.lane_pos_m.dtype == _F64
+    ):  # fmt: skip
+        return obs
+    floats = {f: np.asarray(getattr(w, f), dtype=float) for f in _WORLD_FLOATS}
+    return replace(obs, world=replace(w, **floats))
 
 
 def _floats(values, n: int) -> np.ndarray:

@@ -543,9 +543,9 @@ def _binned_pairs(ex, ey, ox, oy, reach, exclude):  # pragma: no cover (compiled
     # squared-distance test below can pass a pair the cells left out
     far = far * (1.0 + 1e-12) + 1e-150
     span_x, span_y = hi_x - lo_x, hi_y - lo_y
-    nx = ny = 1  # one cell where a span or the reach overflows: every object a candidate
+    nx = ny = 1  # one cell where a span or a reach's square overflows: every object tested
     width = far
-    if np.isfinite(far) and np.isfinite(span_x) and np.isfinite(span_y):
+    if np.isfinite(far * far) and np.isfinite(span_x) and np.isfinite(span_y):
         while (span_x / width + 1.0) * (span_y / width + 1.0) > 4.0 * m + 16.0:
             width *= 2.0
         nx, ny = int(span_x / width) + 1, int(span_y / width) + 1
