@@ -29,6 +29,8 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert {"machine", "controller", "sumo", "solver", "closed_loop", "ratios", "quick",
             "long_run", "study", "growth"} <= set(out)  # fmt: skip
     assert out["quick"] is True
+    assert {t["issue"] for t in out["targets"]} == {3, 14, 15}
+    assert "## Targets" in (tmp_path / "bench.md").read_text()
     assert out["machine"]["cpu_count"] >= 1 and out["machine"]["numpy"]
     for c in out["controller"].values():
         assert set(c["stage_us_per_vehicle_step"]) == {*STAGES, "other"}
@@ -100,7 +102,8 @@ def test_quick_bench_returns_every_section_and_writes_json_and_markdown(tmp_path
     assert "Long run" in table and "Study against SUMO alone" in table
     assert "(bench_scaling.png)" in table  # the plot written beside it
     assert (tmp_path / "bench_scaling.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "plan() at most 5 µs per vehicle: not measured" in table  # quick: no 1000 vehicles
+    # quick: no 1000 vehicles
+    assert "| plan() per vehicle at 1000 vehicles [µs] | - | at most 5 | not measured |" in table
     assert "Controller cost" in capsys.readouterr().out
 
 
@@ -166,3 +169,34 @@ def test_stage_timing_covers_the_step_and_changes_nothing():
         plain_traffic.advance(reference.accel_mps2, base.step_s)
     # the laps lie inside the timed call; only its entry and return fall outside them
     assert 0.9 * whole_s <= staged_s <= whole_s
+
+
+def test_targets_take_the_figure_each_issue_sets_and_judge_it_by_its_bound():
+    """The targets table: each figure from where the bench keeps it (the slowest paper run, the
+    1000-vehicle sizes), met against its bound, and "not measured" where a size is missing."""
+    from sumo_cavoid.bench.tables import targets
+
+    out = {
+        "controller": {"100": {"us_per_vehicle_step": 9.0}, "1000": {"us_per_vehicle_step": 4.0}},
+        "controller_threads": {"n": 1000, "threads": 2, "us_per_vehicle_step": 3.0},
+        "ratios": {"loop_per_acc": {"1000": 6.0}},
+        "closed_loop": {
+            "paper": {"a": {"sim_s_per_wall_s": 350.0}, "b": {"sim_s_per_wall_s": 290.0}},
+            "many": {"100": {"sim_s_per_wall_s": 30.0}},  # no 1000-vehicle run
+        },
+        "growth": {"controller": {"ratio": 1.1}, "closed_loop": None},
+        "study": {"share30_per_sumo": 2.5},
+        "solver": {"plan_us_per_vehicle": {1000: 5.5}, "speedup": 700.0},
+    }
+    got = {t["figure"]: t for t in targets(out)}
+    assert len(got) == 10
+    assert got["controller per vehicle step at 1000 vehicles [µs]"]["met"] is True
+    assert got["the same, plan() in 2 threads [µs]"]["value"] == 3.0
+    assert got["co-simulated vehicle / SUMO's ACC, at 1000"]["met"] is False
+    slowest = got["one-vehicle paper runs, sim s / wall s (the slowest)"]
+    assert slowest["value"] == 290.0 and slowest["met"] is False
+    assert got["1000 cavoid among 3000, sim s / wall s"]["met"] is None
+    assert got["per-vehicle cost at 1000 / at 100, closed loop"]["met"] is None
+    assert got["study at share 0.3 / SUMO alone"]["met"] is True
+    assert got["plan() per vehicle at 1000 vehicles [µs]"]["met"] is False
+    assert got["SciPy SLSQP per solve / plan() per vehicle"]["met"] is True

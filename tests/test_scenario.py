@@ -10,9 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sumo_cavoid import cli, scenario
+from sumo_cavoid.common.units import KMH_PER_MPS
 from sumo_cavoid.control.params import PlannerParams
+from sumo_cavoid.scenario.model import Vehicle
 from tests.conftest import BASE, DEFAULTS, straight_scenario
 
 VALID = BASE.format(**DEFAULTS)
@@ -416,3 +420,22 @@ def test_the_paper_scenarios_name_their_compensation():
     for f in files:
         ego = tomllib.loads(f.read_text())["ego"]
         assert ego.get("compensation") in ("exact", "paper", "none"), f.name
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    times=st.lists(st.integers(0, 400), min_size=1, max_size=8, unique=True),
+    data=st.data(),
+)
+def test_a_speed_profile_reads_as_numpys_interp_bit_for_bit(times, data):
+    """The profile's speed at any time is np.interp's (held outside the breakpoints), to the
+    last bit: whole and fractional breakpoints, times on them, between them and outside."""
+    times = sorted(t / data.draw(st.sampled_from([1, 4, 10])) for t in times)
+    kmh = data.draw(st.lists(st.floats(0, 200) | st.integers(0, 200), min_size=len(times),
+                             max_size=len(times)))  # fmt: skip
+    vehicle = Vehicle(id="v", speed_profile=tuple(zip(times, kmh, strict=True)))
+    probes = [*times, times[0] - 1.0, times[-1] + 1.0]
+    probes += data.draw(st.lists(st.floats(-10, 500, allow_nan=False), max_size=10))
+    for t in probes:
+        want = float(np.interp(t, times, kmh)) / KMH_PER_MPS
+        assert vehicle.speed_mps_at(t) == want

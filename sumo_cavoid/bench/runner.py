@@ -46,7 +46,7 @@ from sumo_cavoid.bench.closed_loop import many_closed_loop, paper_closed_loop
 from sumo_cavoid.bench.controller import controller_cost
 from sumo_cavoid.bench.plot import PLOT_FILE, scaling_plot
 from sumo_cavoid.bench.sumo import sumo_cost
-from sumo_cavoid.bench.tables import format_table, growth, ratios
+from sumo_cavoid.bench.tables import format_table, growth, ratios, targets
 from sumo_cavoid.bench.traffic import long_run, study_cost
 from sumo_cavoid.bench.worlds import load_base_scenario
 
@@ -114,7 +114,8 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
         ``closed_loop`` (``paper`` per scenario and ``many`` per ``n``: simulated s per wall s),
         ``long_run`` (steady traffic through the study loop: speed and memory), ``study`` (the
         example study's files against SUMO alone), ``ratios``, ``growth`` (per-vehicle cost at
-        1000 over that at 100), ``quick`` and ``wall_s``.
+        1000 over that at 100), ``targets`` (every target the issues set, its value and
+        verdict), ``quick`` and ``wall_s``.
     """
     sizes = QUICK if quick else FULL
     wall = time.perf_counter()
@@ -146,6 +147,7 @@ def run_bench(out_dir: Path | None = None, quick: bool = False) -> dict[str, Any
     out["study"] = study_cost(sizes.study_end_s, repeats=sizes.study_repeats)
     out["ratios"] = ratios(out)
     out["growth"] = growth(out)
+    out["targets"] = targets(out)
     out["wall_s"] = time.perf_counter() - wall
     table = format_table(out)
     print(table)

@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 from sumo_cavoid.control.cavoid import STAGES
 
-SOLVER_TARGET_US = 5.0  # plan() per vehicle at 1000 vehicles
-SLSQP_TARGET_RATIO = 100.0  # SLSQP per solve / plan() per vehicle
 GROWTH_SIZES = (100, 1000)  # growth: per-vehicle cost at the second over that at the first
-GROWTH_TARGET = 1.2  # issue 15: at most this
-STUDY_TARGET = 3.0  # issue 14: a share-0.3 study at most this times SUMO alone
+TARGET_N = "1000"  # the size the per-vehicle targets are set at
 
 
 def ratios(out: dict[str, Any]) -> dict[str, Any]:
@@ -50,10 +46,40 @@ def growth(out: dict[str, Any]) -> dict[str, Any]:
     return {"controller": of(out["controller"]), "closed_loop": of(out["closed_loop"]["many"])}
 
 
-def _verdict(x: float | None, ok: Callable[[float], bool]) -> str:
-    if x is None or not math.isfinite(x):
-        return "not measured"
-    return f"{_fmt(x)}, {'met' if ok(x) else 'not met'}"
+def targets(out: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every target the issues set for the bench's figures, with this run's value and whether
+    it is met (None: not measured, as in a quick run without the size)."""
+    ctrl, sumo = out["controller"].get(TARGET_N, {}), out["ratios"]["loop_per_acc"]
+    threaded = out.get("controller_threads") or {}
+    many = out["closed_loop"]["many"].get(TARGET_N, {})
+    paper = [p["sim_s_per_wall_s"] for p in out["closed_loop"]["paper"].values()]
+    g, study, sol = out["growth"], out["study"], out["solver"]
+    rows = [  # issue, figure, value, "max" or "min", bound
+        (3, "plan() per vehicle at 1000 vehicles [µs]",
+         sol.get("plan_us_per_vehicle", {}).get(1000), "max", 5.0),
+        (3, "SciPy SLSQP per solve / plan() per vehicle", sol.get("speedup"), "min", 100.0),
+        (15, "controller per vehicle step at 1000 vehicles [µs]",
+         ctrl.get("us_per_vehicle_step"), "max", 5.0),
+        (15, f"the same, plan() in {threaded.get('threads', '?')} threads [µs]",
+         threaded.get("us_per_vehicle_step") if str(threaded.get("n")) == TARGET_N else None,
+         "max", 5.0),
+        (15, "co-simulated vehicle / SUMO's ACC, at 1000", sumo.get(TARGET_N), "max", 5.0),
+        (15, "one-vehicle paper runs, sim s / wall s (the slowest)", min(paper, default=None),
+         "min", 300.0),
+        (15, "1000 cavoid among 3000, sim s / wall s", many.get("sim_s_per_wall_s"), "min", 8.0),
+        (15, "per-vehicle cost at 1000 / at 100, controller alone",
+         (g.get("controller") or {}).get("ratio"), "max", 1.2),
+        (15, "per-vehicle cost at 1000 / at 100, closed loop",
+         (g.get("closed_loop") or {}).get("ratio"), "max", 1.2),
+        (14, "study at share 0.3 / SUMO alone", study.get("share30_per_sumo"), "max", 3.0),
+    ]  # fmt: skip
+    return [
+        {"issue": issue, "figure": figure, "value": value,
+         "target": f"at {'most' if kind == 'max' else 'least'} {bound:g}",
+         "met": None if value is None or not math.isfinite(value)
+         else (value <= bound if kind == "max" else value >= bound)}
+        for issue, figure, value, kind, bound in rows
+    ]  # fmt: skip
 
 
 def _fmt(x: float | None, digits: int = 3) -> str:
@@ -71,6 +97,19 @@ def format_table(out: dict[str, Any]) -> str:
         f"machine: {m['cpu_count']} CPUs ({m['processor']}), {m['platform']}; Python "
         f"{m['python']}, NumPy {m['numpy']}, Numba {m.get('numba')}, SciPy {m['scipy']}, "
         f"{m.get('sumo_runtime') or 'SUMO ' + str(m['eclipse_sumo'])}",
+        "",
+        "## Targets",
+        "",
+        "| issue | figure | this run | target | |",
+        "|---:|---|---:|---|---|",
+    ]
+    verdict = {True: "met", False: "not met", None: "not measured"}
+    for t in out["targets"]:
+        lines.append(
+            f"| {t['issue']} | {t['figure']} | {_fmt(t['value'])} | {t['target']} "
+            f"| {verdict[t['met']]} |"
+        )
+    lines += [
         "",
         "## Controller cost per controlled vehicle per step [µs] (synthetic worlds)",
         "",
@@ -117,8 +156,6 @@ def format_table(out: dict[str, Any]) -> str:
     sol = out["solver"]
     summary = sol.get("summary", {})
     plan_us = sol.get("plan_us_per_vehicle", {})
-    at_1000 = plan_us.get(1000)
-    ratio_1000 = sol.get("speedup") if at_1000 is not None else None  # speedup is at the largest
     lines += [
         "",
         "## Solver",
@@ -131,10 +168,6 @@ def format_table(out: dict[str, Any]) -> str:
         f"One evaluation of J over the horizon: {_fmt(sol.get('eval_us_per_vehicle'))} µs per "
         f"vehicle at n={max(plan_us, default='?')}, so plan() costs "
         f"{_fmt(sol.get('plan_in_evaluations'))} evaluations' worth",
-        "",
-        f"Targets (issue 3) at 1000 vehicles: plan() at most {SOLVER_TARGET_US:g} µs per vehicle: "
-        f"{_verdict(at_1000, lambda x: x <= SOLVER_TARGET_US)}; SLSQP / plan at least "
-        f"{SLSQP_TARGET_RATIO:g}: {_verdict(ratio_1000, lambda x: x >= SLSQP_TARGET_RATIO)}",
         "",
         f"J on {summary.get('states', 0)} FOLLOW states: SLSQP worse on "
         f"{_fmt(100 * sol.get('slsqp_worse_share', math.nan))} % "
@@ -177,8 +210,7 @@ def _traffic_lines(out: dict[str, Any]) -> list[str]:
         if g is not None:
             lines.append(
                 f"Per-vehicle cost at {g['to_n']} over that at {g['from_n']} ({label}): "
-                + _verdict(g["ratio"], lambda x: x <= GROWTH_TARGET)
-                + f" (target at most {GROWTH_TARGET:g} from 100 to 1000)"
+                f"{_fmt(g['ratio'])} (flat scaling: 1)"
             )
     lr = out["long_run"]
     lines += [
@@ -199,7 +231,6 @@ def _traffic_lines(out: dict[str, Any]) -> list[str]:
             f"{st['share30_vehicles']} vehicles): SUMO alone {_fmt(st['sumo_alone_s'])} s, "
             f"share 0 {_fmt(st['share0_s'])} s ({_fmt(st['share0_per_sumo'])}x), share 0.3 "
             f"{_fmt(st['share30_s'])} s ({_fmt(st['share30_per_sumo'])}x, "
-            f"{st['share30_controlled']} under cavoid); target at most {STUDY_TARGET:g}x: "
-            + _verdict(st["share30_per_sumo"], lambda x: x <= STUDY_TARGET),
+            f"{st['share30_controlled']} under cavoid)",
         ]
     return lines

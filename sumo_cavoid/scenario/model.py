@@ -6,6 +6,8 @@ road (SUMO's lane positions), bumper to bumper.
 
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -110,11 +112,25 @@ class Vehicle:
         return out
 
     def speed_mps_at(self, t_s: float) -> float:
-        """The speed profile (linear between breakpoints, held outside); constant without one."""
+        """The speed profile (linear between breakpoints, held outside); constant without one.
+
+        ``np.interp``'s arithmetic for one point, in Python floats (a profiled vehicle's speed
+        is read every step, and the NumPy call costs several microseconds)."""
         if not self.speed_profile:
             return self.speed_kmh / KMH_PER_MPS
-        times, kmh = zip(*self.speed_profile, strict=True)
-        return float(np.interp(t_s, times, kmh)) / KMH_PER_MPS
+        points = self.speed_profile
+        if t_s != t_s:
+            kmh = math.nan
+        elif t_s < points[0][0]:
+            kmh = float(points[0][1])
+        elif t_s >= points[-1][0]:
+            kmh = float(points[-1][1])
+        else:
+            j = bisect.bisect_right(points, (t_s, math.inf)) - 1  # points[j] <= t_s < the next
+            (x0, y0), (x1, y1) = points[j], points[j + 1]
+            x0, y0, x1, y1 = float(x0), float(y0), float(x1), float(y1)
+            kmh = y0 if t_s == x0 else (y1 - y0) / (x1 - x0) * (t_s - x0) + y0
+        return kmh / KMH_PER_MPS
 
 
 def front_position_m(ego: Ego, vehicle: Vehicle) -> float:
