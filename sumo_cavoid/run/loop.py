@@ -333,12 +333,13 @@ def _ttc_s(gap_m: np.ndarray, rate_mps: np.ndarray) -> np.ndarray:
 def _next_speeds(part: _GroupStep, dt: float) -> list[float]:
     """The speed each of the group's vehicles has after its acceleration over the next step
     (never below 0), in one pass."""
-    speed = part.obs.speed_mps
-    accel = np.broadcast_to(part.accel_mps2, speed.shape).tolist()
+    speed, accel = part.obs.speed_mps, part.accel_mps2
+    if accel.shape != speed.shape:  # broadcast_to costs some 5 us even with nothing to do
+        accel = np.broadcast_to(accel, speed.shape)
     # as np.maximum(v, 0.0): NaN stays, -0.0 is 0.0
     return [
         v if (v := s + a * dt) > 0.0 or v != v else 0.0
-        for s, a in zip(speed.tolist(), accel, strict=True)
+        for s, a in zip(speed.tolist(), accel.tolist(), strict=True)
     ]
 
 
