@@ -220,7 +220,7 @@ class _Laps:
 @pytest.mark.parametrize("leader_model", ["constant_speed", "constant_accel"])
 @pytest.mark.parametrize("n", [1, 5])
 def test_the_fused_step_commands_what_the_staged_step_does_bit_for_bit(
-    compensation, leader_model, n
+    compensation, leader_model, n, monkeypatch
 ):
     """``_step_fused`` is the stages' arithmetic in two compiled calls: every command and log
     value equals the staged step's (stage by stage, as the benchmark times it), through
@@ -237,7 +237,14 @@ def test_the_fused_step_commands_what_the_staged_step_does_bit_for_bit(
     traffic = SyntheticTraffic.build(n, np.random.default_rng(7))
     fused = cavoid.CavoidController(cfg, traffic.ids[:n])
     staged = cavoid.CavoidController(cfg, traffic.ids[:n], timer=_Laps())
-    assert fused._fused and not staged._fused
+    took_fused = []  # the controllers that took the fused step, one entry per step
+    step_fused = cavoid.CavoidController._step_fused
+
+    def counted(self, obs, index):
+        took_fused.append(self)
+        return step_fused(self, obs, index)
+
+    monkeypatch.setattr(cavoid.CavoidController, "_step_fused", counted)
     modes = set()
     for k in range(160):
         if k == 60:  # the leaders stand some 15 m ahead: too close to stop comfortably
@@ -252,6 +259,7 @@ def test_the_fused_step_commands_what_the_staged_step_does_bit_for_bit(
         modes |= set(a.log["mode"])
         traffic.advance(a.accel_mps2, base.step_s)
     assert {"follow", "risk"} <= modes
+    assert took_fused == [fused] * 160  # every step of the untimed one, none of the timed one
 
 
 def test_an_observation_of_other_vehicles_is_refused_before_any_state_changes():

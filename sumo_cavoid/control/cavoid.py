@@ -122,11 +122,10 @@ class CavoidController:
         self._gains: tuple[float, float, float] = (math.nan, 0.0, 0.0)  # dt, alpha, beta
         s = config.sensors
         noisy = s.range_noise_m or s.bearing_noise_deg or s.range_rate_noise_mps or s.dropout
-        # the fused step (_step_fused) where it gives the staged step's commands
-        self._fused = (
-            timer is None and config.actuation == "plant" and not noisy
-            and not s.yaw_rate_noise_radps > 0.0
-        )  # fmt: skip
+        # the fused step (_step_fused) where it gives the staged step's commands (and no timer)
+        self._fused = config.actuation == "plant" and not noisy and not s.yaw_rate_noise_radps > 0.0
+        # the yaw-rate circle's compensation (off the lane map, "map" is "exact")
+        self._yaw_mode = "exact" if config.compensation == "map" else config.compensation
         self._half_fov = math.radians(s.radar_fov_deg) / 2.0
 
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
@@ -189,9 +188,8 @@ class CavoidController:
         placement = None
         if cfg.compensation == "map" and obs.lane_map is not None and world.lane_id:
             placement = self._placement(obs.lane_map, world, i, heading, detections)
-        yaw_mode = "exact" if cfg.compensation == "map" else cfg.compensation  # off the map
         width = self._full("lane_width", cfg.lane_width_m)
-        sel = self.tracker.update(detections, c, yaw_mode, width, speed, world.ids, placement)
+        sel = self.tracker.update(detections, c, self._yaw_mode, width, speed, world.ids, placement)
         if timer is not None:
             timer.lap("tracking")
         leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
@@ -255,7 +253,7 @@ class CavoidController:
             det = Detections((n, m), pairs[0], pairs[1], values[0], values[1], values[2])
             place = self._placement(obs.lane_map, world, i, heading, det)
         known, prev = tracker.begin(m, world.ids)
-        mode = COMPENSATION_MODES.index("exact" if cfg.compensation == "map" else cfg.compensation)
+        mode = COMPENSATION_MODES.index(self._yaw_mode)
         gains = self._filter_gains(step_s)
         t, b, model, pid = act.tables.throttle, act.tables.brake, act.model, act.pid
         t_delay, b_delay = model._throttle_delay, model._brake_delay

@@ -57,10 +57,19 @@ class World:
         """The row of one vehicle (-1 if it is not on the road)."""
         return self._where.get(vid, -1)
 
-    def index(self, ids: list[str] | tuple[str, ...]) -> np.ndarray:
-        """Rows of ``ids`` (-1 where a vehicle is not on the road)."""
-        where = self._where
-        return np.array([where.get(v, -1) for v in ids], dtype=int)
+    def index(self, ids: Sequence[str | None]) -> np.ndarray:
+        """Rows of ``ids`` (-1 where a vehicle is not on the road, or the id is None)."""
+        return np.fromiter(map(self._where.get, ids, itertools.repeat(-1)), np.intp, len(ids))
+
+    def speeds(self, ids: Sequence[str | None]) -> np.ndarray:
+        """Speeds of ``ids`` (NaN where a vehicle is not on the road, or the id is None: no
+        leader)."""
+        index = self.index(ids)
+        if not self.ids:
+            return np.full(index.size, np.nan)
+        speed = self.speed_mps[index]  # a -1 picks the last row: replaced
+        speed[index < 0] = np.nan
+        return speed
 
 
 @dataclass(frozen=True)

@@ -197,7 +197,6 @@ class Driver:
             mine, gaps = sim.leaders(ids)  # SUMO's own: the Observation's ground truth
         else:
             mine, gaps = [leaders[k] for k in index.tolist()], gaps_m[index]
-        rows = world.index([v or "" for v in mine])
         held = self._held(ids, speed)
         if held.any():
             _restart(self.controller, ids, held, speed)
@@ -206,7 +205,7 @@ class Driver:
         obs = Observation(
             time_s=world.time_s, step_s=dt, mu=self.mu, ids=ids, index=index, world=world,
             set_speed_mps=np.where(np.isnan(self._wanted), lane_speed, self._wanted),
-            leader_gap_m=gaps, leader_speed_mps=np.where(rows >= 0, world.speed_mps[rows], np.nan),
+            leader_gap_m=gaps, leader_speed_mps=world.speeds(mine),
             lane_map=None if self._maps is None else self._maps.of(ids),
         )  # fmt: skip
         command = self.controller.step(obs)

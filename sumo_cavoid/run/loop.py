@@ -9,8 +9,6 @@ Profile-driven vehicles get their profile's speed at ``t + dt`` the same way.
 
 from __future__ import annotations
 
-import itertools
-import math
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
@@ -270,7 +268,7 @@ def _steps(
             obs = Observation(
                 time_s=t, step_s=dt, mu=scenario.mu, ids=g.ids, index=index, world=world,
                 set_speed_mps=v_des, leader_gap_m=leader_gaps,
-                leader_speed_mps=_speeds(world, leaders), lane_map=lanes,
+                leader_speed_mps=world.speeds(leaders), lane_map=lanes,
             )  # fmt: skip
             if g.controller is not None:
                 command = g.controller.step(obs)
@@ -306,14 +304,6 @@ def _steps(
                 )
     driven = tuple(vid for g in groups for vid in g.members if vid in seen)
     return _Trace(tuple(collisions.values()), ended_early, driven, end_s)
-
-
-def _speeds(world: World, ids: list[str | None]) -> np.ndarray:
-    """Speeds of ``ids`` (NaN for None: no leader)."""
-    index = np.fromiter(map(world._where.get, ids, itertools.repeat(-1)), np.intp, len(ids))
-    speed = world.speed_mps[index]  # a -1 picks the last row: replaced
-    speed[index < 0] = math.nan
-    return speed
 
 
 @njit(cache=True, nogil=True)
@@ -364,21 +354,21 @@ def _rows(k: int, t: float, world: World, parts: list[_GroupStep]) -> StepRows:
     for part, where in zip(parts, wheres, strict=True):
         obs, log, n = part.obs, part.log, len(part.obs.ids)
         # Perceived gap and range rate where the controller logged them; ground truth otherwise.
-        gap = np.asarray(log["gap_m"] if "gap_m" in log else obs.leader_gap_m, dtype=float)
+        gap = log["gap_m"] if "gap_m" in log else obs.leader_gap_m
         rate = log.get("range_rate_mps")
-        rate = np.asarray(obs.leader_speed_mps - obs.speed_mps if rate is None else rate, float)
-        if gap.shape != (n,) or rate.shape != (n,):  # a scalar holds for the whole group
-            gap, rate = (np.array(np.broadcast_to(v, (n,))) for v in (gap, rate))
-        ttc = _ttc_s(gap, rate)
+        if rate is None:
+            rate = obs.leader_speed_mps - obs.speed_mps
         logged = [log.get(c) for c in (*_LOGGED, "target_lateral_m")]
         if any(v is None for v in logged):  # (`None in` would compare arrays)
             nan = np.full(n, np.nan)
             logged = [nan if v is None else v for v in logged]
-        values = [gap, rate, *logged[:4], ttc, logged[4], obs.leader_gap_m, obs.leader_speed_mps]
+        # the TTC row (6) is filled from the gap and rate rows once they are the group's
+        values = [gap, rate, *logged[:4], gap, logged[4], obs.leader_gap_m, obs.leader_speed_mps]
         try:
             block = np.array(values, dtype=float)
         except ValueError:  # a scalar among the logged values: it holds for the whole group
             block = np.array([np.broadcast_to(np.asarray(v, float), (n,)) for v in values])
+        block[6] = _ttc_s(block[0], block[1])
         floats[1:, where] = block
         truth = np.array(part.leaders, dtype=object)
         target, mode = log.get("target"), log.get("mode")

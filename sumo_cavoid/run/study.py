@@ -23,7 +23,7 @@ from sumo_cavoid import sim
 from sumo_cavoid.control import registry
 from sumo_cavoid.control.interface import Observation, World
 from sumo_cavoid.run.embed import Driver
-from sumo_cavoid.run.loop import _close, _GroupStep, _rows, _speeds
+from sumo_cavoid.run.loop import _close, _GroupStep, _rows
 from sumo_cavoid.run.stream import Sink, StepRows
 from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import Study
@@ -130,7 +130,7 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             gaps[far] = np.nan
             leaders = [None if f else v for v, f in zip(leaders, far.tolist(), strict=True)]
         observe(StudyStep(
-            simulation.time_s, world, controlled, leaders, gaps, _speeds(world, leaders),
+            simulation.time_s, world, controlled, leaders, gaps, world.speeds(leaders),
             departed, arrived, teleports, new_collisions,
         ))  # fmt: skip
         done = simulation.time_s >= end_s - 1e-9 if end_s is not None else False
@@ -150,7 +150,7 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
                 time_s=simulation.time_s, step_s=study.step_s, mu=study.mu,
                 ids=tuple(world.ids[k] for k in rows.tolist()), index=rows, world=world,
                 set_speed_mps=np.full(len(rows), np.nan), leader_gap_m=gaps[rows],
-                leader_speed_mps=_speeds(world, truth),
+                leader_speed_mps=world.speeds(truth),
             )  # fmt: skip
             parts.append(_GroupStep(obs, {}, truth, None))
         # the chosen vehicles are the controlled ones, whoever drives them; a step with none of
