@@ -52,6 +52,16 @@ class ExplodingLater:
         return Command(np.zeros(self.n))
 
 
+class NaNLater:
+    """Holds its speed, then commands NaN at t = 0.3 s: a broken plug-in, not a speed."""
+
+    def __init__(self, scenario, ids) -> None:
+        self.n = len(ids)
+
+    def step(self, obs: Observation) -> Command:
+        return Command(np.full(self.n, np.nan if obs.time_s > 0.25 else 0.0))
+
+
 class KillsItself:
     """SIGKILLs its own process in its first step: no cleanup of any kind runs after it."""
 

@@ -318,3 +318,62 @@ def test_loosely_typed_inputs_command_what_float64_arrays_do():
         np.testing.assert_array_equal(a.accel_mps2, b.accel_mps2)
         np.testing.assert_array_equal(a.accel_mps2, c.accel_mps2)
         traffic.advance(a.accel_mps2, base.step_s)
+
+
+def test_mu_outside_its_range_bounds_the_plant_as_it_bounds_the_planner(tmp_path):
+    """An adhesion reading of 0, -1 or NaN (a user's loop, a faulty estimator) is read as the
+    planner reads it (docs/method.md section 10: held to MU_RANGE, NaN as MU_FALLBACK), by the
+    plant too: braking hard for a close slow leader never exceeds that mu times g."""
+    from sumo_cavoid.control import cavoid
+    from sumo_cavoid.control.planner import MU_FALLBACK, MU_RANGE
+
+    sc = scenario.load(straight_scenario(tmp_path, "s", mu=MU, actuation="plant"))
+    for mu, bound in ((0.0, MU_RANGE[0]), (-1.0, MU_RANGE[0]), (float("nan"), MU_FALLBACK)):
+        for timer in (None, _Laps()):  # the fused step and the staged one
+            ctrl = cavoid.CavoidController(cavoid.config_of(sc), ("ego",), timer=timer)
+            peak = 0.0
+            for k in range(30):  # the leader 25 m ahead at half the ego's speed
+                t = 0.1 * k
+                obs = Observation(
+                    time_s=t, step_s=0.1, mu=mu, ids=("ego",), index=np.array([0]),
+                    world=world(t, 20.0 + 20.0 * t, 45.0 + 10.0 * t),
+                    set_speed_mps=np.array([20.0]), leader_gap_m=np.array([np.nan]),
+                    leader_speed_mps=np.array([np.nan]),
+                )  # fmt: skip
+                a = float(np.asarray(ctrl.step(obs).accel_mps2)[0])
+                assert np.isfinite(a)
+                peak = max(peak, -a)
+            assert peak <= bound * 9.81 + 1e-9, (mu, timer, peak)
+            assert peak > 0.5 * bound * 9.81, (mu, timer, peak)  # it does brake
+
+
+def test_a_first_reading_that_is_not_a_speed_starts_the_plant_at_rest(tmp_path):
+    """A NaN ego speed in the very first observation (the plant's state is built from it)
+    gives a finite command, and the next clean readings drive on."""
+    sc = scenario.load(straight_scenario(tmp_path, "s", mu=MU, actuation="plant"))
+    ctrl = from_scenario(sc, ("ego",))
+    for k, speed in enumerate((float("nan"), 20.0, 20.0)):
+        obs = Observation(
+            time_s=0.1 * k, step_s=0.1, mu=MU, ids=("ego",), index=np.array([0]),
+            world=world(0.1 * k, 20.0, 200.0, speed_mps=(speed, 10.0)),
+            set_speed_mps=np.array([20.0]), leader_gap_m=np.array([np.nan]),
+            leader_speed_mps=np.array([np.nan]),
+        )  # fmt: skip
+        assert np.isfinite(np.asarray(ctrl.step(obs).accel_mps2)).all()
+
+
+def test_an_observation_at_another_step_or_with_set_speeds_of_other_vehicles_is_refused(tmp_path):
+    sc = scenario.load(straight_scenario(tmp_path, "s", mu=MU))
+    ctrl = from_scenario(sc, ("ego",))
+    obs = Observation(
+        time_s=0.0, step_s=0.1, mu=MU, ids=("ego",), index=np.array([0]),
+        world=world(0.0, 20.0, 200.0), set_speed_mps=np.array([20.0]),
+        leader_gap_m=np.array([np.nan]), leader_speed_mps=np.array([np.nan]),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match=r"step_s 0\.2 s is not the controller's 0\.1 s"):
+        ctrl.step(dataclasses.replace(obs, step_s=0.2))
+    with pytest.raises(ValueError, match="set_speed_mps has 2 values for 1 vehicles"):
+        ctrl.step(dataclasses.replace(obs, set_speed_mps=np.array([20.0, 30.0])))
+    with pytest.raises(ValueError, match="'lead' among them"):
+        ctrl.step(dataclasses.replace(obs, ids=("lead",), index=np.array([1])))
+    assert np.isfinite(np.asarray(ctrl.step(obs).accel_mps2)).all()

@@ -243,3 +243,20 @@ def test_an_interrupted_reproduce_exits_130_and_keeps_only_whole_runs(tmp_path):
     for name in kept:
         assert _whole(out / name)
     assert _sumo_temporaries(tmp) == []
+
+
+@pytest.mark.sumo
+def test_a_non_finite_command_fails_the_run_instead_of_handing_the_vehicle_to_sumo(
+    tmp_path, capsys
+):
+    """SUMO ignores a NaN setSpeed and drives the vehicle with its own model: the run would
+    look fine. It fails at the step the plug-in's NaN came, and writes nothing."""
+    path = straight_scenario(tmp_path, "nan", duration_s=2.0, controller="tests.plugins:NaNLater")
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out), "--no-figures"]) == 1
+    err = capsys.readouterr().err
+    assert err == (
+        "nan: failed: ValueError: the controller commanded a non-finite acceleration (nan) "
+        "for 'ego' (at t = 0.3 s)\n"
+    )
+    assert _left(out) == []

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from sumo_cavoid.control.cavoid import CavoidConfig, CavoidController
+from sumo_cavoid.control.interface import Command
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.run.embed import Driver
 from sumo_cavoid.sim import libsumo, sumo_binary, sumo_home
@@ -219,5 +220,66 @@ def test_a_controller_at_another_step_than_sumos_is_refused(road):
         wrong = CavoidController(CavoidConfig(step_s=0.05), ())
         with pytest.raises(ValueError, match=r"step_s 0.05 s but SUMO steps 0.1 s"):
             Driver.attach(api, wrong)
+    finally:
+        api.close()
+
+
+def test_adding_a_vehicle_again_sets_its_set_speed_anew(road):
+    """f0 alone on the road ahead of nobody (the leader is removed) cruises at its set speed;
+    adding it again with another one makes it cruise at that one (an ACC's set speed
+    changed while driving)."""
+    api = libsumo()
+    api.start(_cmd(road))
+    try:
+        api.vehicle.remove("lead")
+        driver = Driver.attach(api)
+        driver.add("f0", set_speed_mps=25.0)
+        while api.simulation.getTime() < 40.0:
+            api.simulationStep()
+            driver.step()
+        before = api.vehicle.getSpeed("f0")
+        driver.add("f0", set_speed_mps=15.0)
+        while api.simulation.getTime() < 80.0:
+            api.simulationStep()
+            driver.step()
+        after = api.vehicle.getSpeed("f0")
+    finally:
+        api.close()
+    assert before == pytest.approx(25.0, abs=0.2)
+    assert after == pytest.approx(15.0, abs=0.2)
+
+
+def test_a_driver_refuses_what_it_cannot_drive_with(road):
+    """Set speeds and mu that are not speeds or adhesions and a controller's non-finite command
+    are each one clear error; a second step at SUMO's same instant steps nothing again."""
+
+    class NaNAccel:  # a plug-in gone wrong
+        def step(self, obs):
+            return Command(np.full(len(obs.ids), np.nan))
+
+        def reindex(self, ids, speed_mps):
+            pass
+
+    api = libsumo()
+    api.start(_cmd(road))
+    try:
+        for mu in (0.0, -1.0, float("nan"), 3.0):
+            with pytest.raises(ValueError, match="mu must be within"):
+                Driver.attach(api, mu=mu)
+        driver = Driver.attach(api)
+        for speed in (0.0, -5.0, float("nan"), float("inf")):
+            with pytest.raises(ValueError, match="set_speed_mps must be a finite speed > 0"):
+                driver.add("f0", set_speed_mps=speed)
+        assert driver.ids == ()
+        driver.add("f0")
+        while "f0" not in driver.ids:
+            api.simulationStep()
+            first = driver.step()
+        assert driver.step() is first  # SUMO has not stepped: the controller does not either
+        plug = Driver.attach(api, NaNAccel())
+        plug.add("lead")
+        api.simulationStep()
+        with pytest.raises(ValueError, match="non-finite acceleration \\(nan\\) for 'lead'"):
+            plug.step()
     finally:
         api.close()

@@ -25,7 +25,7 @@ from sumo_cavoid.control.interface import Command, Observation, World, reindex_s
 from sumo_cavoid.control.lanemap import LaneMap
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.params import PlannerParams
-from sumo_cavoid.control.planner import _plan_constants, _plan_kernel, plan
+from sumo_cavoid.control.planner import MU_FALLBACK, MU_RANGE, _plan_constants, _plan_kernel, plan
 from sumo_cavoid.control.sensors import (
     DENSE_PAIRS,
     CurvatureEstimator,
@@ -149,9 +149,16 @@ class CavoidController:
             raise ValueError(f"the observation's index holds {i.dtype} values, not rows")
         i = i.astype(np.intp, copy=False)
         if i.shape != (self.n,) or (obs.ids is not self.ids and tuple(obs.ids) != self.ids):
+            foreign = sorted(set(obs.ids) - set(self.ids))[:3]
             raise ValueError(
-                f"the observation's vehicles ({i.size}) are not the {self.n} the controller "
-                "drives: reindex it first"
+                f"the observation's vehicles ({i.size}"
+                + (f"; {', '.join(map(repr, foreign))} among them" if foreign else "")
+                + f") are not the {self.n} the controller drives: reindex it first"
+            )
+        if abs(obs.step_s - self.config.step_s) > 1e-9:
+            raise ValueError(
+                f"the observation's step_s {obs.step_s:g} s is not the controller's "
+                f"{self.config.step_s:g} s"
             )
         obs = _in_float64(obs)
         world = obs.world
@@ -201,9 +208,10 @@ class CavoidController:
             )
         if timer is not None:
             timer.lap("other")
-        mu = self._full("mu", obs.mu)
+        mu = self._full("mu", _adhesion(obs.mu))
         result = plan(
-            speed, obs.set_speed_mps, sel.gap_m, leader_speed, mu,
+            speed, None if obs.set_speed_mps is None else _floats(obs.set_speed_mps, self.n),
+            sel.gap_m, leader_speed, mu,
             cfg.planner, leader_accel_mps2=leader_accel, prev_accel_mps2=self.prev_a_des,
             dt_s=obs.step_s, risk_latched=self.risk_latched,
         )  # fmt: skip
@@ -265,7 +273,7 @@ class CavoidController:
             tracker.params.target_hold_s,
             cfg.planner.leader_model == "constant_accel", self.leader_speed, self.leader_accel,
             step_s, gains[1], gains[2],
-            _floats(obs.set_speed_mps, n), self._full("mu", obs.mu), self.prev_a_des,
+            _floats(obs.set_speed_mps, n), self._full("mu", _adhesion(obs.mu)), self.prev_a_des,
             self.risk_latched,
             _plan_constants(cfg.planner, step_s),
             act._constants, t.speed_mps, t.accel_mps2, t._corners, b.speed_mps, b.accel_mps2,
@@ -324,7 +332,9 @@ class CavoidController:
 
     def _make_actuator(self, speed_mps: np.ndarray):
         cfg = self.config
-        return make_actuator(cfg.actuation, cfg.actuation_params, self.n, cfg.step_s, speed_mps)
+        # a vehicle's own model starts at rest where its speed reading is not a speed
+        speed = np.where(np.isfinite(speed_mps), speed_mps, 0.0)
+        return make_actuator(cfg.actuation, cfg.actuation_params, self.n, cfg.step_s, speed)
 
     def _filter_gains(self, dt: float) -> tuple[float, float, float]:
         """The leader filter's ``(dt, alpha, beta)`` (:meth:`_leader_accel`), kept per ``dt``."""
@@ -391,12 +401,21 @@ def _in_float64(obs: Observation) -> Observation:
     return replace(obs, world=replace(w, **floats))
 
 
-def _floats(values, n: int) -> np.ndarray:
+def _floats(values, n: int, name: str = "set_speed_mps") -> np.ndarray:
     """``values`` as a writable, contiguous float64 ``(n,)`` array (no copy if it is one)."""
     a = np.asarray(values, dtype=float)
     if a.shape != (n,) or not (a.flags.c_contiguous and a.flags.writeable):
-        a = np.array(np.broadcast_to(a, (n,)))
+        if a.size not in (1, n):
+            raise ValueError(f"the observation's {name} has {a.size} values for {n} vehicles")
+        a = np.array(np.broadcast_to(a.reshape(-1) if a.size == n else a.reshape(()), (n,)))
     return a
+
+
+def _adhesion(mu: float) -> float:
+    """The adhesion coefficient the planner and the plant both use (docs/method.md section
+    10): a non-finite reading is ``MU_FALLBACK``, and every reading is held to ``MU_RANGE``."""
+    mu = float(mu)
+    return min(max(mu, MU_RANGE[0]), MU_RANGE[1]) if math.isfinite(mu) else MU_FALLBACK
 
 
 def _command(accel, target, gap, rate, d_des, a_des, throttle, brake, mode, lateral) -> Command:

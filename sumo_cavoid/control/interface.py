@@ -106,6 +106,19 @@ class Command:
     log: Mapping[str, np.ndarray] = field(default_factory=dict)
 
 
+def command_accel(command: Command, ids: Sequence[str]) -> np.ndarray:
+    """``command``'s accelerations as floats; one that is not finite is the controller's error
+    (SUMO would be told a NaN speed and silently drive the vehicle itself)."""
+    accel = np.asarray(command.accel_mps2, dtype=float)
+    if not np.isfinite(accel).all():
+        bad = np.broadcast_to(accel, (len(ids),))
+        k = int(np.flatnonzero(~np.isfinite(bad))[0])
+        raise ValueError(
+            f"the controller commanded a non-finite acceleration ({bad[k]}) for {ids[k]!r}"
+        )
+    return accel
+
+
 class Controller(Protocol):
     """Drives a set of vehicles; ``reindex`` (optional) lets the set change during a run."""
 

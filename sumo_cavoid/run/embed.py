@@ -10,6 +10,7 @@ through this same class (docs/studies.md section 5).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +24,11 @@ from sumo_cavoid.control.interface import (
     Observation,
     World,
     can_reindex,
+    command_accel,
     rows_of,
 )
 from sumo_cavoid.control.lanemap import BoundLaneMap, LaneMap, merged
+from sumo_cavoid.control.planner import MU_RANGE
 from sumo_cavoid.sim import lanemap as sim_lanemap
 from sumo_cavoid.sim.study import StudySimulation
 
@@ -71,6 +74,9 @@ class Driver:
         leader_range_m: float = LEADER_RANGE_M,
         net_file: Path | None = None,
     ):
+        mu = float(mu)
+        if not MU_RANGE[0] <= mu <= MU_RANGE[1]:  # NaN fails too
+            raise ValueError(f"mu must be within {MU_RANGE[0]:g}-{MU_RANGE[1]:g}, got {mu:g}")
         self.simulation = simulation
         self.controller = controller
         self.mu = mu
@@ -82,6 +88,7 @@ class Driver:
         self._wanted = np.zeros(0)  # their set speeds (NaN: the lane's)
         self._sent: tuple[tuple[str, ...], np.ndarray] = ((), np.zeros(0))  # last step's speeds
         self._shortfall = np.zeros(0)  # of the ids sent, what SUMO held back since the restart
+        self._last: DriveStep | None = None  # what step() decided at SUMO's last instant
 
     @classmethod
     def attach(
@@ -127,10 +134,24 @@ class Driver:
         ``set_speed_mps`` is the cruise speed (v_des); without it, the lane's speed limit times
         the vehicle's speed factor, up to its type's maximum, as SUMO's own drivers aim for.
         ``max_speed_mps`` (the vehicle's type's maximum) spares reading it from SUMO when the
-        caller has it.
+        caller has it. Adding a vehicle again sets its set speed anew (as a driver changes
+        it), from the next step on.
         """
+        for name, value in (("set_speed_mps", set_speed_mps), ("max_speed_mps", max_speed_mps)):
+            if value is not None and not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be a finite speed > 0, got {value!r}")
         for vid in [ids] if isinstance(ids, str) else ids:
-            self._members.setdefault(vid, _Member(set_speed_mps, max_speed_mps))
+            member = self._members.get(vid)
+            if member is None:
+                self._members[vid] = _Member(set_speed_mps, max_speed_mps)
+                continue
+            member.set_speed_mps = set_speed_mps
+            if max_speed_mps is not None:
+                member.max_speed_mps = max_speed_mps
+            if vid in self._ids:
+                k = self._ids.index(vid)
+                self._wanted[k] = _wanted(member)
+                self._max_speed[k] = member.max_speed_mps
 
     def remove(self, ids: str | Iterable[str]) -> None:
         """Stop driving these vehicles: SUMO's own model drives them again from the next step."""
@@ -139,12 +160,23 @@ class Driver:
                 self.simulation.let_go(vid, on_road=True)
 
     def step(self) -> DriveStep:
-        """Read the state after the caller's ``simulationStep`` and command the next step."""
+        """Read the state after the caller's ``simulationStep`` and command the next step (a
+        second call before SUMO steps again returns the same decision: the controller steps
+        once per SUMO step)."""
         simulation = self.simulation
         simulation.time_s = float(simulation.api.simulation.getTime())
+        last = self._last
+        if last is not None and simulation.time_s <= last.time_s:
+            if simulation.time_s == last.time_s:
+                return last  # SUMO has not stepped: this instant is decided already
+            raise RuntimeError(
+                f"SUMO went back from t = {last.time_s:g} s to {simulation.time_s:g} s: a "
+                "driver follows one run"
+            )
         world = simulation.world()
         self.update(world)
-        return self.drive(world)
+        self._last = self.drive(world)
+        return self._last
 
     def update(self, world: World) -> None:
         """Take on the members SUMO has inserted; forget the ones that left the road."""
@@ -175,7 +207,7 @@ class Driver:
             self.controller.reindex(ids, world.speed_mps[world.index(ids)])
         self._ids = ids
         self._max_speed = np.array([self._members[v].max_speed_mps for v in ids], float)
-        self._wanted = np.array([self._members[v].set_speed_mps or np.nan for v in ids], float)
+        self._wanted = np.array([_wanted(self._members[v]) for v in ids], float)
 
     def drive(
         self,
@@ -209,7 +241,7 @@ class Driver:
             lane_map=None if self._maps is None else self._maps.of(ids),
         )  # fmt: skip
         command = self.controller.step(obs)
-        accel = np.asarray(command.accel_mps2, dtype=float)
+        accel = command_accel(command, ids)
         speed_next = np.maximum(speed + accel * dt, 0.0)
         sim.set_speeds(ids, speed_next)
         self._sent = (ids, speed_next)
@@ -229,6 +261,11 @@ class Driver:
         held = total > HELD_SHORTFALL_MPS
         self._shortfall = np.where(held, 0.0, total)
         return held
+
+
+def _wanted(member: _Member) -> float:
+    """A member's set speed (NaN: the lane's limit, read each step)."""
+    return np.nan if member.set_speed_mps is None else float(member.set_speed_mps)
 
 
 def _restart(controller, ids: tuple[str, ...], held: np.ndarray, speed_mps: np.ndarray) -> None:

@@ -21,7 +21,13 @@ from numba import njit
 
 from sumo_cavoid import sim
 from sumo_cavoid.control import registry
-from sumo_cavoid.control.interface import Controller, Observation, World, can_reindex
+from sumo_cavoid.control.interface import (
+    Controller,
+    Observation,
+    World,
+    can_reindex,
+    command_accel,
+)
 from sumo_cavoid.run.stream import (
     BASE_COLUMNS,
     CONTROL_COLUMNS,
@@ -272,7 +278,7 @@ def _steps(
             )  # fmt: skip
             if g.controller is not None:
                 command = g.controller.step(obs)
-                accel, log = np.asarray(command.accel_mps2, dtype=float), dict(command.log)
+                accel, log = command_accel(command, g.ids), dict(command.log)
             else:
                 accel, log = None, {"target": np.array(leaders, dtype=object)}
             parts.append(_GroupStep(obs, log, leaders, accel))
