@@ -140,3 +140,45 @@ def test_a_route_added_to_the_map_places_as_a_map_built_at_once(turn):
             placed.append(np.array(bound.place(lane, ego_pos, [0, 0, 0], *points.T, rho)))
         np.testing.assert_array_equal(placed[0], placed[1])
         assert np.isfinite(placed[0][0]).sum() >= 1
+
+
+def _stop_behind_turn(turn: Path, tmp_path: Path, sensors: str) -> tuple[float, float, int]:
+    """A car stands 12 m into the road north beyond the left turn; a cavoid car follows it
+    there at 12 m/s. Its smallest gap to SUMO's leader, peak deceleration, collisions."""
+    import pandas as pd
+
+    root = turn.parent
+    (root / "stop.rou.xml").write_text(
+        '<routes><vType id="lead" length="4.5" sigma="0"/>'
+        '<vType id="follow" length="4.5" sigma="0"/><route id="tn" edges="AB BN"/>'
+        '<vehicle id="lead" type="lead" route="tn" depart="0" departSpeed="12">'
+        '<stop lane="BN_0" endPos="12" duration="30"/></vehicle>'
+        '<vehicle id="f" type="follow" route="tn" depart="2.5" departSpeed="12"/></routes>'
+    )
+    name = f"stop{len(sensors)}"
+    (root / f"{name}.toml").write_text(
+        f'name = "{name}"\n[sumo]\nnet_file = "t.net.xml"\nroute_files = ["stop.rou.xml"]\n'
+        'end_s = 40.0\nstep_s = 0.1\n[control]\ncontroller = "cavoid"\nshare = 1.0\n'
+        f'vtypes = ["follow"]\n[sensors]\n{sensors}\n'
+    )
+    from sumo_cavoid.scenario import study as st
+    from sumo_cavoid.study import traffic
+
+    summary, _ = traffic.run_study(st.load(root / f"{name}.toml"), tmp_path / name)
+    ts = pd.read_parquet(tmp_path / name / name / "timeseries.parquet")
+    f = ts[ts.vehicle == "f"]
+    return float(f.leader_gap_m.min()), float(-f.accel_mps2.min()), summary["collisions"]
+
+
+def test_the_near_zone_keeps_a_car_standing_beyond_a_turn_in_view(turn, tmp_path):
+    """The radar's near zone (docs/method.md section 8) sees a car standing just beyond a
+    90-degree turn that the 20-degree beam alone loses in the turn: the follower stops at its
+    standstill gap (d0 = 5 m) braking as for any stop; with the beam alone it finds the car
+    only a few metres ahead and has to brake far harder, and stops closer."""
+    gap, decel, hits = _stop_behind_turn(turn, tmp_path, "")
+    assert hits == 0
+    assert gap > 4.5  # d0 less half a metre
+    assert decel < 5.0  # the comfort profile's stop, not the tyre limit (0.9 g = 8.8)
+    beam_gap, beam_decel, _ = _stop_behind_turn(turn, tmp_path, "radar_near_range_m = 0.0")
+    assert beam_decel > 7.0
+    assert beam_gap < gap - 0.5

@@ -135,14 +135,20 @@ def test_the_distance_gate_loses_no_detection():
     psi = rng.uniform(-np.pi, np.pi, m)
     length = rng.uniform(3, 25, m)
     width = rng.uniform(1.5, 2.6, m)
-    p = SensorParams(radar_range_m=120.0, radar_fov_deg=90.0)
+    p = SensorParams(
+        radar_range_m=120.0, radar_fov_deg=90.0, radar_near_range_m=50.0, radar_near_fov_deg=150.0
+    )
     d = radar(ego[:, :2], ego[:, 2], np.full(n, 10.0), obj_xy, psi, np.full(m, 5.0), length,
               width, p, rng)  # fmt: skip
     near = nearest_body_point(ego[:, :2], obj_xy, psi, length, width)
     rel = near - ego[:, None, :2]
     rho = np.hypot(rel[..., 0], rel[..., 1])
     bearing = np.angle(np.exp(1j * (np.arctan2(rel[..., 1], rel[..., 0]) - ego[:, 2:3])))
-    expected = (rho <= 120.0) & (np.abs(bearing) <= math.radians(45.0))
+    off = np.abs(bearing)
+    expected = (rho <= 120.0) & (
+        (off <= math.radians(45.0)) | ((rho <= 50.0) & (off <= math.radians(75.0)))
+    )
+    assert (expected & (off > math.radians(45.0))).sum() >= 2  # the near zone's own
     assert expected.sum() > 20
     np.testing.assert_array_equal(d.valid, expected)
     np.testing.assert_allclose(d.range_m[expected], rho[expected], rtol=1e-12)
@@ -436,3 +442,23 @@ def test_curvature_estimate_stays_on_the_curve_while_braking_to_a_stop():
     c = np.array(readings) * r
     assert np.all(np.abs(c[20:] - 1.0) < 0.02)  # filtered yaw rate / filtered speed: same lag
     assert np.all(c[-10:] == c[-1])  # stopped: the last curvature is held, not reset to 0
+
+
+@pytest.mark.parametrize(
+    ("range_m", "bearing_deg", "seen"),
+    [(20.0, 55.0, True), (20.0, 65.0, False), (60.0, 30.0, False), (60.0, 9.0, True),
+     (150.0, 9.0, True), (39.0, -59.0, True), (41.0, -59.0, False)],
+)  # fmt: skip
+def test_the_default_radar_sees_wide_near_and_narrow_far(range_m, bearing_deg, seen):
+    """The default field (docs/method.md section 8): +-10 deg out to 200 m, +-60 deg within
+    40 m. A car's nearest point (the centre of its rear, the car facing away) placed at that
+    range and bearing from the radar."""
+    b = math.radians(bearing_deg)
+    length = 4.5
+    rear = np.array([range_m * math.cos(b), range_m * math.sin(b)])
+    front = rear + length * np.array([math.cos(b), math.sin(b)])  # facing along the line of sight
+    d = radar([[0.0, 0.0]], [0.0], [10.0], front[None], [b], [10.0], [length], [1.8],
+              SensorParams(), np.random.default_rng(0))  # fmt: skip
+    assert bool(d.valid[0, 0]) is seen
+    if seen:
+        assert d.range_m[0, 0] == pytest.approx(range_m, abs=1e-9)

@@ -34,6 +34,7 @@ from sumo_cavoid.control.sensors import (
     _curvature_kernel,
     _dense_pairs,
     _scan_kernel,
+    fov_of,
     radar_arrays,
 )
 from sumo_cavoid.control.targeting import Placement, TargetTracker, _track_kernel
@@ -126,7 +127,7 @@ class CavoidController:
         self._fused = config.actuation == "plant" and not noisy and not s.yaw_rate_noise_radps > 0.0
         # the yaw-rate circle's compensation (off the lane map, "map" is "exact")
         self._yaw_mode = "exact" if config.compensation == "map" else config.compensation
-        self._half_fov = math.radians(s.radar_fov_deg) / 2.0
+        self._fov = fov_of(s)
 
     def reindex(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> None:
         """Drive ``ids`` from now on: kept vehicles keep their state (filters, targets, PID,
@@ -252,7 +253,7 @@ class CavoidController:
             ox[i], oy[i], oh[i], speed, olen[i], cfg.compensation != "none", ox, oy, oh, ov,
             olen, owid, i, yaw._heading, yaw._stages, yaw._seeded, curv._speed, curv._seeded,
             curv._c, yaw.alpha, yaw.dt_s, sensors.min_speed_for_curvature_mps,
-            sensors.radar_range_m, self._half_fov,
+            sensors.radar_range_m, *self._fov,
         )  # fmt: skip
         c, heading = sensed
         n, m = i.size, world.x_m.size
@@ -443,7 +444,7 @@ _NO_PLACEMENT = Placement(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dty
 def _sense(
     ex, ey, h, v, length, compensate, ox, oy, oh, ov, olen, owid, exclude,
     prev_h, stages, yaw_seeded, speed_stages, seeded, c, alpha, dt, min_speed, radar_range,
-    half_fov,
+    half_fov, near_range, half_near,
 ):  # pragma: no cover (compiled)  # fmt: skip
     """The staged step's yaw-rate sensor and curvature (``CurvatureEstimator.update``), the
     radar's turn with the front bumper and its noise-free dense scan (``radar_arrays``): the
@@ -461,7 +462,8 @@ def _sense(
         out[1, e] = h[e] + c[e] * length[e] / 2.0 if compensate else h[e]
     ij = _dense_pairs(ex, ey, ox, oy, olen, owid, radar_range, exclude)
     pairs, values = _scan_kernel(ij[0], ij[1], ex, ey, out[1], v, ox, oy, oh, ov, olen, owid,
-                                 radar_range, half_fov, np.zeros((4, 0)), False, 0.0)  # fmt: skip
+                                 radar_range, half_fov, near_range, half_near, np.zeros((4, 0)),
+                                 False, 0.0)  # fmt: skip
     return out, pairs, values
 
 

@@ -35,6 +35,9 @@ class SensorParams:
         Maximum detection range [m]; 200 m is typical of a 77 GHz long-range ACC radar.
     radar_fov_deg : float
         Full horizontal field of view [deg] (+-10 deg for 20), centred on the ego's heading.
+    radar_near_range_m, radar_near_fov_deg : float
+        The near zone of a dual-zone ACC radar: within ``radar_near_range_m`` the field of view
+        is ``radar_near_fov_deg`` (or ``radar_fov_deg`` where that is wider); 0 m: no near zone.
     range_noise_m, range_rate_noise_mps, bearing_noise_deg : float
         Standard deviations of zero-mean Gaussian measurement noise [m, m/s, deg]; 0 = ideal.
     dropout : float
@@ -59,6 +62,8 @@ class SensorParams:
 
     radar_range_m: float = 200.0
     radar_fov_deg: float = 20.0
+    radar_near_range_m: float = 40.0
+    radar_near_fov_deg: float = 120.0
     range_noise_m: float = 0.0
     range_rate_noise_mps: float = 0.0
     bearing_noise_deg: float = 0.0
@@ -74,8 +79,10 @@ class SensorParams:
         return [
             *config.positive(self, "radar_range_m"),
             *config.within(self, "radar_fov_deg", 1e-9, 360.0),
+            *config.within(self, "radar_near_fov_deg", 1e-9, 360.0),
             *config.non_negative(
                 self,
+                "radar_near_range_m",
                 "range_noise_m",
                 "range_rate_noise_mps",
                 "bearing_noise_deg",
@@ -229,11 +236,12 @@ def radar(
 
     Measured from the ego's front bumper centre to the nearest point of the object's body
     rectangle. An object is detected when that nearest point is within ``radar_range_m`` and
-    within ``+-radar_fov_deg / 2`` of the ego's heading. (Choosing the nearest point rather than
-    "any part of the body" keeps every reported bearing inside the field of view; a vehicle
-    whose nearest corner is just outside it is missed, as a narrow-beam radar at the edge of its
-    beam may.) An ego whose bumper is inside an object's body (a collision) measures range 0,
-    with the bearing and line of sight taken toward the body's centre.
+    within ``+-radar_fov_deg / 2`` of the ego's heading, or, within ``radar_near_range_m``,
+    of ``+-radar_near_fov_deg / 2`` (the near zone of a dual-zone radar). (Choosing the
+    nearest point rather than "any part of the body" keeps every reported bearing inside the
+    field of view; a vehicle whose nearest corner is just outside it is missed, as a radar at
+    the edge of its beam may.) An ego whose bumper is inside an object's body (a collision)
+    measures range 0, with the bearing and line of sight taken toward the body's centre.
 
     The range rate is the relative velocity ``v_obj - v_ego`` projected on the line of sight;
     for a rigid translating body the nearest point's distance changes at exactly that rate.
@@ -324,11 +332,20 @@ def radar_arrays(
         noise[3] = rng.random(k) if params.dropout > 0.0 else 1.0
     (ego, obj), (rho, theta, rate) = _scan_kernel(
         i, j, ego_x, ego_y, ego_heading_rad, ego_speed_mps, obj_x, obj_y, obj_heading_rad,
-        obj_speed_mps, obj_length_m, obj_width_m, params.radar_range_m,
-        math.radians(params.radar_fov_deg) / 2.0, noise, params.range_noise_m > 0.0,
-        params.dropout,
+        obj_speed_mps, obj_length_m, obj_width_m, params.radar_range_m, *fov_of(params), noise,
+        params.range_noise_m > 0.0, params.dropout,
     )  # fmt: skip
     return Detections((n, m), ego, obj, rho, theta, rate)
+
+
+def fov_of(params: SensorParams) -> tuple[float, float, float]:
+    """The scan's field of view: its half angle [rad], and the near zone's range [m] and half
+    angle [rad]."""
+    return (
+        math.radians(params.radar_fov_deg) / 2.0,
+        params.radar_near_range_m,
+        math.radians(params.radar_near_fov_deg) / 2.0,
+    )
 
 
 # The noise-free scan's draws (range, bearing, rate, dropout) and yaw rate's: empty, so never
@@ -366,8 +383,8 @@ def _dense_pairs(ex, ey, ox, oy, length, width, radar_range, exclude):  # pragma
 
 @_jit
 def _scan_kernel(
-    i, j, ex, ey, h_e, v_e, ox, oy, psi_o, v_o, len_o, width_o, radar_range, half_fov, noise,
-    range_noise, dropout,
+    i, j, ex, ey, h_e, v_e, ox, oy, psi_o, v_o, len_o, width_o, radar_range, half_fov,
+    near_range, half_near, noise, range_noise, dropout,
 ):  # pragma: no cover (compiled)  # fmt: skip
     """The geometry of :func:`_radar_numpy` pair by pair, the noise added, the seen kept."""
     k = i.size
@@ -396,7 +413,9 @@ def _scan_kernel(
         rel_vx = v_o[o] * np.cos(psi) - v_ego * np.cos(h)
         rel_vy = v_o[o] * np.sin(psi) - v_ego * np.sin(h)
         rate = (rel_vx * los_x + rel_vy * los_y) / safe_norm
-        seen = rho <= radar_range and abs(bearing) <= half_fov and np.isfinite(rate)
+        off = abs(bearing)
+        seen = rho <= radar_range and np.isfinite(rate)
+        seen = seen and (off <= half_fov or (rho <= near_range and off <= half_near))
         if noisy:
             if range_noise:
                 rho = max(rho + noise[0, p], 0.0)
@@ -456,9 +475,12 @@ def _radar_numpy(
     rel_vy = v_obj * np.sin(psi) - v_ego * np.sin(h)
     range_rate = (rel_vx * los_x + rel_vy * los_y) / safe_norm  # 0 if the points coincide
 
-    half_fov = math.radians(params.radar_fov_deg) / 2.0
+    half_fov, near_range, half_near = fov_of(params)
     # NaN anywhere fails these comparisons, so a faulty input is simply not detected.
-    seen = (rho <= params.radar_range_m) & (np.abs(bearing) <= half_fov)
+    off = np.abs(bearing)
+    seen = (rho <= params.radar_range_m) & (
+        (off <= half_fov) | ((rho <= near_range) & (off <= half_near))
+    )
     seen &= np.isfinite(range_rate)
 
     k = i.size
