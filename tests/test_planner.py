@@ -123,7 +123,9 @@ def test_cruise_toward_set_speed_within_comfort():
         ((20.0, 20.0, -np.inf, 10.0, 0.9), Mode.RISK, -0.9 * G_MPS2),  # contact
         ((20.0, 20.0, 0.0, 10.0, np.nan), Mode.RISK, -0.5 * G_MPS2),  # contact, mu fault: 0.5
         ((20.0, 20.0, np.inf, 10.0, np.nan), Mode.CRUISE, 0.0),  # no target, at the set speed
-        ((-5.0, -3.0, 1e-300, -np.inf, 50.0), Mode.RISK, -1.5 * G_MPS2),  # mu held to 1.5
+        ((5.0, -3.0, 1e-300, -np.inf, 50.0), Mode.RISK, -1.5 * G_MPS2),  # mu held to 1.5
+        # stopped (-5 clipped to 0) at a touching standing leader: the gap cannot shrink
+        ((-5.0, -3.0, 1e-300, -np.inf, 50.0), Mode.FOLLOW, None),
     ],
 )
 def test_faults_give_the_documented_fallbacks(state, mode, accel):
@@ -229,7 +231,7 @@ def test_global_minimum_against_dense_grid(count, step, seed, objective):
     a = r.accel_mps2[f]
     assert np.all((a >= lo[f] - 1e-12) & (a <= hi[f] + 1e-12))
     sub = prob.take(f)
-    assert np.all(sub.min_gap(a) >= P.d_s_m - 1e-7)
+    assert np.all(sub.min_gap(a) >= np.minimum(P.d_s_m, st["gap_m"][f]) - 1e-7)  # eq. 20
     np.testing.assert_allclose(r.cost[f], sub.cost(a), rtol=1e-12)
     if step is None:
         frac = np.linspace(0, 1, 200)
@@ -345,3 +347,18 @@ def test_a_stop_ends_without_a_braking_spike():
     assert spike.accel_mps2[0] == pytest.approx(-MU * G_MPS2)
     smooth = plan(0.8, 20.0, 8.85, 0.0, MU, P, leader_accel_mps2=0.0)
     assert smooth.accel_mps2[0] == pytest.approx(-1.3)
+
+
+def test_inside_the_safety_distance_an_opening_gap_is_followed_and_a_closing_one_is_risk():
+    """A car that cut in 2.5 m ahead (inside d_s = 5 m) pulling away at 9.4 m/s: no braking
+    lifts the next instants' gaps to d_s, but none is needed to keep the gap from shrinking, so
+    eq. 20 holds at the present gap (docs/method.md section 4) and the ego follows, braking no
+    harder than the comfort limit, rather than braking at mu g. Closing at 1 m/s instead, the
+    first 0.1 s loses 0.1 m while braking at mu g wins back at most 0.9 g 0.1^2 / 2 = 0.044 m:
+    no acceleration keeps even the present gap, so it is the collision-risk branch."""
+    opening = plan(25.0, 30.0, 2.5, 34.4, 0.9, P)
+    assert opening.mode[0] == Mode.FOLLOW
+    assert opening.accel_mps2[0] >= -3.5  # ISO 15622's deceleration limit above 20 m/s
+    closing = plan(25.0, 30.0, 2.5, 24.0, 0.9, P)
+    assert closing.mode[0] == Mode.RISK
+    assert closing.accel_mps2[0] == pytest.approx(-0.9 * G_MPS2)

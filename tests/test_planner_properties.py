@@ -39,17 +39,19 @@ def test_command_finite_and_in_range(v1, vd, s0, v2, m, a2, prev):
 @settings(max_examples=300, deadline=None)
 @given(speed, speed, gap, speed, mu)
 def test_follow_keeps_the_gap_and_risk_means_no_way(v1, vd, s0, v2, m):
-    """FOLLOW's command keeps every predicted gap >= d_s (eq. 20); RISK iff no a >= -mu g does."""
+    """FOLLOW's command keeps every predicted gap >= d_s (eq. 20), or, already inside d_s, >= the
+    present gap; RISK iff no a >= -mu g does."""
     r = plan(v1, vd, s0, v2, m, P)
     prob, _, a_feas = follow_problem(v1, vd, s0, v2, P)
+    bound = min(P.d_s_m, s0)
     assert r.mode[0] in (Mode.FOLLOW, Mode.RISK)
     assert (r.mode[0] == Mode.RISK) == (a_feas[0] < -m * G_MPS2)
     if r.mode[0] == Mode.FOLLOW:
-        assert prob.min_gap(r.accel_mps2)[0] >= P.d_s_m - 1e-7
+        assert prob.min_gap(r.accel_mps2)[0] >= bound - 1e-7
     else:
         assert r.accel_mps2[0] == -m * G_MPS2
         # and braking at -mu g itself breaks eq. 20 somewhere in the horizon
-        assert prob.min_gap(r.accel_mps2)[0] < P.d_s_m + 1e-9
+        assert prob.min_gap(r.accel_mps2)[0] < bound + 1e-9
 
 
 @settings(max_examples=300, deadline=None)

@@ -329,7 +329,8 @@ def follow_problem(
         Desired distance of eq. 4 at the current speeds (held over the horizon, as eq. 18
         writes a single d_des).
     a_feas_mps2 : ndarray, shape (n,)
-        Largest acceleration with ``s_i >= d_s`` for all i (eq. 20); ``-inf`` if none.
+        Largest acceleration with ``s_i >= min(d_s, s0)`` for all i (eq. 20,
+        :func:`safety_bound`); ``-inf`` if none.
     """
     v1 = np.atleast_1d(np.asarray(ego_speed_mps, dtype=float))
     v_des = np.asarray(set_speed_mps, dtype=float)
@@ -359,8 +360,15 @@ def follow_problem(
         v_eps_mps=params.v_eps_mps,
         slope_per_m=SIGMOID_SLOPE_PER_M,
     )
-    a_feas = max_accel_within_reach(v1, v_cap, t, g - params.d_s_m)
+    a_feas = max_accel_within_reach(v1, v_cap, t, g - safety_bound(s0, params.d_s_m)[:, None])
     return problem, d_des, a_feas
+
+
+def safety_bound(gap_m: ArrayLike, d_s_m: float) -> FloatArray:
+    """The least predicted gap eq. 20 asks for: ``d_s``, or, already inside it, the present gap
+    (docs/method.md section 4): nothing the ego does now lifts the next instants' gaps to
+    ``d_s``, so the constraint is that the gap does not shrink further."""
+    return np.minimum(d_s_m, np.asarray(gap_m, dtype=float))
 
 
 def solver_inputs(

@@ -226,12 +226,14 @@ def evaluate(x, a, c, deriv):
 
 @_jit
 def max_accel_within_reach(x, c, d_s):
-    """Largest a keeping every predicted gap ``s_i >= d_s`` (eq. 20), one vehicle.
+    """Largest a keeping every predicted gap ``s_i >= min(d_s, s0)`` (eq. 20 and
+    planner.safety_bound), one vehicle.
 
-    prediction.max_accel_within_reach for the reach ``L_i = s0 + s2(t_i) - d_s``: ``-inf`` when
-    some ``L_i < 0``, ``+inf`` when no ``L_i`` binds.
+    prediction.max_accel_within_reach for the reach ``L_i = s0 + s2(t_i) - min(d_s, s0)``:
+    ``-inf`` when some ``L_i < 0``, ``+inf`` when no ``L_i`` binds.
     """
     v1, vc, s0, v2, a2 = x[V1], x[VC], x[S0], x[V2], x[A2]
+    d_s = min(d_s, s0)
     dt, n_steps = c.dt_s, c.n_steps
     t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
     best = math.inf
