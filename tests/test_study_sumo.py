@@ -401,6 +401,7 @@ BAD = [
      "sumo.route_files[0]: bad.rou.xml: flow 'f' names edge 'nowhere', which is not in m.net.xml"),
     ('net_file = "m.rou.xml"\nroute_files = ["m.rou.xml"]',
      "sumo.net_file: m.rou.xml is not a SUMO network"),
+    ('config = "zero.sumocfg"', "sumo.config: end '0' ends before any step"),
     ('config = "m.sumocfg"\noptions = ["--end", "5"]',
      "sumo.options[0]: '--end' is set by the tool"),
     ('config = "m.sumocfg"\n[control]\nvtypes = ["bicycle"]',
@@ -411,6 +412,8 @@ BAD = [
 @pytest.mark.parametrize(("table", "message"), BAD)
 def test_bad_study_files_are_one_line_and_exit_2(merge, tmp_path, capsys, table, message):
     (merge / "bad.rou.xml").write_text('<routes><flow id="f" from="main" to="nowhere"/></routes>')
+    cfg = (merge / "m.sumocfg").read_text()
+    (merge / "zero.sumocfg").write_text(cfg.replace('<end value="90"/>', '<end value="0"/>'))
     path = merge / "bad_study.toml"
     path.write_text(f'name = "bad"\n[sumo]\n{table}\n')
     out = tmp_path / "out"
@@ -419,6 +422,18 @@ def test_bad_study_files_are_one_line_and_exit_2(merge, tmp_path, capsys, table,
     assert err.count("\n") == 1 and err.startswith(f"error: {path}: ")
     assert message in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("end", "end_s"), [("-1", None), ("0:01:30", 90.0), ("1:00:00", 3600.0), ("90", 90.0)]
+)
+def test_the_configs_end_reads_as_sumo_reads_it(merge, end, end_s):
+    """SUMO's -1 (its default) is no end: the run goes on until every vehicle has arrived;
+    SUMO's clock times are seconds."""
+    cfg = (merge / "m.sumocfg").read_text().replace('<end value="90"/>', f'<end value="{end}"/>')
+    (merge / "end.sumocfg").write_text(cfg)
+    path = _study(merge, "end", '[sumo]\nconfig = "end.sumocfg"\n')
+    assert st.load(path).end_s == end_s
 
 
 def test_share1_lets_every_vehicle_through_a_lane_drop(lane_drop, tmp_path):

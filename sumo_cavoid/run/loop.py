@@ -305,9 +305,7 @@ def _steps(
         for c in simulation.collisions():
             key = (c.collider, c.victim)
             if key not in collisions:
-                collisions[key] = sim.Collision(
-                    simulation.time_s - t0, c.collider, c.victim, c.kind
-                )
+                collisions[key] = sim.Collision(c.time_s - t0, c.collider, c.victim, c.kind)
     driven = tuple(vid for g in groups for vid in g.members if vid in seen)
     return _Trace(tuple(collisions.values()), ended_early, driven, end_s)
 

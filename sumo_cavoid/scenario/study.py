@@ -305,6 +305,10 @@ def _sumo_files(table: SumoTable, here: Path):
         adds = files("additional-files", "a")
         if end_s is None and "end" in values:
             end_s = _config_number(values, "end")
+            if end_s < 0:  # SUMO's "no end" (its default, -1)
+                end_s = None
+            elif end_s == 0:
+                raise ConfigError("sumo.config", f"end {values['end']!r} ends before any step")
         if step_s is None and "step-length" in values:
             step_s = _config_number(values, "step-length")
     else:
@@ -327,10 +331,18 @@ def _sumo_files(table: SumoTable, here: Path):
 
 
 def _config_number(values: dict[str, str], key: str) -> float:
+    """A time of the config in seconds: a number, or SUMO's ``[[D:]H:]M:S``."""
+    text = values[key].strip()
     try:
-        return float(values[key])
+        parts = [float(p) for p in text.split(":")]
+        if len(parts) > 4 or (len(parts) > 1 and min(parts) < 0):
+            raise ValueError
     except ValueError:
         raise ConfigError("sumo.config", f"{key} {values[key]!r} is not a number") from None
+    seconds = 0.0
+    for part, unit in zip(reversed(parts), (1.0, 60.0, 3600.0, 86400.0), strict=False):
+        seconds += part * unit
+    return seconds
 
 
 @functools.lru_cache(maxsize=8)

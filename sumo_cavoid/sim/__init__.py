@@ -117,8 +117,10 @@ class Simulation:
         self._last_speeds: tuple[tuple[str, ...], np.ndarray, float] = ((), np.zeros(0), math.nan)
         self.by_call = self.calls.libsumo
         self.time_s = float(api.simulation.getTime())
+        self._step_began_s = self.time_s  # of the last step: when SUMO stamps its collisions
 
     def step(self) -> None:
+        self._step_began_s = self.time_s
         self.api.simulationStep()
         self.time_s = float(self.api.simulation.getTime())
 
@@ -268,7 +270,7 @@ class Simulation:
 
     def collisions(self) -> list[Collision]:
         return [
-            Collision(self.time_s, c.collider, c.victim, c.type)
+            Collision(self._step_began_s, c.collider, c.victim, c.type)  # as SUMO's log
             for c in self.api.simulation.getCollisions()
         ]
 
