@@ -5,6 +5,7 @@ demand."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import textwrap
@@ -287,6 +288,15 @@ def test_a_never_braking_controller_collides_and_is_counted_as_follower(merge, t
         n = sum(e["follower_class"] == name for e in events)
         assert summary["by_class"][name]["collisions_as_follower"] == n
     assert summary["by_class"]["controlled"]["collisions_as_follower"] >= 1
+    # each at the time SUMO's own log gives it
+    log = (tmp_path / "nobrake20" / "sumo.log").read_text()
+    logged = {}
+    for m in re.finditer(
+        r"Vehicle '([^']+)'; (?:\w+ )?collision with vehicle '([^']+)'.*?time=([\d.]+)", log
+    ):
+        logged.setdefault(frozenset(m.group(1, 2)), float(m.group(3)))
+    for e in events:
+        assert e["time_s"] == pytest.approx(logged[frozenset((e["follower"], e["leader"]))])
 
 
 def test_share0_is_sumo_alone(merge, tmp_path):
