@@ -446,6 +446,34 @@ def test_the_configs_end_reads_as_sumo_reads_it(merge, end, end_s):
     assert st.load(path).end_s == end_s
 
 
+def test_the_configs_own_outputs_are_written_into_the_runs_folder(merge, tmp_path):
+    """A config that writes fcd and summary outputs beside itself: each run writes them into
+    its own folder (two runs of one config, as a batch's workers run them, would otherwise
+    write over each other's), nothing lands where the config points, and a run writes over
+    its earlier self."""
+    cfg = (
+        (merge / "m.sumocfg")
+        .read_text()
+        .replace(
+            "</configuration>",
+            '<output><fcd-output value="res/fcd.xml"/><summary value="res/sum.xml"/>'
+            '<fcd-output.geo value="false"/></output></configuration>',
+        )
+    )
+    (merge / "outs.sumocfg").write_text(cfg)
+    path = _study(merge, "outs", '[sumo]\nconfig = "outs.sumocfg"\nend_s = 20.0\n')
+    study = st.load(path)
+    assert dict(study.config_outputs) == {"fcd-output": "fcd.xml", "summary": "sum.xml"}
+    for _ in range(2):
+        traffic.run_study(study, tmp_path)
+    run = tmp_path / "outs" / "sumo_outputs"
+    assert sorted(p.name for p in run.iterdir()) == ["fcd.xml", "sum.xml"]
+    fcd = ET.parse(run / "fcd.xml").getroot()
+    times = [float(t.get("time")) for t in fcd.iter("timestep")]
+    assert times[-1] == pytest.approx(20.0 - 0.1) or times[-1] == pytest.approx(20.0)
+    assert not (merge / "res").exists()
+
+
 def test_share1_lets_every_vehicle_through_a_lane_drop(lane_drop, tmp_path):
     # The dropped lane's vehicles stop at its end until SUMO finds them a gap; a controller's
     # own state of a vehicle held there (its plant's speed) must not outlive the hold.

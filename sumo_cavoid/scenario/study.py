@@ -138,6 +138,8 @@ class Study:
     vtypes: frozenset[str] | None  # the vType ids the filter selects (None: every vehicle)
     vtype_attrs: dict[str, dict[str, str]] = field(default_factory=dict, compare=False)
     output: Output = STUDY_OUTPUT  # the time series: the controlled vehicles, every step
+    # the config's own outputs (option, file name in the run's folder): sim.study.command
+    config_outputs: tuple[tuple[str, str], ...] = ()
 
     @property
     def log_every(self) -> int:
@@ -180,6 +182,7 @@ class Study:
                 "route_files": [str(p) for p in self.route_files],
                 "additional_files": [str(p) for p in self.additional_files],
                 "end_s": self.end_s, "step_s": self.step_s, "options": list(self.options),
+                "config_outputs": dict(self.config_outputs),
             },
             "control": dataclasses.asdict(self.control),
             "measures": dataclasses.asdict(self.measures),
@@ -229,7 +232,7 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
     sensors = config.build(SensorParams, data.get("sensors"), "sensors")
 
     here = path.parent
-    cfg_file, net, routes, adds, end_s, step_s = _sumo_files(table, here)
+    cfg_file, net, routes, adds, end_s, step_s, outputs = _sumo_files(table, here)
     for i, option in enumerate(table.options):
         if option.split("=")[0] in TOOL_OPTIONS:
             raise ConfigError(
@@ -255,7 +258,7 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
         additional_files=adds, end_s=end_s, step_s=step_s, options=table.options,
         control=control, measures=measures, planner=planner, actuation=actuation,
         sensors=sensors, vtypes=vtypes, vtype_attrs={k: v[1] for k, v in types.items() if v[0]},
-        output=output,
+        output=output, config_outputs=outputs,
     )  # fmt: skip
 
 
@@ -280,7 +283,7 @@ def _sumo_files(table: SumoTable, here: Path):
     if bool(table.config) == bool(table.net_file):
         raise ConfigError("sumo", "give either config or net_file (with route_files)")
     end_s, step_s = table.end_s, table.step_s
-    cfg_file = None
+    cfg_file, outputs = None, ()
     if table.config:
         cfg_file = _file(here, table.config, "sumo.config")
         root = _xml_root(cfg_file, "sumo.config")
@@ -311,6 +314,7 @@ def _sumo_files(table: SumoTable, here: Path):
                 raise ConfigError("sumo.config", f"end {values['end']!r} ends before any step")
         if step_s is None and "step-length" in values:
             step_s = _config_number(values, "step-length")
+        outputs = _config_outputs(values)
     else:
         net = _file(here, table.net_file, "sumo.net_file")
         if not table.route_files:
@@ -327,7 +331,29 @@ def _sumo_files(table: SumoTable, here: Path):
         raise ConfigError("sumo.step_s", f"must be between 0.001 and 1, got {step_s!r}")
     if end_s is not None and end_s <= 0:
         raise ConfigError("sumo.end_s", f"must be > 0, got {end_s!r}")
-    return cfg_file, net, routes, adds, end_s, step_s
+    return cfg_file, net, routes, adds, end_s, step_s, outputs
+
+
+# SUMO's output options without the "-output" suffix (their other names)
+_OUTPUT_ALIASES = frozenset(("summary", "netstate", "netstate-dump", "ndump", "vehroutes"))
+
+
+def _config_outputs(values: dict[str, str]) -> tuple[tuple[str, str], ...]:
+    """The config's own output files, each as (option, its file name in the run's folder):
+    written there, not where the config puts them, so runs of one config never write over
+    each other's (docs/studies.md section 5). The tool's own tripinfo replaces the config's."""
+    out: list[tuple[str, str]] = []
+    names: set[str] = set()
+    for key, value in values.items():
+        if not value.strip() or key == "tripinfo-output":
+            continue
+        if key.endswith("-output") or key in _OUTPUT_ALIASES:
+            name = Path(value.strip()).name
+            if name in names:  # two outputs of one name in different folders
+                name = f"{key}.{name}"
+            names.add(name)
+            out.append((key, name))
+    return tuple(out)
 
 
 def _config_number(values: dict[str, str], key: str) -> float:

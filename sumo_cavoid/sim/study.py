@@ -26,6 +26,7 @@ from sumo_cavoid.sim import protocol as tc
 TRIPINFO_FILE = "tripinfo.xml"
 LOG_FILE = "sumo.log"
 SSM_FILE = "ssm.xml"
+CONFIG_OUTPUTS_DIR = "sumo_outputs"  # the study config's own outputs (docs/studies.md section 5)
 SSM_PET_THRESHOLD_S = 2.0  # SUMO's default: a merging or crossing conflict within 2 s
 MODEL_TYPES_FILE = "model_types.add.xml"
 # A study's controlled vehicles (docs/studies.md section 5) keep SUMO's safe speed (bit 1) with its
@@ -81,6 +82,10 @@ def command(study: Study, work_dir: Path, extra_additional: Path | None = None) 
         cmd += ["--end", f"{study.end_s:g}"]
     cmd += [*TOOL_OPTIONS, "--tripinfo-output", str(work_dir / TRIPINFO_FILE),
             "--log", str(work_dir / LOG_FILE)]  # fmt: skip
+    if study.config_outputs:  # the config's own outputs: into the run's folder
+        (work_dir / CONFIG_OUTPUTS_DIR).mkdir(exist_ok=True)
+        for key, name in study.config_outputs:
+            cmd += [f"--{key}", str(work_dir / CONFIG_OUTPUTS_DIR / name)]
     m = study.measures
     if m.ssm > 0:  # SUMO's SSM device on a share of the vehicles, drawn by SUMO itself
         thresholds = f"{m.ttc_threshold_s:g} {m.drac_threshold_mps2:g} {SSM_PET_THRESHOLD_S:g}"

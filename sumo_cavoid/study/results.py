@@ -60,8 +60,9 @@ RUN_FILES = frozenset((*stream.TIMESERIES.values(), "summary.json", "run.png"))
 BATCH_FILES = frozenset(("run.json",))  # a batch's record of what a run ran (study.batch)
 # what a study run writes (study.traffic.run_study): a run directory may hold these too
 STUDY_FILES = frozenset(
-    ("summary.json", "study.json", "tripinfo.xml", "sumo.log", "model_types.add.xml", "ssm.xml")
-)
+    ("summary.json", "study.json", "tripinfo.xml", "sumo.log", "model_types.add.xml", "ssm.xml",
+     "sumo_outputs")
+)  # fmt: skip
 
 
 def out_dir_problem(out: Path, names: Iterable[str] = ()) -> str | None:
