@@ -474,6 +474,24 @@ def test_the_configs_own_outputs_are_written_into_the_runs_folder(merge, tmp_pat
     assert not (merge / "res").exists()
 
 
+def test_without_a_filter_bicycles_are_left_to_sumo_and_named_they_are_driven(merge, tmp_path):
+    """A car controller drives road motor vehicles: bicycles in the same flows are SUMO's own
+    unless ``vtypes`` names them (docs/studies.md section 5)."""
+    (merge / "bike.rou.xml").write_text(
+        '<routes><vType id="bike" vClass="bicycle"/><flow id="b" type="bike" begin="0" '
+        'end="20" vehsPerHour="600" from="main" to="out" departLane="best"/></routes>'
+    )
+    files = '[sumo]\nnet_file = "m.net.xml"\nroute_files = ["m.rou.xml", "bike.rou.xml"]\n'
+    files += "end_s = 25.0\n[control]\nshare = 1.0\n"
+    plain = st.load(_study(merge, "bikes", files))
+    assert plain.vtypes == {"car", "truck"}
+    _, outcome = traffic.run_study(plain, tmp_path)
+    assert outcome.controlled and not any(v.startswith("b.") for v in outcome.controlled)
+    named = st.load(_study(merge, "bikes_named", files + 'vtypes = ["bicycle"]\n'))
+    _, outcome = traffic.run_study(named, tmp_path)
+    assert outcome.controlled and all(v.startswith("b.") for v in outcome.controlled)
+
+
 def test_share1_lets_every_vehicle_through_a_lane_drop(lane_drop, tmp_path):
     # The dropped lane's vehicles stop at its end until SUMO finds them a gap; a controller's
     # own state of a vehicle held there (its plant's speed) must not outlive the hold.

@@ -245,6 +245,8 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
     vtypes = None
     if control.vtypes:
         vtypes = _select_types(control.vtypes, types, used)
+    elif control.share > 0:
+        vtypes = _road_vehicle_types(types, used)
     if control.share > 0 and control.controller in SUMO_MODELS:
         for vtype in vtypes if vtypes is not None else used:
             if vtype not in types and vtype != DEFAULT_VTYPE:
@@ -427,22 +429,56 @@ def _check_routes(net, routes: tuple[Path, ...], adds: tuple[Path, ...], net_nam
     return types, used
 
 
-def _select_types(wanted: tuple[str, ...], types, used: set[str]) -> frozenset[str]:
-    """The vType ids a filter of ids, distribution ids and vClasses selects among those used."""
+# vClasses no car-following controller drives unless named (control.vtypes): people, bicycles,
+# vehicles on rails, water or in the air
+NOT_DRIVEN_CLASSES = frozenset((
+    "pedestrian", "bicycle", "wheelchair", "scooter", "tram", "rail_urban", "rail",
+    "rail_electric", "rail_fast", "subway", "cable_car", "ship", "container", "aircraft", "drone",
+))  # fmt: skip
+# SUMO's own types, used where a vehicle, flow or person trip names none of the files'
+SUMO_DEFAULT_CLASSES = {
+    "DEFAULT_VEHTYPE": "passenger", "DEFAULT_PEDTYPE": "pedestrian",
+    "DEFAULT_BIKETYPE": "bicycle", "DEFAULT_TAXITYPE": "taxi", "DEFAULT_RAILTYPE": "rail",
+    "DEFAULT_CONTAINERTYPE": "container",
+}  # fmt: skip
+
+
+def _concrete(types, used: set[str]) -> set[str]:
+    """The vType ids behind ``used`` (a distribution's members in its place)."""
     concrete: set[str] = set()
     for vtype in used:
         if vtype in types and types[vtype][0] == "":  # a distribution: its members
             concrete.update(types[vtype][1]["members"].split())
         else:
             concrete.add(vtype)
+    return concrete
+
+
+def _vclass(types, vtype: str) -> str:
+    return types[vtype][0] if vtype in types else SUMO_DEFAULT_CLASSES.get(vtype, "passenger")
+
+
+def _road_vehicle_types(types, used: set[str]) -> frozenset[str] | None:
+    """Without a ``vtypes`` filter: the types of road motor vehicles (None: every type used)."""
+    concrete = _concrete(types, used)
+    driven = frozenset(t for t in concrete if _vclass(types, t) not in NOT_DRIVEN_CLASSES)
+    if not driven and concrete:
+        classes = ", ".join(sorted({_vclass(types, t) for t in concrete}))
+        raise ConfigError(
+            "control.vtypes",
+            f"the route files use no road motor vehicle ({classes}); name the types to drive",
+        )
+    return None if driven == concrete else driven
+
+
+def _select_types(wanted: tuple[str, ...], types, used: set[str]) -> frozenset[str]:
+    """The vType ids a filter of ids, distribution ids and vClasses selects among those used."""
+    concrete = _concrete(types, used)
     selected = set()
     for want in wanted:
         if want in types and types[want][0] == "":
             selected.update(types[want][1]["members"].split())
-        selected.update(
-            t for t in concrete
-            if t == want or (types.get(t, ("passenger",))[0] == want)
-        )  # fmt: skip
+        selected.update(t for t in concrete if t == want or _vclass(types, t) == want)
     selected &= concrete
     if not selected:
         shown = ", ".join(sorted(concrete)) or "none"
