@@ -594,3 +594,23 @@ def test_controlled_vehicles_cross_signalised_junctions_as_sumos_drivers_do(grid
     # 150 s of demand and 110 s more: SUMO alone has nearly all through, and longer gaps may
     # leave a few more on the road at the end; a queue held at a junction leaves dozens
     assert cavoid["arrived"] >= 0.9 * alone["arrived"]
+
+
+def test_sumos_emergency_braking_and_the_hardest_braking_are_reported_by_class(merge, tmp_path):
+    """A never-braking controller's vehicles are stopped by SUMO's junction model or run
+    into others; SUMO logs its emergency braking. The summary counts SUMO's own warnings by
+    the class of the vehicle named (read here from the log independently), and the largest
+    deceleration of each class is at least the hard-braking threshold wherever a hard brake
+    was counted."""
+    study, summary, outcome = _never_brake(merge, tmp_path, "nobrake_em", 0.5, 0)
+    log = (tmp_path / "nobrake_em" / "sumo.log").read_text()
+    named = re.findall(r"Vehicle '([^']+)' performs emergency braking", log)
+    controlled = set(outcome.controlled)
+    by_class = summary["by_class"]
+    assert named  # SUMO did brake in an emergency here
+    assert summary["emergency_brakes"] == len(named)
+    assert by_class["controlled"]["emergency_brakes"] == sum(v in controlled for v in named)
+    assert by_class["other"]["emergency_brakes"] == sum(v not in controlled for v in named)
+    for name in ("controlled", "other"):
+        if by_class[name]["hard_brakes"]:
+            assert by_class[name]["max_decel_mps2"] > study.measures.hard_brake_mps2

@@ -11,6 +11,7 @@ a stretch of steps with a deceleration beyond the threshold, counted once when i
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +53,8 @@ class _Sums:
     max_drac_mps2: float = 0.0
     drac_exposure_s: float = 0.0
     hard_brakes: int = 0
+    max_decel_mps2: float = 0.0
+    emergency_brakes: int = 0  # SUMO's own warnings ("performs emergency braking")
     lane_changes: int = 0
     trips: int = 0
     travel_time_s: float = 0.0
@@ -60,22 +63,25 @@ class _Sums:
     ssm: dict[str, Any] | None = None  # conflicts by kind, and the extremes (None: no device)
 
 
+_EMERGENCY = re.compile(r"Warning: Vehicle '(.+?)' performs emergency braking")
 _STEP_SUMS = ("distance_m", "time_s", "tet_s", "tit_s2", "drac_exposure_s")
 _STEP_COUNTS = ("hard_brakes", "lane_changes")
 
 
 @njit(cache=True, nogil=True)
 def _step_sums(
-    cls, v, gap, v_leader, ttc_threshold, drac_threshold, dt,
-    distance, time, tet, tit, drac_exposure, min_ttc, max_drac, headway,
+    cls, v, accel, gap, v_leader, ttc_threshold, drac_threshold, dt,
+    distance, time, tet, tit, drac_exposure, min_ttc, max_drac, max_decel, headway,
 ):  # pragma: no cover (compiled)  # fmt: skip
     """One step's rear-end and headway sums, by class ``cls`` (0 controlled, 1 other), in
     place: TTC ``gap / (v - v_leader)`` and DRAC ``(v - v_leader)^2 / (2 gap)`` while closing
-    in (NaN: no leader), the headway ``gap / v`` of moving followers in its fixed bins."""
+    in (NaN: no leader), the headway ``gap / v`` of moving followers in its fixed bins, the
+    largest deceleration."""
     for k in range(v.size):
         c = cls[k]
         distance[c] += v[k] * dt
         time[c] += dt
+        max_decel[c] = max(max_decel[c], -accel[k])
         closing = v[k] - v_leader[k]
         if closing > 0.0:  # False for NaN: no leader
             g = max(gap[k], 0.0)
@@ -99,6 +105,7 @@ def _accumulators() -> dict[str, np.ndarray]:
     acc |= {k: np.zeros(2, dtype=np.int64) for k in _STEP_COUNTS}
     acc["min_ttc_s"] = np.full(2, np.inf)
     acc["max_drac_mps2"] = np.zeros(2)
+    acc["max_decel_mps2"] = np.zeros(2)
     acc["headway"] = np.zeros((2, HEADWAY_BINS + 1), dtype=np.int64)
     return acc
 
@@ -137,10 +144,10 @@ class Measures:
         world, acc = step.world, self._acc
         cls = (~step.controlled).astype(np.intp)
         _step_sums(
-            cls, world.speed_mps, step.leader_gap_m, step.leader_speed_mps,
+            cls, world.speed_mps, world.accel_mps2, step.leader_gap_m, step.leader_speed_mps,
             m.ttc_threshold_s, m.drac_threshold_mps2, dt, acc["distance_m"], acc["time_s"],
             acc["tet_s"], acc["tit_s2"], acc["drac_exposure_s"], acc["min_ttc_s"],
-            acc["max_drac_mps2"], acc["headway"],
+            acc["max_drac_mps2"], acc["max_decel_mps2"], acc["headway"],
         )  # fmt: skip
         hard = world.accel_mps2 < -m.hard_brake_mps2
         lanes = np.asarray(world.lane_id, dtype=object)
@@ -187,6 +194,18 @@ class Measures:
         except ET.ParseError:  # a run cut short leaves the file unfinished
             pass
 
+    def read_log(self, path: Path) -> None:
+        """SUMO's emergency-braking warnings in its log, by the class of the vehicle braking
+        (its own safe speed or a controller's command asked more than the type's decel)."""
+        if not path.exists():
+            return
+        with path.open(errors="replace") as log:
+            for line in log:
+                hit = _EMERGENCY.match(line)
+                if hit:
+                    cls = "controlled" if hit.group(1) in self.controlled_ids else "other"
+                    self.sums[cls].emergency_brakes += 1
+
     def read_ssm(self, path: Path) -> None:
         """The conflicts SUMO's SSM device logged, by the class of the equipped vehicle (its
         ``ego``): all of them, the merging and the crossing ones, and their extremes."""
@@ -220,7 +239,7 @@ class Measures:
         """The ``summary.json`` figures (docs/studies.md section 5)."""
         for k, name in enumerate(CLASSES):
             s = self.sums[name]
-            for key in (*_STEP_SUMS, "min_ttc_s", "max_drac_mps2"):
+            for key in (*_STEP_SUMS, "min_ttc_s", "max_drac_mps2", "max_decel_mps2"):
                 setattr(s, key, float(self._acc[key][k]))
             for key in _STEP_COUNTS:
                 setattr(s, key, int(self._acc[key][k]))
@@ -240,6 +259,7 @@ class Measures:
             "arrived": total["arrived"],
             "collisions": self.collisions,
             "teleports": self.teleports,
+            "emergency_brakes": sum(self.sums[name].emergency_brakes for name in CLASSES),
             "vkm": round(total["vkm"], 6),
             "lane_changes": total["lane_changes"],
             "ttc_threshold_s": self.study.measures.ttc_threshold_s,
@@ -305,6 +325,8 @@ def _class_summary(s: _Sums) -> dict[str, Any]:
         "ssm_min_pet_s": None if ssm is None else _rounded(ssm["min_pet_s"]),
         "hard_brakes": s.hard_brakes,
         "hard_brakes_per_1000_vkm": round(s.hard_brakes / vkm * 1000.0, 6) if vkm > 0 else None,
+        "max_decel_mps2": round(s.max_decel_mps2, 6),
+        "emergency_brakes": s.emergency_brakes,
         "lane_changes": s.lane_changes,
         "mean_speed_mps": round(s.distance_m / s.time_s, 6) if s.time_s > 0 else None,
         "mean_travel_time_s": round(s.travel_time_s / s.trips, 6) if s.trips else None,
@@ -328,7 +350,7 @@ def run_study(
     logs (``timeseries.parquet`` by default, the controlled vehicles), SUMO's ``tripinfo.xml``,
     ``sumo.log`` and, with the SSM device on, ``ssm.xml``. Returns the summary and how the run
     went."""
-    from sumo_cavoid.sim.study import SSM_FILE, TRIPINFO_FILE
+    from sumo_cavoid.sim.study import LOG_FILE, SSM_FILE, TRIPINFO_FILE
     from sumo_cavoid.study.results import publish_dir, write_json
 
     done: dict[str, Any] = {}
@@ -339,6 +361,7 @@ def run_study(
         outcome = run.run(study, tmp, measures, backend=backend, progress=progress,
                           on_step=on_step, sinks=(writer,))  # fmt: skip
         measures.read_tripinfo(tmp / TRIPINFO_FILE)
+        measures.read_log(tmp / LOG_FILE)
         if study.measures.ssm > 0:
             measures.read_ssm(tmp / SSM_FILE)
         summary = measures.summary() | {
