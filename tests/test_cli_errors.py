@@ -40,6 +40,14 @@ def _cases() -> dict[str, tuple[list[str], str]]:
             "error: good: name: ",
         ),
         "study bad": (["run", "{t}/study.toml", "--out", "{o}"], "error: {t}/study.toml: "),
+        "grid given to run": (
+            ["run", "{t}/grid_mu.toml", "--out", "{o}"],
+            "error: {t}/grid_mu.toml: grid: this is a batch grid: sumo-cavoid batch FILE",
+        ),
+        "scenario net is a directory": (
+            ["run", "{t}/dirnet.toml", "--out", "{o}"],
+            "error: {t}/dirnet.toml: road.net_file: is a directory: empty_dir",
+        ),
         "grid missing": (["batch", "{t}/nope.toml", "--out", "{o}"], "error: {t}/nope.toml: "),
         "grid bad key": (["batch", "{t}/grid_key.toml", "--out", "{o}"], "error: {t}/grid_key"),
         "grid bad variant": (
@@ -114,6 +122,12 @@ def folder(tmp_path_factory) -> Path:
         text.replace(
             'kind = "straight"\nlanes = 2\nlane_width_m = 4.0\nlength_m = 3000.0',
             'kind = "net"\nnet_file = "routes.net.xml"\nroute = ["road"]',
+        )
+    )
+    (t / "dirnet.toml").write_text(
+        text.replace(
+            'kind = "straight"\nlanes = 2\nlane_width_m = 4.0\nlength_m = 3000.0',
+            'kind = "net"\nnet_file = "empty_dir"\nroute = ["road"]',
         )
     )
     write(t, "study", '[sumo]\nconfig = "nowhere.sumocfg"\n')

@@ -64,6 +64,8 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenar
     data = read_toml(path)
     if not data:  # nothing but defaults is almost surely the wrong file, not a scenario
         raise ScenarioError(str(path), "file", "is empty")
+    if "scenarios" in data:  # run takes scenarios; batch takes a grid of them
+        raise ScenarioError(str(path), "grid", "this is a batch grid: sumo-cavoid batch FILE")
     return build(path, data, overrides, from_mapping)
 
 
@@ -205,7 +207,8 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     if road.kind == "net":
         net_path = (path.parent / road.net_file).resolve()
         if not net_path.is_file():
-            raise ConfigError("road.net_file", f"no such file: {config.shown(road.net_file)}")
+            what = "is a directory" if net_path.is_dir() else "no such file"
+            raise ConfigError("road.net_file", f"{what}: {config.shown(road.net_file)}")
         lanes, max_lanes, length = _net_route(net_path, road)
     ego = config.build(Ego, data.get("ego"), "ego")
     check_controller(ego.controller, "ego.controller")
@@ -311,8 +314,18 @@ def _root_element(path: Path) -> str:
         with (gzip.open if gz else open)(path, "rb") as f:
             _, elem = next(ET.iterparse(f, events=("start",)))
     except (ET.ParseError, OSError, EOFError, StopIteration) as e:
-        raise ConfigError("road.net_file", f"not a SUMO network ({type(e).__name__})") from None
+        raise ConfigError("road.net_file", f"not a SUMO network ({_why(e)})") from None
     return elem.tag
+
+
+def _why(e: Exception) -> str:
+    """An exception as a short reason on one line: an XML error's own message (it names the
+    line), else its type."""
+    from xml.etree.ElementTree import ParseError
+
+    if isinstance(e, ParseError):
+        return f"unreadable XML: {e}"
+    return type(e).__name__
 
 
 def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
@@ -329,7 +342,7 @@ def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
     try:
         net = _read_net(str(net_path), net_path.stat().st_mtime_ns)
     except Exception as e:  # sumolib raises whatever its XML parser does
-        raise ConfigError("road.net_file", f"not a SUMO network ({type(e).__name__})") from None
+        raise ConfigError("road.net_file", f"not a SUMO network ({_why(e)})") from None
     edges = []
     for i, edge_id in enumerate(road.route):
         if not net.hasEdge(edge_id):

@@ -25,6 +25,7 @@ from sumo_cavoid.control.actuation import ActuationParams
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.sensors import SensorParams
 from sumo_cavoid.scenario.load import (
+    _why,
     build,
     check_controller,
     controller_params,
@@ -267,7 +268,8 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
 def _file(here: Path, name: str, where: str) -> Path:
     path = (here / name).resolve()
     if not path.is_file():
-        raise ConfigError(where, f"no such file: {config.shown(name)}")
+        what = "is a directory" if path.is_dir() else "no such file"
+        raise ConfigError(where, f"{what}: {config.shown(name)}")
     return path
 
 
@@ -384,7 +386,7 @@ def _read_net(path: Path, where: str):
     try:
         net = _net(str(path), path.stat().st_mtime_ns)
     except Exception as e:  # sumolib raises whatever its XML parser does
-        message = f"{path.name} is not a SUMO network ({type(e).__name__})"
+        message = f"{path.name} is not a SUMO network ({_why(e)})"
         raise ConfigError(where, message) from None
     if not net.getEdges():  # sumolib reads any XML, and finds no edge in a file of another kind
         raise ConfigError(where, f"{path.name} is not a SUMO network (it has no edges)")
