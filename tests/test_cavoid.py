@@ -4,6 +4,7 @@ reindexing, and the lane map's path (docs/method.md sections 10 and 2)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from sumo_cavoid.control.cavoid import from_scenario
 from sumo_cavoid.control.interface import Observation, World
 from sumo_cavoid.control.lanemap import Lane, LaneMap
 from sumo_cavoid.control.planner import PlannerParams
+from sumo_cavoid.control.sensors import SensorParams, radar
 from tests.conftest import straight_scenario
 
 MU = 0.9
@@ -377,3 +379,34 @@ def test_an_observation_at_another_step_or_with_set_speeds_of_other_vehicles_is_
     with pytest.raises(ValueError, match="'lead' among them"):
         ctrl.step(dataclasses.replace(obs, ids=("lead",), index=np.array([1])))
     assert np.isfinite(np.asarray(ctrl.step(obs).accel_mps2)).all()
+
+
+def test_a_leader_past_a_kink_of_the_lanes_at_the_egos_speed_does_not_close_in(tmp_path):
+    """Lanes that turn 14 degrees at a node (netconvert's polylines do): a leader 30 m past
+    the kink at the ego's own speed moves partly across the line of sight, so its Doppler rate
+    is some +0.4 m/s (by hand: 20 cos(2 deg) - 20 cos(12 deg) with the line of sight 12 deg off
+    the ego's axis); along the path the two close at 0 (docs/method.md section 2)."""
+    kink = math.radians(14.0)
+    u = np.array([math.cos(kink), math.sin(kink)])
+    lanes = [
+        Lane("a_0", np.array([[-200.0, 0.0], [0.0, 0.0]]), 3.2, 200.0, "b_0"),
+        Lane("b_0", np.array([[0.0, 0.0], 200.0 * u]), 3.2, 200.0),
+    ]
+    front = 30.0 * u
+    w = World(
+        time_s=0.0, ids=("ego", "lead"), x_m=np.array([-5.0, front[0]]),
+        y_m=np.array([0.0, front[1]]), heading_rad=np.array([0.0, kink]),
+        speed_mps=np.array([20.0, 20.0]), accel_mps2=np.zeros(2), lane=np.zeros(2, dtype=int),
+        lane_pos_m=np.array([195.0, 30.0]), length_m=np.full(2, 4.5), width_m=np.full(2, 1.8),
+        lane_id=("a_0", "b_0"),
+    )  # fmt: skip
+    obs = dataclasses.replace(observe(0.0, w, ("ego",)), lane_map=LaneMap.from_lanes(lanes))
+    sc = scenario.load(straight_scenario(tmp_path, "s", actuation="ideal", mu=MU))
+    raw = radar(
+        [[-5.0, 0.0]], [0.0], [20.0], [front], [kink], [20.0], [4.5], [1.8],
+        SensorParams(), np.random.default_rng(0),
+    )  # fmt: skip
+    assert raw.valid[0, 0] and raw.range_rate_mps[0, 0] > 0.3
+    cmd = from_scenario(sc, ("ego",)).step(obs)
+    assert cmd.log["target"][0] == "lead"
+    assert abs(cmd.log["range_rate_mps"][0]) < 0.05

@@ -72,9 +72,10 @@ def _arc(radius_m: float, x0: float, angle_rad: float, points: int) -> np.ndarra
 
 def test_a_point_beside_a_straight_lane():
     lane = Lane("a_0", np.array([[0.0, 0.0], [100.0, 0.0]]), 3.5, 100.0)
-    along, lateral, width = _place(
+    along, lateral, width, heading = _place(
         [lane], "a_0", 10.0, (10.0, 0.0), [(60.0, 1.5), (60.0, -1.5), (5.0, 0.0)]
     )
+    assert heading[:2] == pytest.approx([0.0, 0.0], abs=1e-12)  # the lane runs along +x
     assert along[:2] == pytest.approx([50.0, 50.0], abs=1e-12)  # from the front bumper at x=10
     assert lateral[:2] == pytest.approx([1.5, -1.5], abs=1e-12)  # left positive
     assert width[:2] == pytest.approx([3.5, 3.5])
@@ -92,9 +93,12 @@ def test_offsets_on_an_arc_are_radial_distances():
     offsets = np.array([1.5, -4.0, 0.0])
     pts = np.column_stack(((r - offsets) * np.sin(angles), r - (r - offsets) * np.cos(angles)))
     front = (r * math.sin(20.0 / r), r * (1.0 - math.cos(20.0 / r)))
-    along, lateral, _ = _place([lane], "c_0", 20.0, front, pts)
+    along, lateral, _, heading = _place([lane], "c_0", 20.0, front, pts)
     assert along == pytest.approx(r * angles - 20.0, abs=4.0 * 1.0 / (2 * r) + 1e-3)
     assert lateral == pytest.approx(offsets, abs=1e-3)
+    # the tangent at arc R a heads a (left arc from +x); the 1 m chord the foot lies on (at
+    # either of its ends, at worst) heads within 1 / R of it
+    assert heading == pytest.approx(angles, abs=1.0 / r)
 
 
 def test_the_path_runs_on_through_the_successor_lanes():
@@ -106,12 +110,12 @@ def test_the_path_runs_on_through_the_successor_lanes():
     b = Lane("b_0", _arc(r, 110.0, 1.0, 400), 4.0, r)
     angle, offset = 0.3, -1.9  # 75 m into the arc, 1.9 m to its right (the outside)
     p = (110.0 + (r - offset) * math.sin(angle), r - (r - offset) * math.cos(angle))
-    along, lateral, width = _place([a, j, b], "a_0", 60.0, (60.0, 0.0), [p])
+    along, lateral, width, _ = _place([a, j, b], "a_0", 60.0, (60.0, 0.0), [p])
     assert along[0] == pytest.approx(40.0 + 10.0 + r * angle, abs=2e-3)
     assert lateral[0] == pytest.approx(offset, abs=2e-3)
     assert width[0] == 4.0  # the width of the lane the point is beside
     # from the junction lane the same point is 5 m + the arc ahead
-    along, _, _ = _place([a, j, b], ":j_0", 5.0, (105.0, 0.0), [p])
+    along, _, _, _ = _place([a, j, b], ":j_0", 5.0, (105.0, 0.0), [p])
     assert along[0] == pytest.approx(5.0 + r * angle, abs=2e-3)
 
 
@@ -119,14 +123,14 @@ def test_lane_positions_are_in_sumos_length_not_the_shapes():
     """SUMO measures positions in a lane's length, which on a curved edge differs from its
     shape's; position 50 of a 100 m lane whose shape is 101 m long is 50.5 m along the shape."""
     lane = Lane("a_0", np.array([[0.0, 0.0], [101.0, 0.0]]), 3.5, 100.0)
-    along, _, _ = _place([lane], "a_0", 50.0, (50.5, 0.0), [(80.0, 0.0)])
+    along, _, _, _ = _place([lane], "a_0", 50.0, (50.5, 0.0), [(80.0, 0.0)])
     assert along[0] == pytest.approx(80.0 - 50.5, abs=1e-9)
 
 
 def test_points_off_the_map_or_past_the_routes_end_are_not_placed():
     lane = Lane("a_0", np.array([[0.0, 0.0], [100.0, 0.0]]), 3.5, 100.0)
     m = LaneMap.from_lanes([lane])
-    along, lateral, _ = m.place(
+    along, lateral, _, _ = m.place(
         m.lookup(["a_0", "elsewhere_0"]),
         [10.0, 10.0],
         np.array([0, 0, 1]),
@@ -146,7 +150,7 @@ def test_merging_lanes_share_the_lane_they_merge_into():
     right = Lane("a_0", np.array([[0.0, 0.0], [100.0, 0.0]]), 3.0, 100.0, "b_0")
     after = Lane("b_0", np.array([[100.0, 0.0], [300.0, 0.0]]), 3.0, 200.0)
     for lane_id, front, own in (("a_1", (0.0, 3.0), 50.0 + bend), ("a_0", (0.0, 0.0), 100.0)):
-        along, lateral, _ = _place([left, right, after], lane_id, 0.0, front, [(200.0, 1.0)])
+        along, lateral, _, _ = _place([left, right, after], lane_id, 0.0, front, [(200.0, 1.0)])
         assert along[0] == pytest.approx(own + 100.0, abs=1e-9)
         assert lateral[0] == pytest.approx(1.0, abs=1e-9)
 

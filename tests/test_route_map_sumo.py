@@ -61,7 +61,7 @@ def test_a_car_past_the_junction_is_on_the_turning_routes_path(turn):
         bound = BoundLaneMap(lane_map, routes)
         lane = bound.lookup(["AB_0"])
         assert lane[0] >= 0
-        along, lateral, _ = bound.place(lane, [ego_pos], [0], [car[0]], [car[1]], [rho])
+        along, lateral, _, _ = bound.place(lane, [ego_pos], [0], [car[0]], [car[1]], [rho])
         if on_path:  # by hand: the rest of the approach, the turn's arc, 10 m of the road north
             assert along[0] == pytest.approx(20.0 + turn_arc + 10.0, abs=0.5)
             assert abs(lateral[0]) < 0.5

@@ -195,7 +195,8 @@ class CavoidController:
             timer.lap("radar")
         placement = None
         if cfg.compensation == "map" and obs.lane_map is not None and world.lane_id:
-            placement = self._placement(obs.lane_map, world, i, heading, detections)
+            placement, rate = self._placement(obs.lane_map, world, i, heading, detections, speed)
+            detections = replace(detections, rho_rate_mps=rate)
         width = self._full("lane_width", cfg.lane_width_m)
         sel = self.tracker.update(detections, c, self._yaw_mode, width, speed, world.ids, placement)
         if timer is not None:
@@ -257,17 +258,17 @@ class CavoidController:
         )  # fmt: skip
         c, heading = sensed
         n, m = i.size, world.x_m.size
-        place = _NO_PLACEMENT
+        place, rate = _NO_PLACEMENT, values[2]
         if cfg.compensation == "map" and obs.lane_map is not None and world.lane_id:
             det = Detections((n, m), pairs[0], pairs[1], values[0], values[1], values[2])
-            place = self._placement(obs.lane_map, world, i, heading, det)
+            place, rate = self._placement(obs.lane_map, world, i, heading, det, speed)
         known, prev = tracker.begin(m, world.ids)
         mode = COMPENSATION_MODES.index(self._yaw_mode)
         gains = self._filter_gains(step_s)
         t, b, model, pid = act.tables.throttle, act.tables.brake, act.model, act.pid
         t_delay, b_delay = model._throttle_delay, model._brake_delay
         floats, ints = _act(
-            pairs[0], pairs[1], values[0], values[1], values[2], c, mode,
+            pairs[0], pairs[1], values[0], values[1], rate, c, mode,
             self._full("lane_width", cfg.lane_width_m), place.along_m, place.lateral_m,
             place.width_m, place.mapped, prev, tracker._gap, tracker._rate, tracker._lateral,
             tracker._target_speed, tracker._unseen_s, speed, tracker.dt_s,
@@ -316,8 +317,10 @@ class CavoidController:
         i: np.ndarray,
         heading_rad: np.ndarray,
         det: Detections,
-    ) -> Placement:
-        """The detections placed on each ego's lane path ahead (compensation ``"map"``).
+        speed: np.ndarray,
+    ) -> tuple[Placement, np.ndarray]:
+        """The detections placed on each ego's lane path ahead (compensation ``"map"``), and
+        their range rates as rates along the path (:func:`_along_path_rate`).
 
         A detection goes back to the network frame through the radar's own pose; the ego's
         place on its path is SUMO's lane and lane position (its front bumper's).
@@ -328,8 +331,13 @@ class CavoidController:
         bearing = heading_rad[e] + det.theta_rad
         px = world.x_m[i][e] + det.rho_m * np.cos(bearing)
         py = world.y_m[i][e] + det.rho_m * np.sin(bearing)
-        along, lateral, width = lane_map.place(lane, world.lane_pos_m[i], e, px, py, det.rho_m)
-        return Placement(along, lateral, width, lane[e] >= 0)
+        along, lateral, width, path_rad = lane_map.place(
+            lane, world.lane_pos_m[i], e, px, py, det.rho_m
+        )
+        mapped = lane[e] >= 0
+        return Placement(along, lateral, width, mapped), _along_path_rate(
+            det.rho_rate_mps, det.theta_rad, bearing, path_rad, speed[e], mapped
+        )
 
     def _make_actuator(self, speed_mps: np.ndarray):
         cfg = self.config
@@ -410,6 +418,21 @@ def _floats(values, n: int, name: str = "set_speed_mps") -> np.ndarray:
             raise ValueError(f"the observation's {name} has {a.size} values for {n} vehicles")
         a = np.array(np.broadcast_to(a.reshape(-1) if a.size == n else a.reshape(()), (n,)))
     return a
+
+
+def _along_path_rate(rate, theta, bearing, path_rad, v_ego, mapped) -> np.ndarray:
+    """Range rates as closing rates along the path (compensation ``"map"``, docs/method.md
+    section 2): the Doppler rate is ``v2 cos(psi2 - beta) - v1 cos(theta)`` (line of sight
+    ``beta``, its bearing ``theta`` off the radar's axis, along which the ego moves), so with the
+    target moving along the path at its foot (``psi2``) its speed is ``(rate + v1 cos(theta)) /
+    cos(psi2 - beta)`` and the rate along the path that less ``v1``. A leader round a bend or
+    past a kink of the lanes moves partly across the line of sight; read as closing, that was
+    braking for nothing. Kept as measured where the path there is more than 60 degrees off the
+    line of sight (a crossing, not a leader) or the detection is not on the map."""
+    toward = np.cos(path_rad - bearing)
+    ok = mapped & (toward > 0.5) & np.isfinite(v_ego)
+    along = (rate + v_ego * np.cos(theta)) / np.where(ok, toward, 1.0) - v_ego
+    return np.where(ok, along, rate)
 
 
 def _adhesion(mu: float) -> float:

@@ -40,7 +40,8 @@ def _place(
     nearest point of the ``2 step`` segments around it (a path's radius is far more than
     ``step`` samples, so the foot is among them). NaN where a point is not placed."""
     k = qx.size
-    along, lateral, width = np.full(k, np.nan), np.full(k, np.nan), np.full(k, np.nan)
+    out = np.full((4, k), np.nan)  # along, lateral, width, the path's direction at the foot
+    along, lateral, width, heading = out[0], out[1], out[2], out[3]
     for p in range(k):
         e = ego[p]
         px, py, r = qx[p], qy[p], rho[p]
@@ -58,7 +59,7 @@ def _place(
             d = (xs[j] - px) ** 2 + (ys[j] - py) ** 2
             if d < best:
                 near, best = j, d
-        best, jb, tb, rt, cross = np.inf, a, 0.0, 0.0, 0.0
+        best, jb, tb, rt, cross, hx, hy = np.inf, a, 0.0, 0.0, 0.0, 1.0, 0.0
         for j in range(max(a, near - step), min(b, near + step)):
             dx, dy = xs[j + 1] - xs[j], ys[j + 1] - ys[j]
             rx, ry = px - xs[j], py - ys[j]
@@ -68,14 +69,15 @@ def _place(
             ox, oy = rx - t * dx, ry - t * dy
             d = ox * ox + oy * oy
             if d < best:
-                best, jb, tb, rt, cross = d, j, t, raw, dx * ry - dy * rx
+                best, jb, tb, rt, cross, hx, hy = d, j, t, raw, dx * ry - dy * rx, dx, dy
         j1 = jb + 1
         if (j1 == b and rt > 1.0) or (jb == a and rt < 0.0):
             continue  # the foot lies outside the stretch
         along[p] = ss[jb] + tb * (ss[j1] - ss[jb]) - front
         lateral[p] = np.sqrt(best) if cross >= 0.0 else -np.sqrt(best)
         width[p] = ws[jb] if tb < 0.5 else ws[j1]
-    return along, lateral, width
+        heading[p] = np.arctan2(hy, hx)
+    return out
 
 
 @dataclass(frozen=True)
@@ -240,8 +242,9 @@ class LaneMap:
         x_m: ArrayLike,
         y_m: ArrayLike,
         range_m: ArrayLike,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Points placed on their ego's lane path: along-path distance, lateral offset, width.
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Points placed on their ego's lane path: along-path distance, lateral offset, width
+        and the path's direction there.
 
         The foot of a point at straight-line range ``rho`` from the front bumper and within
         ``w / 2`` of the path lies at an arc between ``rho - w / 2`` (no arc is shorter than its
@@ -261,13 +264,14 @@ class LaneMap:
 
         Returns
         -------
-        along_m, lateral_m, width_m : (k,) arrays
+        along_m, lateral_m, width_m, heading_rad : (k,) arrays
             Arc from the ego's front bumper to the point's foot on the path, signed distance from
-            the path (left positive), and the width of the lane at the foot. NaN for an ego not
-            on the map and for a point with no foot in the stretch searched (beyond the route's
-            end, too far off the path).
+            the path (left positive), the width of the lane at the foot, and the direction of
+            the path there (network frame, counter-clockwise from +x). NaN for an ego not on the
+            map and for a point with no foot in the stretch searched (beyond the route's end,
+            too far off the path).
         """
-        return _place(
+        along, lateral, width, heading = _place(
             *self._arrays,
             np.asarray(lane, dtype=np.int64),
             np.asarray(lane_pos_m, dtype=float),
@@ -277,6 +281,7 @@ class LaneMap:
             np.asarray(range_m, dtype=float),
             COARSE_EVERY,
         )
+        return along, lateral, width, heading
 
 
 ROUTE_SEP = "\0"  # between a route's key and a lane id in a map of several routes
