@@ -282,7 +282,11 @@ STRAIGHT_ROAD = 'kind = "straight"\nlanes = 2\nlane_width_m = 4.0\nlength_m = 30
             "routes_as_net",
             "road.net_file: not a SUMO network (its root element is <routes>, not <net>)",
         ),
-        ("empty_net", "road.net_file: not a SUMO network (ParseError)"),
+        (
+            "empty_net",
+            "road.net_file: not a SUMO network (unreadable XML: no element found: line 1, "
+            "column 0)",
+        ),
     ],
 )
 def test_bad_inputs_fail_fast_in_one_line(tmp_path, capsys, case, expected):

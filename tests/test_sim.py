@@ -46,6 +46,11 @@ def test_a_controller_that_never_brakes_really_crashes(tmp_path):
     assert s["max_decel_mps2"] == pytest.approx(0.0, abs=1e-9)
     assert s["min_ttc_s"] == 0.0
     assert s["min_gap_m"] <= 0.0
+    # 13.5 s of passing through the leader at 10 m/s: once the ego's body is past the leader's
+    # (more overlap than their lengths, 4.5 m each), the leader is behind it, and no leader
+    ego = result.timeseries[result.timeseries["vehicle"] == "ego"]
+    assert s["min_gap_m"] >= -(4.5 + 4.5)
+    assert ego["leader"].iloc[-1] is None or ego["leader"].isna().iloc[-1]
 
 
 def test_a_vehicle_that_leaves_the_road_ends_the_run_early(tmp_path):

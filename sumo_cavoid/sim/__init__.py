@@ -242,10 +242,18 @@ class Simulation:
             pairs = [results[v].get(tc.VAR_LEADER) or _NO_LEADER for v in ids]
         # SUMO's leader gap excludes the minGap; one Python pass and one array, whatever n
         body = self._body
-        gaps = [
-            g + body[v][2] if name else math.nan for (name, g), v in zip(pairs, ids, strict=True)
-        ]
-        return [name or None for name, _ in pairs], np.array(gaps, dtype=float)
+        gaps = np.array(
+            [g + body[v][2] if name else math.nan for (name, g), v in zip(pairs, ids, strict=True)],
+            dtype=float,
+        )
+        names = [name or None for name, _ in pairs]
+        for k in np.flatnonzero(gaps < 0.0).tolist():  # only after a collision
+            # bodies that overlap by more than their lengths have passed through each other
+            # (SUMO keeps a lane's order): the "leader" is behind, no leader at all
+            ahead = names[k]
+            if -gaps[k] > body[ids[k]][0] + body.get(ahead, (0.0,))[0]:
+                names[k], gaps[k] = None, math.nan
+        return names, gaps
 
     def take_control(self, vid: str) -> None:
         """Switch SUMO's safety guard and lane changing off for a vehicle this package drives."""
