@@ -214,25 +214,30 @@ class Driver:
         world: World,
         leaders: list[str | None] | None = None,
         gaps_m: np.ndarray | None = None,
+        lane_leaders: list[str | None] | None = None,
     ) -> DriveStep:
         """Command the driven vehicles, given this step's ``world`` (after :meth:`update`).
 
-        ``leaders`` and ``gaps_m`` are SUMO's lane leaders of every vehicle of ``world``, when
-        the caller has read them already; else they are read for the driven ones.
+        ``leaders`` and ``gaps_m`` are SUMO's lane leaders ahead of every vehicle of ``world``
+        and ``lane_leaders`` SUMO's own (``sim.Simulation.ahead``, ``lane_leaders``), when the
+        caller has read them already; else they are read for the driven ones.
         """
         ids, sim, dt = self._ids, self.simulation, self.simulation.step_s
         if not ids:
             return DriveStep(world.time_s, (), np.zeros(0), np.zeros(0))
         index = world.index(ids)
         speed = world.speed_mps[index]
-        if leaders is None or gaps_m is None:
-            mine, gaps = sim.leaders(ids)  # SUMO's own: the Observation's ground truth
+        if leaders is None or gaps_m is None or lane_leaders is None:
+            own, raw_gaps = sim.lane_leaders(ids)  # what SUMO's car following sees
+            mine, gaps = sim.ahead(ids, own, raw_gaps)  # the Observation's ground truth
         else:
-            mine, gaps = [leaders[k] for k in index.tolist()], gaps_m[index]
+            rows = index.tolist()
+            own = [lane_leaders[k] for k in rows]
+            mine, gaps = [leaders[k] for k in rows], gaps_m[index]
         held = self._held(ids, speed)
         if held.any():
             _restart(self.controller, ids, held, speed)
-        sim.ignore_leaders(ids, mine)
+        sim.ignore_leaders(ids, own)  # SUMO's car following leaves its own leader to us
         lane_speed = sim.desired_speeds(ids, self._max_speed)
         obs = Observation(
             time_s=world.time_s, step_s=dt, mu=self.mu, ids=ids, index=index, world=world,

@@ -124,10 +124,11 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             index = world.index(tuple(on_road))
         controlled = np.zeros(len(world.ids), dtype=bool)
         controlled[index[index >= 0]] = True
-        leaders, gaps = simulation.leaders(world.ids)
+        lane_leaders = simulation.lane_leaders(world.ids)  # the driver's exemptions follow these
+        leaders, gaps = simulation.ahead(world.ids, *lane_leaders)
         far = gaps > study.measures.leader_range_m  # SUMO looks at least that far, maybe further
         if far.any():
-            gaps[far] = np.nan
+            gaps = np.where(far, np.nan, gaps)
             leaders = [None if f else v for v, f in zip(leaders, far.tolist(), strict=True)]
         observe(StudyStep(
             simulation.time_s, world, controlled, leaders, gaps, world.speeds(leaders),
@@ -139,7 +140,7 @@ def _loop(simulation: sim_study.StudySimulation, study: Study, observe, progress
             progress(min(simulation.time_s / end_s, 1.0))
         parts: list[_GroupStep] = []
         if driver is not None and driver.ids and not last:
-            drove = driver.drive(world, leaders, gaps)
+            drove = driver.drive(world, leaders, gaps, lane_leaders[0])
             if sinks:
                 parts.append(_GroupStep(drove.observation, dict(drove.log), list(drove.leaders),
                                         drove.accel_mps2))  # fmt: skip

@@ -227,9 +227,11 @@ class Simulation:
                 if vid in self._body:
                     self.api.vehicle.subscribeLeader(vid, dist_m)
 
-    def leaders(self, ids: tuple[str, ...]) -> tuple[list[str | None], np.ndarray]:
+    def lane_leaders(self, ids: tuple[str, ...]) -> tuple[list[str | None], np.ndarray]:
         """SUMO's own lane leaders of watched vehicles and the bumper-to-bumper gaps, in the
-        state of the last :meth:`world` (ground truth for scoring only; NaN: none within range)."""
+        state of the last :meth:`world`, as SUMO's car following sees them (NaN: none within
+        range). After bodies have passed through each other SUMO keeps the lane's order, so
+        a "leader" may be behind: :meth:`ahead` drops those for scoring."""
         if self.by_call:
             get_leader, watched, dist = self.calls.getLeader, self._watched, self.watch_all_m
             ranges = [watched.get(v, dist) for v in ids]
@@ -246,14 +248,25 @@ class Simulation:
             [g + body[v][2] if name else math.nan for (name, g), v in zip(pairs, ids, strict=True)],
             dtype=float,
         )
-        names = [name or None for name, _ in pairs]
+        return [name or None for name, _ in pairs], gaps
+
+    def ahead(
+        self, ids: tuple[str, ...], names: list[str | None], gaps: np.ndarray
+    ) -> tuple[list[str | None], np.ndarray]:
+        """:meth:`lane_leaders` less the "leaders" that are behind: bodies that overlap by more
+        than their lengths have passed through each other (the ground truth for scoring)."""
+        body, out = self._body, None
         for k in np.flatnonzero(gaps < 0.0).tolist():  # only after a collision
-            # bodies that overlap by more than their lengths have passed through each other
-            # (SUMO keeps a lane's order): the "leader" is behind, no leader at all
-            ahead = names[k]
-            if -gaps[k] > body[ids[k]][0] + body.get(ahead, (0.0,))[0]:
-                names[k], gaps[k] = None, math.nan
-        return names, gaps
+            if -gaps[k] > body[ids[k]][0] + body.get(names[k], (0.0,))[0]:
+                if out is None:
+                    out = (list(names), gaps.copy())
+                out[0][k], out[1][k] = None, math.nan
+        return (names, gaps) if out is None else out
+
+    def leaders(self, ids: tuple[str, ...]) -> tuple[list[str | None], np.ndarray]:
+        """The lane leaders ahead of watched vehicles, and the gaps (:meth:`ahead`; ground
+        truth for scoring only; NaN: none within range)."""
+        return self.ahead(ids, *self.lane_leaders(ids))
 
     def take_control(self, vid: str) -> None:
         """Switch SUMO's safety guard and lane changing off for a vehicle this package drives."""
