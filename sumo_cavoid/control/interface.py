@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
@@ -110,7 +111,11 @@ def command_accel(command: Command, ids: Sequence[str]) -> np.ndarray:
     """``command``'s accelerations as floats; one that is not finite is the controller's error
     (SUMO would be told a NaN speed and silently drive the vehicle itself)."""
     accel = np.asarray(command.accel_mps2, dtype=float)
-    if not np.isfinite(accel).all():
+    # a Python pass where NumPy's per-call cost (some 2.5 us) is more than the work
+    finite = (
+        all(map(math.isfinite, accel.tolist())) if accel.size <= 64 else np.isfinite(accel).all()
+    )
+    if not finite:
         bad = np.broadcast_to(accel, (len(ids),))
         k = int(np.flatnonzero(~np.isfinite(bad))[0])
         raise ValueError(

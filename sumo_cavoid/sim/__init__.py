@@ -255,6 +255,9 @@ class Simulation:
     ) -> tuple[list[str | None], np.ndarray]:
         """:meth:`lane_leaders` less the "leaders" that are behind: bodies that overlap by more
         than their lengths have passed through each other (the ground truth for scoring)."""
+        small = gaps.size <= 64  # a Python pass where NumPy's per-call cost is more
+        if not (any(g < 0.0 for g in gaps.tolist()) if small else (gaps < 0.0).any()):
+            return names, gaps  # no overlap: the usual step
         body, out = self._body, None
         for k in np.flatnonzero(gaps < 0.0).tolist():  # only after a collision
             if -gaps[k] > body[ids[k]][0] + body.get(names[k], (0.0,))[0]:
