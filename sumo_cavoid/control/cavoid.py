@@ -420,7 +420,8 @@ def _floats(values, n: int, name: str = "set_speed_mps") -> np.ndarray:
     return a
 
 
-def _along_path_rate(rate, theta, bearing, path_rad, v_ego, mapped) -> np.ndarray:
+@njit(cache=True, nogil=True, error_model="numpy")
+def _along_path_rate(rate, theta, bearing, path_rad, v_ego, mapped):  # pragma: no cover
     """Range rates as closing rates along the path (compensation ``"map"``, docs/method.md
     section 2): the Doppler rate is ``v2 cos(psi2 - beta) - v1 cos(theta)`` (line of sight
     ``beta``, its bearing ``theta`` off the radar's axis, along which the ego moves), so with the
@@ -428,11 +429,14 @@ def _along_path_rate(rate, theta, bearing, path_rad, v_ego, mapped) -> np.ndarra
     cos(psi2 - beta)`` and the rate along the path that less ``v1``. A leader round a bend or
     past a kink of the lanes moves partly across the line of sight; read as closing, that was
     braking for nothing. Kept as measured where the path there is more than 60 degrees off the
-    line of sight (a crossing, not a leader) or the detection is not on the map."""
-    toward = np.cos(path_rad - bearing)
-    ok = mapped & (toward > 0.5) & np.isfinite(v_ego)
-    along = (rate + v_ego * np.cos(theta)) / np.where(ok, toward, 1.0) - v_ego
-    return np.where(ok, along, rate)
+    line of sight (a crossing, not a leader) or the detection is not on the map (``v_ego`` per
+    detection; one compiled pass, as NumPy's calls cost some 20 us a step at a few)."""
+    out = rate.copy()
+    for p in range(rate.size):
+        toward = np.cos(path_rad[p] - bearing[p])  # False below for NaN: not placed
+        if mapped[p] and toward > 0.5 and np.isfinite(v_ego[p]):
+            out[p] = (rate[p] + v_ego[p] * np.cos(theta[p])) / toward - v_ego[p]
+    return out
 
 
 def _adhesion(mu: float) -> float:
