@@ -52,6 +52,16 @@ class ExplodingLater:
         return Command(np.zeros(self.n))
 
 
+class ScalarHold:
+    """Commands one scalar 0 for every vehicle (a Command may broadcast)."""
+
+    def __init__(self, scenario, ids) -> None:
+        pass
+
+    def step(self, obs: Observation) -> Command:
+        return Command(np.float64(0.0))
+
+
 class NaNLater:
     """Holds its speed, then commands NaN at t = 0.3 s: a broken plug-in, not a speed."""
 

@@ -410,3 +410,38 @@ def test_a_leader_past_a_kink_of_the_lanes_at_the_egos_speed_does_not_close_in(t
     cmd = from_scenario(sc, ("ego",)).step(obs)
     assert cmd.log["target"][0] == "lead"
     assert abs(cmd.log["range_rate_mps"][0]) < 0.05
+
+
+def test_the_fused_step_places_on_the_lane_map_as_the_staged_step_does(tmp_path):
+    """The "map" compensation (the lane map's placement and the rate along the path) on both
+    paths: two egos behind a leader past a 14-degree kink, the commands and logs bit for bit."""
+    from sumo_cavoid.control import cavoid
+
+    kink = math.radians(14.0)
+    u = np.array([math.cos(kink), math.sin(kink)])
+    lane_map = LaneMap.from_lanes([
+        Lane("a_0", np.array([[-200.0, 0.0], [0.0, 0.0]]), 3.2, 200.0, "b_0"),
+        Lane("b_0", np.array([[0.0, 0.0], 200.0 * u]), 3.2, 200.0),
+    ])  # fmt: skip
+    sc = scenario.load(straight_scenario(tmp_path, "s", actuation="plant", mu=MU))
+    cfg = cavoid.config_of(sc)
+    fused = cavoid.CavoidController(cfg, ("e0", "e1"))
+    staged = cavoid.CavoidController(cfg, ("e0", "e1"), timer=_Laps())
+    for k in range(15):
+        t = 0.1 * k
+        ego_x = np.array([-40.0, -75.0]) + 20.0 * t
+        lead = (10.0 + 18.0 * t) * u
+        w = World(
+            time_s=t, ids=("e0", "e1", "lead"), x_m=np.array([*ego_x, lead[0]]),
+            y_m=np.array([0.0, 0.0, lead[1]]), heading_rad=np.array([0.0, 0.0, kink]),
+            speed_mps=np.array([20.0, 20.0, 18.0]), accel_mps2=np.zeros(3),
+            lane=np.zeros(3, dtype=int), lane_pos_m=np.array([*(ego_x + 200.0), 10.0 + 18 * t]),
+            length_m=np.full(3, 4.5), width_m=np.full(3, 1.8), lane_id=("a_0", "a_0", "b_0"),
+        )  # fmt: skip
+        obs = dataclasses.replace(observe(t, w, ("e0", "e1")), lane_map=lane_map)
+        a, b = fused.step(obs), staged.step(obs)
+        np.testing.assert_array_equal(a.accel_mps2, b.accel_mps2)
+        for key in ("gap_m", "range_rate_mps", "a_des_mps2", "target_lateral_m"):
+            np.testing.assert_array_equal(a.log[key], b.log[key])
+        assert list(a.log["target"]) == list(b.log["target"])
+    assert list(a.log["target"]) == ["lead", "e0"]  # e1 follows e0

@@ -260,3 +260,18 @@ def test_a_non_finite_command_fails_the_run_instead_of_handing_the_vehicle_to_su
         "for 'ego' (at t = 0.3 s)\n"
     )
     assert _left(out) == []
+
+
+@pytest.mark.sumo
+def test_a_scalar_command_drives_every_vehicle_alike(tmp_path):
+    """A plug-in's Command may be one value for all its vehicles: the ego holds its speed."""
+    path = straight_scenario(
+        tmp_path, "scalar", duration_s=2.0, controller="tests.plugins:ScalarHold"
+    )
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out), "--no-figures"]) == 0
+    import pandas as pd
+
+    ts = pd.read_csv(out / "scalar" / "timeseries.csv")
+    ego = ts[ts["vehicle"] == "ego"]
+    assert ego["speed_mps"].max() - ego["speed_mps"].min() < 1e-6

@@ -267,8 +267,8 @@ def test_a_driver_refuses_what_it_cannot_drive_with(road):
             with pytest.raises(ValueError, match="mu must be within"):
                 Driver.attach(api, mu=mu)
         driver = Driver.attach(api)
-        for speed in (0.0, -5.0, float("nan"), float("inf")):
-            with pytest.raises(ValueError, match="set_speed_mps must be a finite speed > 0"):
+        for speed in (-5.0, float("nan"), float("inf")):
+            with pytest.raises(ValueError, match="set_speed_mps must be a finite speed >= 0"):
                 driver.add("f0", set_speed_mps=speed)
         assert driver.ids == ()
         driver.add("f0")

@@ -353,12 +353,16 @@ def test_inside_the_safety_distance_an_opening_gap_is_followed_and_a_closing_one
     """A car that cut in 2.5 m ahead (inside d_s = 5 m) pulling away at 9.4 m/s: no braking
     lifts the next instants' gaps to d_s, but none is needed to keep the gap from shrinking, so
     eq. 20 holds at the present gap (docs/method.md section 4) and the ego follows, braking no
-    harder than the comfort limit, rather than braking at mu g. Closing at 1 m/s instead, the
+    harder than the comfort limit, rather than braking at mu g, and does not speed up until the
+    gap is d_s again. Closing at 1 m/s instead, the
     first 0.1 s loses 0.1 m while braking at mu g wins back at most 0.9 g 0.1^2 / 2 = 0.044 m:
     no acceleration keeps even the present gap, so it is the collision-risk branch."""
     opening = plan(25.0, 30.0, 2.5, 34.4, 0.9, P)
     assert opening.mode[0] == Mode.FOLLOW
-    assert opening.accel_mps2[0] >= -3.5  # ISO 15622's deceleration limit above 20 m/s
+    assert -3.5 <= opening.accel_mps2[0] <= 0.0  # ISO 15622's limit; no speeding up inside d_s
+    # a car standing 3 m behind one that moves off stays put until the gap is d_s again
+    assert plan(0.0, 15.0, 3.0, 1.0, 0.9, P).accel_mps2[0] <= 0.0
+    assert plan(0.0, 15.0, 6.0, 1.0, 0.9, P).accel_mps2[0] > 0.0
     closing = plan(25.0, 30.0, 2.5, 24.0, 0.9, P)
     assert closing.mode[0] == Mode.RISK
     assert closing.accel_mps2[0] == pytest.approx(-0.9 * G_MPS2)

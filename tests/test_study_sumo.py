@@ -468,6 +468,19 @@ def test_the_configs_own_outputs_are_written_into_the_runs_folder(merge, tmp_pat
         traffic.run_study(study, tmp_path)
     run = tmp_path / "outs" / "sumo_outputs"
     assert sorted(p.name for p in run.iterdir()) == ["fcd.xml", "sum.xml"]
+    # an output the study's options name (here by its other name) is written where they say;
+    # one that is no file of its own stays as the config has it
+    (merge / "outs2.sumocfg").write_text(cfg.replace("res/fcd.xml", "/dev/null"))
+    mine = tmp_path / "mine.xml"
+    path2 = _study(merge, "outs2", f"""
+        [sumo]
+        config = "outs2.sumocfg"
+        end_s = 5.0
+        options = ["--summary-output", "{mine}"]
+    """)  # fmt: skip
+    assert st.load(path2).config_outputs == ()
+    traffic.run_study(st.load(path2), tmp_path)
+    assert mine.is_file() and not (tmp_path / "outs2" / "sumo_outputs").exists()
     fcd = ET.parse(run / "fcd.xml").getroot()
     times = [float(t.get("time")) for t in fcd.iter("timestep")]
     assert times[-1] == pytest.approx(20.0 - 0.1) or times[-1] == pytest.approx(20.0)

@@ -111,10 +111,10 @@ def command_accel(command: Command, ids: Sequence[str]) -> np.ndarray:
     """``command``'s accelerations as floats; one that is not finite is the controller's error
     (SUMO would be told a NaN speed and silently drive the vehicle itself)."""
     accel = np.asarray(command.accel_mps2, dtype=float)
-    # a Python pass where NumPy's per-call cost (some 2.5 us) is more than the work
-    finite = (
-        all(map(math.isfinite, accel.tolist())) if accel.size <= 64 else np.isfinite(accel).all()
-    )
+    # a Python pass where NumPy's per-call cost (some 2.5 us) is more than the work; ravel: a
+    # scalar command (one for every vehicle) is one value
+    small = accel.size <= 64
+    finite = all(map(math.isfinite, accel.ravel().tolist())) if small else np.isfinite(accel).all()
     if not finite:
         bad = np.broadcast_to(accel, (len(ids),))
         k = int(np.flatnonzero(~np.isfinite(bad))[0])

@@ -361,13 +361,15 @@ def follow_problem(
         slope_per_m=SIGMOID_SLOPE_PER_M,
     )
     a_feas = max_accel_within_reach(v1, v_cap, t, g - safety_bound(s0, params.d_s_m)[:, None])
+    a_feas = np.where(s0 < params.d_s_m, np.minimum(a_feas, 0.0), a_feas)  # inside d_s: no more
     return problem, d_des, a_feas
 
 
 def safety_bound(gap_m: ArrayLike, d_s_m: float) -> FloatArray:
     """The least predicted gap eq. 20 asks for: ``d_s``, or, already inside it, the present gap
     (docs/method.md section 4): nothing the ego does now lifts the next instants' gaps to
-    ``d_s``, so the constraint is that the gap does not shrink further."""
+    ``d_s``, so the constraint is that the gap does not shrink further (and, with it, the ego
+    does not speed up until the gap is ``d_s`` again: ``follow_problem``'s ``a_feas <= 0``)."""
     return np.minimum(d_s_m, np.asarray(gap_m, dtype=float))
 
 

@@ -227,12 +227,14 @@ def evaluate(x, a, c, deriv):
 @_jit
 def max_accel_within_reach(x, c, d_s):
     """Largest a keeping every predicted gap ``s_i >= min(d_s, s0)`` (eq. 20 and
-    planner.safety_bound), one vehicle.
+    planner.safety_bound), one vehicle; inside ``d_s`` at most 0 (no speeding up until the gap
+    is ``d_s`` again).
 
     prediction.max_accel_within_reach for the reach ``L_i = s0 + s2(t_i) - min(d_s, s0)``:
     ``-inf`` when some ``L_i < 0``, ``+inf`` when no ``L_i`` binds.
     """
     v1, vc, s0, v2, a2 = x[V1], x[VC], x[S0], x[V2], x[A2]
+    inside = s0 < d_s
     d_s = min(d_s, s0)
     dt, n_steps = c.dt_s, c.n_steps
     t_lim2 = _acting_time(v2, a2, math.inf if a2 > 0.0 else 0.0)
@@ -252,7 +254,7 @@ def max_accel_within_reach(x, c, d_s):
         else:  # capped before t: s1 = vc t - (vc - v1)^2 / (2 a)
             ai = (vc - v1) ** 2 / (2.0 * (vc * t - reach))
         best = min(best, ai)
-    return best
+    return min(best, 0.0) if inside else best
 
 
 @_jit_sums

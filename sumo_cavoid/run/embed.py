@@ -137,9 +137,10 @@ class Driver:
         caller has it. Adding a vehicle again sets its set speed anew (as a driver changes
         it), from the next step on.
         """
-        for name, value in (("set_speed_mps", set_speed_mps), ("max_speed_mps", max_speed_mps)):
-            if value is not None and not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be a finite speed > 0, got {value!r}")
+        if set_speed_mps is not None and not (math.isfinite(set_speed_mps) and set_speed_mps >= 0):
+            raise ValueError(f"set_speed_mps must be a finite speed >= 0, got {set_speed_mps!r}")
+        if max_speed_mps is not None and not (math.isfinite(max_speed_mps) and max_speed_mps > 0):
+            raise ValueError(f"max_speed_mps must be a finite speed > 0, got {max_speed_mps!r}")
         for vid in [ids] if isinstance(ids, str) else ids:
             member = self._members.get(vid)
             if member is None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +45,7 @@ SUMO_STEP_S = 1.0  # SUMO's own default step length
 TOOL_OPTIONS = frozenset((
     "--collision.action", "--collision.mingap-factor", "--collision.check-junctions",
     "--tripinfo-output", "--log", "--log-file", "-l", "--step-length", "--end", "-c",
+    "--output-prefix",
     "--configuration-file", "-n", "--net-file", "-r", "--route-files", "-a", "--additional-files",
     "--device.ssm.probability", "--device.ssm.deterministic", "--device.ssm.file",
     "--device.ssm.measures", "--device.ssm.thresholds",
@@ -318,7 +320,7 @@ def _sumo_files(table: SumoTable, here: Path):
                 raise ConfigError("sumo.config", f"end {values['end']!r} ends before any step")
         if step_s is None and "step-length" in values:
             step_s = _config_number(values, "step-length")
-        outputs = _config_outputs(values)
+        outputs = _config_outputs(values, table.options)
     else:
         net = _file(here, table.net_file, "sumo.net_file")
         if not table.route_files:
@@ -338,20 +340,34 @@ def _sumo_files(table: SumoTable, here: Path):
     return cfg_file, net, routes, adds, end_s, step_s, outputs
 
 
-# SUMO's output options without the "-output" suffix (their other names)
-_OUTPUT_ALIASES = frozenset(("summary", "netstate", "netstate-dump", "ndump", "vehroutes"))
+# SUMO's output options without the "-output" suffix, by the name they are another name of
+_OUTPUT_ALIASES = {
+    "summary": "summary-output", "netstate": "netstate-dump", "ndump": "netstate-dump",
+    "netstate-output": "netstate-dump", "vehroutes": "vehroute-output",
+    "tripinfo": "tripinfo-output",
+}  # fmt: skip
+# where an output goes that is no file of its own: left as the config says
+_NOT_A_FILE = re.compile(r"^(stdout|stderr|-|/dev/.*|[\w.-]+:\d+)$")
 
 
-def _config_outputs(values: dict[str, str]) -> tuple[tuple[str, str], ...]:
+def _config_outputs(
+    values: dict[str, str], options: tuple[str, ...] = ()
+) -> tuple[tuple[str, str], ...]:
     """The config's own output files, each as (option, its file name in the run's folder):
     written there, not where the config puts them, so runs of one config never write over
-    each other's (docs/studies.md section 5). The tool's own tripinfo replaces the config's."""
+    each other's (docs/studies.md section 5). The tool's own tripinfo replaces the config's;
+    an output the study's own ``options`` name is theirs (written where they say)."""
+    own = {_OUTPUT_ALIASES.get(o[2:].split("=")[0], o[2:].split("=")[0])
+           for o in options if o.startswith("--")}  # fmt: skip
     out: list[tuple[str, str]] = []
     names: set[str] = set()
     for key, value in values.items():
-        if not value.strip() or key == "tripinfo-output":
+        canonical = _OUTPUT_ALIASES.get(key, key)
+        if not value.strip() or canonical == "tripinfo-output" or canonical in own:
             continue
-        if key.endswith("-output") or key in _OUTPUT_ALIASES:
+        if _NOT_A_FILE.match(value.strip()):
+            continue
+        if key.endswith("-output") or key in _OUTPUT_ALIASES or key == "netstate-dump":
             name = Path(value.strip()).name
             if name in names:  # two outputs of one name in different folders
                 name = f"{key}.{name}"
@@ -361,11 +377,11 @@ def _config_outputs(values: dict[str, str]) -> tuple[tuple[str, str], ...]:
 
 
 def _config_number(values: dict[str, str], key: str) -> float:
-    """A time of the config in seconds: a number, or SUMO's ``[[D:]H:]M:S``."""
+    """A time of the config in seconds: a number, or SUMO's ``[D:]H:M:S``."""
     text = values[key].strip()
     try:
         parts = [float(p) for p in text.split(":")]
-        if len(parts) > 4 or (len(parts) > 1 and min(parts) < 0):
+        if len(parts) not in (1, 3, 4) or (len(parts) > 1 and min(parts) < 0):
             raise ValueError
     except ValueError:
         raise ConfigError("sumo.config", f"{key} {values[key]!r} is not a number") from None

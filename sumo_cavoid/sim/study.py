@@ -42,6 +42,7 @@ TOOL_OPTIONS = (
     "--collision.mingap-factor", "0",  # physical contact only
     "--collision.check-junctions", "true",
     "--no-step-log", "true",
+    "--output-prefix", "",  # a config's prefix would rename the tool's own files
 )  # fmt: skip
 
 
