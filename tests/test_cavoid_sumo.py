@@ -16,7 +16,7 @@ from sumo_cavoid import scenario
 from sumo_cavoid.control.vehicle import G_MPS2
 from sumo_cavoid.run import loop
 from sumo_cavoid.study import metrics
-from tests.conftest import straight_scenario
+from tests.conftest import straight_scenario, write
 
 pytestmark = pytest.mark.sumo
 
@@ -137,3 +137,37 @@ def test_a_close_cut_in_is_avoided_where_a_naive_controller_crashes(tmp_path, co
     assert before["target"].isna().all()  # the car in the next lane is not a target
     assert (after["target"] == "cut").all()
     assert after["a_des_mps2"].min() < -1.0  # it braked for the cut-in
+
+
+def test_a_car_changing_lanes_close_ahead_and_pulling_away_is_no_emergency(tmp_path):
+    """A car overtaking at 126 km/h changes into the ego's lane 3.5 m ahead of it (inside
+    d_s = 5 m) while the ego drives 90 km/h: the gap opens at 10 m/s, so no braking is needed
+    (docs/method.md section 4, eq. 20 inside d_s). The ego does not brake hard, never takes the
+    collision-risk branch, and does not speed up before the gap is d_s again."""
+    path = write(tmp_path, "cut", """
+        duration_s = 6.0
+        [road]
+        kind = "straight"
+        lanes = 2
+        [ego]
+        speed_kmh = 90.0
+        start_m = 100.0
+        actuation = "plant"
+        [[vehicle]]
+        id = "cut"
+        lane = 1
+        gap_m = -12.0
+        speed_kmh = 126.0
+        lane_changes = [[2.0, 0]]
+    """)  # fmt: skip
+    result = loop.run(scenario.load(path))
+    ts = result.timeseries
+    ego = ts[ts["vehicle"] == "ego"]
+    after = ego[ego["time_s"] >= 2.0]
+    cut = ts[(ts["vehicle"] == "cut") & (ts["time_s"] >= 2.0)]
+    assert (cut["lane"] == 0).any()  # SUMO made the change
+    assert not result.collisions
+    assert (after["mode"] != "risk").all()
+    assert -after["accel_mps2"].min() < 2.0  # nowhere near mu g = 8.8 m/s^2
+    inside = after[after["gap_m"] < 5.0]
+    assert len(inside) >= 1 and (inside["a_des_mps2"] <= 1e-9).all()
