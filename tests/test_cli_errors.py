@@ -50,6 +50,11 @@ def _cases() -> dict[str, tuple[list[str], str]]:
         ),
         "grid missing": (["batch", "{t}/nope.toml", "--out", "{o}"], "error: {t}/nope.toml: "),
         "grid bad key": (["batch", "{t}/grid_key.toml", "--out", "{o}"], "error: {t}/grid_key"),
+        "grid with a seed twice": (
+            ["batch", "{t}/grid_dup.toml", "--out", "{o}"],
+            "error: {t}/grid_dup.toml: scenarios: two variants would write the same output name "
+            "'good__seed=0'",
+        ),
         "grid bad variant": (
             ["batch", "{t}/grid_mu.toml", "--out", "{o}"],
             "error: {t}/grid_mu.toml: grid: ",
@@ -133,6 +138,7 @@ def folder(tmp_path_factory) -> Path:
     write(t, "study", '[sumo]\nconfig = "nowhere.sumocfg"\n')
     write(t, "grid", f'scenarios = ["{GOOD}.toml"]\n')
     write(t, "grid_key", f'scenarios = ["{GOOD}.toml"]\nsweep = 1\n')
+    write(t, "grid_dup", f'scenarios = ["{GOOD}.toml"]\nseeds = [0, 0]\n')
     write(t, "grid_mu", f'scenarios = ["{GOOD}.toml"]\n[grid]\nmu = [0.5, -3.0]\n')
     (t / "mine" / GOOD).mkdir(parents=True)
     (t / "mine" / GOOD / "notes.txt").write_text("mine\n")

@@ -627,3 +627,18 @@ def test_sumos_emergency_braking_and_the_hardest_braking_are_reported_by_class(m
     for name in ("controlled", "other"):
         if by_class[name]["hard_brakes"]:
             assert by_class[name]["max_decel_mps2"] > study.measures.hard_brake_mps2
+
+
+def test_with_sumos_warnings_silenced_the_emergency_count_is_unknown(merge, tmp_path):
+    path = _study(merge, "quiet", """
+        [sumo]
+        config = "m.sumocfg"
+        end_s = 20.0
+        options = ["--no-warnings", "true"]
+        [control]
+        controller = "never_brake"
+        share = 0.5
+    """)  # fmt: skip
+    summary, _ = traffic.run_study(st.load(path), tmp_path)
+    assert summary["emergency_brakes"] is None
+    assert summary["by_class"]["controlled"]["emergency_brakes"] is None

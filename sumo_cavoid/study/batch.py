@@ -201,9 +201,13 @@ def expand(grid_file: Path) -> list[Job]:
                     # The override came from the grid file: name it, and the variant it made.
                     raise ScenarioError(where, f"grid: {name}: {e.field}", e.message) from None
                 jobs.append(Job(name, path, (*overrides, ("name", name)), digest(sc), kind))
-    names = [j.name for j in jobs]
-    if len(set(names)) != len(names):
-        raise ScenarioError(where, "scenarios", "two variants would write the same output name")
+    seen: set[str] = set()
+    for j in jobs:
+        if j.name in seen:  # a value or seed given twice, or one scenario listed twice
+            raise ScenarioError(
+                where, "scenarios", f"two variants would write the same output name {j.name!r}"
+            )
+        seen.add(j.name)
     return jobs
 
 

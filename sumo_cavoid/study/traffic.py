@@ -54,7 +54,7 @@ class _Sums:
     drac_exposure_s: float = 0.0
     hard_brakes: int = 0
     max_decel_mps2: float = 0.0
-    emergency_brakes: int = 0  # SUMO's own warnings ("performs emergency braking")
+    emergency_brakes: int | None = 0  # SUMO's own warnings ("performs emergency braking")
     lane_changes: int = 0
     trips: int = 0
     travel_time_s: float = 0.0
@@ -197,7 +197,12 @@ class Measures:
     def read_log(self, path: Path) -> None:
         """SUMO's emergency-braking warnings in its log, by the class of the vehicle braking
         (its own safe speed or a controller's command asked more than the type's decel)."""
-        if not path.exists():
+        silenced = {"--no-warnings", "-W", "--aggregate-warnings"} & {
+            o.split("=")[0] for o in self.study.options
+        }
+        if silenced or not path.exists():  # no count of SUMO's warnings: unknown, not 0
+            for name in CLASSES:
+                self.sums[name].emergency_brakes = None
             return
         with path.open(errors="replace") as log:
             for line in log:
@@ -259,7 +264,9 @@ class Measures:
             "arrived": total["arrived"],
             "collisions": self.collisions,
             "teleports": self.teleports,
-            "emergency_brakes": sum(self.sums[name].emergency_brakes for name in CLASSES),
+            "emergency_brakes": None
+            if self.sums["controlled"].emergency_brakes is None
+            else sum(self.sums[name].emergency_brakes for name in CLASSES),
             "vkm": round(total["vkm"], 6),
             "lane_changes": total["lane_changes"],
             "ttc_threshold_s": self.study.measures.ttc_threshold_s,
