@@ -25,7 +25,7 @@ from sumo_cavoid.control.interface import Command, Observation, World, reindex_s
 from sumo_cavoid.control.lanemap import LaneMap
 from sumo_cavoid.control.modes import Mode
 from sumo_cavoid.control.params import PlannerParams
-from sumo_cavoid.control.planner import MU_FALLBACK, MU_RANGE, _plan_constants, _plan_kernel, plan
+from sumo_cavoid.control.planner import _plan_constants, _plan_kernel, held_mu, plan
 from sumo_cavoid.control.sensors import (
     DENSE_PAIRS,
     CurvatureEstimator,
@@ -210,7 +210,7 @@ class CavoidController:
             )
         if timer is not None:
             timer.lap("other")
-        mu = self._full("mu", _adhesion(obs.mu))
+        mu = self._full("mu", held_mu(obs.mu))
         result = plan(
             speed, None if obs.set_speed_mps is None else _floats(obs.set_speed_mps, self.n),
             sel.gap_m, leader_speed, mu,
@@ -275,7 +275,7 @@ class CavoidController:
             tracker.params.target_hold_s,
             cfg.planner.leader_model == "constant_accel", self.leader_speed, self.leader_accel,
             step_s, gains[1], gains[2],
-            _floats(obs.set_speed_mps, n), self._full("mu", _adhesion(obs.mu)), self.prev_a_des,
+            _floats(obs.set_speed_mps, n), self._full("mu", held_mu(obs.mu)), self.prev_a_des,
             self.risk_latched,
             _plan_constants(cfg.planner, step_s),
             act._constants, t.speed_mps, t.accel_mps2, t._corners, b.speed_mps, b.accel_mps2,
@@ -410,12 +410,14 @@ def _in_float64(obs: Observation) -> Observation:
     return replace(obs, world=replace(w, **floats))
 
 
-def _floats(values, n: int, name: str = "set_speed_mps") -> np.ndarray:
-    """``values`` as a writable, contiguous float64 ``(n,)`` array (no copy if it is one)."""
+def _floats(values, n: int) -> np.ndarray:
+    """Set speeds as a writable, contiguous float64 ``(n,)`` array (no copy if they are one)."""
     a = np.asarray(values, dtype=float)
     if a.shape != (n,) or not (a.flags.c_contiguous and a.flags.writeable):
         if a.size not in (1, n):
-            raise ValueError(f"the observation's {name} has {a.size} values for {n} vehicles")
+            raise ValueError(
+                f"the observation's set_speed_mps has {a.size} values for {n} vehicles"
+            )
         a = np.array(np.broadcast_to(a.reshape(-1) if a.size == n else a.reshape(()), (n,)))
     return a
 
@@ -437,13 +439,6 @@ def _along_path_rate(rate, theta, bearing, path_rad, v_ego, mapped):  # pragma: 
         if mapped[p] and toward > 0.5 and np.isfinite(v_ego[p]):
             out[p] = (rate[p] + v_ego[p] * np.cos(theta[p])) / toward - v_ego[p]
     return out
-
-
-def _adhesion(mu: float) -> float:
-    """The adhesion coefficient the planner and the plant both use (docs/method.md section
-    10): a non-finite reading is ``MU_FALLBACK``, and every reading is held to ``MU_RANGE``."""
-    mu = float(mu)
-    return min(max(mu, MU_RANGE[0]), MU_RANGE[1]) if math.isfinite(mu) else MU_FALLBACK
 
 
 def _command(accel, target, gap, rate, d_des, a_des, throttle, brake, mode, lateral) -> Command:

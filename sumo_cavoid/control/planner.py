@@ -365,6 +365,14 @@ def follow_problem(
     return problem, d_des, a_feas
 
 
+def held_mu(mu: float) -> float:
+    """One adhesion reading as the planner reads every one (``sanitise_readings``): a
+    non-finite one is ``MU_FALLBACK``, each held to ``MU_RANGE``; the plant brakes within the
+    same (docs/method.md section 10)."""
+    mu = float(mu)
+    return min(max(mu, _MU_LO), _MU_HI) if math.isfinite(mu) else MU_FALLBACK
+
+
 def safety_bound(gap_m: ArrayLike, d_s_m: float) -> FloatArray:
     """The least predicted gap eq. 20 asks for: ``d_s``, or, already inside it, the present gap
     (docs/method.md section 4): nothing the ego does now lifts the next instants' gaps to

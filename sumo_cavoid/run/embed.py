@@ -142,17 +142,11 @@ class Driver:
         if max_speed_mps is not None and not (math.isfinite(max_speed_mps) and max_speed_mps > 0):
             raise ValueError(f"max_speed_mps must be a finite speed > 0, got {max_speed_mps!r}")
         for vid in [ids] if isinstance(ids, str) else ids:
-            member = self._members.get(vid)
-            if member is None:
-                self._members[vid] = _Member(set_speed_mps, max_speed_mps)
-                continue
+            member = self._members.setdefault(vid, _Member(set_speed_mps, max_speed_mps))
             member.set_speed_mps = set_speed_mps
             if max_speed_mps is not None:
                 member.max_speed_mps = max_speed_mps
-            if vid in self._ids:
-                k = self._ids.index(vid)
-                self._wanted[k] = _wanted(member)
-                self._max_speed[k] = member.max_speed_mps
+        self._speeds_of_members()  # a driven vehicle's new set speed holds from the next step
 
     def remove(self, ids: str | Iterable[str]) -> None:
         """Stop driving these vehicles: SUMO's own model drives them again from the next step."""
@@ -207,8 +201,15 @@ class Driver:
         if can_reindex(self.controller):
             self.controller.reindex(ids, world.speed_mps[world.index(ids)])
         self._ids = ids
-        self._max_speed = np.array([self._members[v].max_speed_mps for v in ids], float)
-        self._wanted = np.array([_wanted(self._members[v]) for v in ids], float)
+        self._speeds_of_members()
+
+    def _speeds_of_members(self) -> None:
+        """The driven vehicles' type maxima and set speeds (NaN: the lane's), in their order."""
+        members = [self._members[v] for v in self._ids]
+        self._max_speed = np.array([m.max_speed_mps for m in members], float)
+        self._wanted = np.array(
+            [np.nan if m.set_speed_mps is None else m.set_speed_mps for m in members], float
+        )
 
     def drive(
         self,
@@ -267,11 +268,6 @@ class Driver:
         held = total > HELD_SHORTFALL_MPS
         self._shortfall = np.where(held, 0.0, total)
         return held
-
-
-def _wanted(member: _Member) -> float:
-    """A member's set speed (NaN: the lane's limit, read each step)."""
-    return np.nan if member.set_speed_mps is None else float(member.set_speed_mps)
 
 
 def _restart(controller, ids: tuple[str, ...], held: np.ndarray, speed_mps: np.ndarray) -> None:

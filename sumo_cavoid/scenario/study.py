@@ -357,22 +357,22 @@ def _config_outputs(
     written there, not where the config puts them, so runs of one config never write over
     each other's (docs/studies.md section 5). The tool's own tripinfo replaces the config's;
     an output the study's own ``options`` name is theirs (written where they say)."""
-    own = {_OUTPUT_ALIASES.get(o[2:].split("=")[0], o[2:].split("=")[0])
-           for o in options if o.startswith("--")}  # fmt: skip
+    flags = (o[2:].split("=")[0] for o in options if o.startswith("--"))
+    own = {_OUTPUT_ALIASES.get(k, k) for k in flags}
     out: list[tuple[str, str]] = []
     names: set[str] = set()
     for key, value in values.items():
-        canonical = _OUTPUT_ALIASES.get(key, key)
-        if not value.strip() or canonical == "tripinfo-output" or canonical in own:
+        value, canonical = value.strip(), _OUTPUT_ALIASES.get(key, key)
+        is_file = value and not _NOT_A_FILE.match(value)
+        if not (canonical.endswith("-output") or canonical == "netstate-dump") or not is_file:
             continue
-        if _NOT_A_FILE.match(value.strip()):
+        if canonical == "tripinfo-output" or canonical in own:
             continue
-        if key.endswith("-output") or key in _OUTPUT_ALIASES or key == "netstate-dump":
-            name = Path(value.strip()).name
-            if name in names:  # two outputs of one name in different folders
-                name = f"{key}.{name}"
-            names.add(name)
-            out.append((key, name))
+        name = Path(value).name
+        if name in names:  # two outputs of one name in different folders
+            name = f"{key}.{name}"
+        names.add(name)
+        out.append((key, name))
     return tuple(out)
 
 
