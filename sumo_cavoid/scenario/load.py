@@ -314,11 +314,11 @@ def _root_element(path: Path) -> str:
         with (gzip.open if gz else open)(path, "rb") as f:
             _, elem = next(ET.iterparse(f, events=("start",)))
     except (ET.ParseError, OSError, EOFError, StopIteration) as e:
-        raise ConfigError("road.net_file", f"not a SUMO network ({_why(e)})") from None
+        raise ConfigError("road.net_file", f"not a SUMO network ({unreadable_reason(e)})") from None
     return elem.tag
 
 
-def _why(e: Exception) -> str:
+def unreadable_reason(e: Exception) -> str:
     """An exception as a short reason on one line: an XML error's own message (it names the
     line), else its type."""
     from xml.etree.ElementTree import ParseError
@@ -342,7 +342,7 @@ def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
     try:
         net = _read_net(str(net_path), net_path.stat().st_mtime_ns)
     except Exception as e:  # sumolib raises whatever its XML parser does
-        raise ConfigError("road.net_file", f"not a SUMO network ({_why(e)})") from None
+        raise ConfigError("road.net_file", f"not a SUMO network ({unreadable_reason(e)})") from None
     edges = []
     for i, edge_id in enumerate(road.route):
         if not net.hasEdge(edge_id):

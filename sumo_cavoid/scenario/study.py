@@ -26,13 +26,13 @@ from sumo_cavoid.control.actuation import ActuationParams
 from sumo_cavoid.control.params import PlannerParams
 from sumo_cavoid.control.sensors import SensorParams
 from sumo_cavoid.scenario.load import (
-    _why,
     build,
     check_controller,
     controller_params,
     output_table,
     read_toml,
     run_name,
+    unreadable_reason,
 )
 from sumo_cavoid.scenario.model import SUMO_MODELS, Ego, Output
 from sumo_cavoid.scenario.road import Road
@@ -402,7 +402,7 @@ def _read_net(path: Path, where: str):
     try:
         net = _net(str(path), path.stat().st_mtime_ns)
     except Exception as e:  # sumolib raises whatever its XML parser does
-        message = f"{path.name} is not a SUMO network ({_why(e)})"
+        message = f"{path.name} is not a SUMO network ({unreadable_reason(e)})"
         raise ConfigError(where, message) from None
     if not net.getEdges():  # sumolib reads any XML, and finds no edge in a file of another kind
         raise ConfigError(where, f"{path.name} is not a SUMO network (it has no edges)")
