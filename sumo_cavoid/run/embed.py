@@ -234,8 +234,9 @@ class Driver:
             mine, gaps = sim.ahead(ids, own, raw_gaps)  # the Observation's ground truth
         else:
             rows = index.tolist()
-            own = [lane_leaders[k] for k in rows]
             mine, gaps = [leaders[k] for k in rows], gaps_m[index]
+            # the same list unless a "leader" was dropped (behind, or beyond the range)
+            own = mine if lane_leaders is leaders else [lane_leaders[k] for k in rows]
         held = self._held(ids, speed)
         if held.any():
             _restart(self.controller, ids, held, speed)
