@@ -182,3 +182,63 @@ def test_the_near_zone_keeps_a_car_standing_beyond_a_turn_in_view(turn, tmp_path
     beam_gap, beam_decel, _ = _stop_behind_turn(turn, tmp_path, "radar_near_range_m = 0.0")
     assert beam_decel > 7.0
     assert beam_gap < gap - 0.5
+
+
+# A one-lane roundabout of 25 m radius with four arms (netconvert's <roundabout>), and flows
+# entering it from three arms: every entry merges into the ring ahead of ring traffic.
+ROUNDABOUT = {
+    "ra.nod.xml": """
+        <nodes><node id="rE" x="25" y="0" type="priority"/>
+          <node id="rN" x="0" y="25" type="priority"/>
+          <node id="rW" x="-25" y="0" type="priority"/>
+          <node id="rS" x="0" y="-25" type="priority"/>
+          <node id="aE" x="300" y="0"/><node id="aN" x="0" y="300"/>
+          <node id="aW" x="-300" y="0"/><node id="aS" x="0" y="-300"/></nodes>""",
+    "ra.edg.xml": """
+        <edges>
+          <edge id="rEN" from="rE" to="rN" speed="8.33" shape="25,0 17.7,17.7 0,25"/>
+          <edge id="rNW" from="rN" to="rW" speed="8.33" shape="0,25 -17.7,17.7 -25,0"/>
+          <edge id="rWS" from="rW" to="rS" speed="8.33" shape="-25,0 -17.7,-17.7 0,-25"/>
+          <edge id="rSE" from="rS" to="rE" speed="8.33" shape="0,-25 17.7,-17.7 25,0"/>
+          <edge id="inE" from="aE" to="rE" numLanes="1" speed="13.89"/>
+          <edge id="outE" from="rE" to="aE" numLanes="1" speed="13.89"/>
+          <edge id="inN" from="aN" to="rN" numLanes="1" speed="13.89"/>
+          <edge id="outN" from="rN" to="aN" numLanes="1" speed="13.89"/>
+          <edge id="inW" from="aW" to="rW" numLanes="1" speed="13.89"/>
+          <edge id="outW" from="rW" to="aW" numLanes="1" speed="13.89"/>
+          <edge id="inS" from="aS" to="rS" numLanes="1" speed="13.89"/>
+          <edge id="outS" from="rS" to="aS" numLanes="1" speed="13.89"/>
+          <roundabout nodes="rE rN rW rS" edges="rEN rNW rWS rSE"/>
+        </edges>""",
+    "ra.rou.xml": """
+        <routes><vType id="car" vClass="passenger" length="4.5" maxSpeed="14" sigma="0.5"/>
+        """
+    + "".join(
+        f'<flow id="{a}{b}" type="car" begin="0" end="240" probability="0.12" from="in{a}" '
+        f'to="out{b}" departSpeed="max"/>'
+        for a, b in ("SW", "SE", "WN", "WE", "NS", "EW")
+    )
+    + "</routes>",
+}
+
+
+def test_an_entry_merging_into_a_roundabout_yields_to_the_ring(tmp_path_factory, tmp_path):
+    """A vehicle on the ring crossing an entry is SUMO's "leader" of the entering car from
+    another internal lane, by right of way, before the controller's path holds it: SUMO's
+    junction model keeps that one (run/embed.py, ``_in_path``; docs/studies.md section 5). Every
+    vehicle driven by cavoid, four minutes of flows from three arms: no collision (with SUMO's
+    car following ignoring every lane leader, these runs had one junction collision in each of
+    two seeds)."""
+    from sumo_cavoid.scenario import study as st
+    from sumo_cavoid.study import traffic
+
+    root = _build(tmp_path_factory.mktemp("roundabout"), ROUNDABOUT, "ra")
+    (root / "ra.toml").write_text(
+        'name = "ra"\n[sumo]\nnet_file = "ra.net.xml"\nroute_files = ["ra.rou.xml"]\n'
+        'end_s = 400.0\nstep_s = 0.2\noptions = ["--seed", "3"]\n'
+        '[control]\ncontroller = "cavoid"\nshare = 1.0\n'
+    )
+    summary, _ = traffic.run_study(st.load(root / "ra.toml"), tmp_path)
+    assert summary["vehicles"] > 100  # the flows entered
+    assert summary["controlled"] == summary["vehicles"]
+    assert summary["collisions"] == 0, summary["collision_list"]

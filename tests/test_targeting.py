@@ -12,6 +12,8 @@ from hypothesis.extra import numpy as hnp
 
 from sumo_cavoid.control.sensors import Detections, SensorParams, radar
 from sumo_cavoid.control.targeting import (
+    Bodies,
+    Placement,
     TargetTracker,
     count_target_switches,
     select_targets,
@@ -28,6 +30,69 @@ def detections(ranges, bearings=None, rates=None, valid=None):
     rr = np.zeros_like(rho) if rates is None else np.atleast_2d(np.asarray(rates, dtype=float))
     ok = np.ones(rho.shape, bool) if valid is None else np.atleast_2d(np.asarray(valid, bool))
     return Detections.from_dense(ok, rho, theta, rr)
+
+
+def _on_straight_map(points_xy, lane_width_m=3.2):
+    """Detections of ``points_xy`` (the radar at the origin looking along +x) and their
+    placement on a straight lane map path along +x: along = x, lateral = y."""
+    x, y = np.asarray(points_xy, dtype=float).T
+    det = detections([np.hypot(x, y)], bearings=[np.arctan2(y, x)])
+    k = x.size
+    return det, Placement(x, y, np.full(k, lane_width_m), np.ones(k, bool), np.zeros(k))
+
+
+def _bodies(front_xy, heading_rad, length_m, width_m):
+    x, y = np.asarray(front_xy, dtype=float).T
+    zero = np.zeros(1)
+    return Bodies(zero, zero, zero, x, y, np.asarray(heading_rad, float),
+                  np.asarray(length_m, float), np.asarray(width_m, float))  # fmt: skip
+
+
+def test_a_body_turned_into_the_path_is_a_candidate_before_its_nearest_point_is():
+    # A 10 m x 2.5 m truck merging at 20 degrees, front bumper centre at (12, -2): by hand its
+    # corners are front-left (11.57, -0.83), front-right (12.43, -3.18), rear-left (2.18, -4.25)
+    # and rear-right (3.03, -6.60); the nearest to the radar is the rear-left corner (the
+    # nearest point of the left side lies before it), 4.25 m right of the path, while the
+    # front-left corner is 0.83 m right of it, inside the +-1.6 m corridor.
+    h = math.radians(20.0)
+    rear_left = (12.0 - 10.0 * math.cos(h) - 1.25 * math.sin(h),
+                 -2.0 - 10.0 * math.sin(h) + 1.25 * math.cos(h))  # fmt: skip
+    det, placement = _on_straight_map([rear_left])
+    bodies = _bodies([(12.0, -2.0)], [h], [10.0], [2.5])
+    point_only = TargetTracker(1, SensorParams(), DT).update(det, 0.0, "exact", 3.2,
+                                                             placement=placement)  # fmt: skip
+    assert point_only.index.tolist() == [-1]
+    for compiled in (True, False):
+        sel = TargetTracker(1, SensorParams(), DT).update(
+            det, 0.0, "exact", 3.2, placement=placement, bodies=bodies, compiled=compiled
+        )
+        assert sel.index.tolist() == [0]
+        assert sel.gap_m[0] == pytest.approx(rear_left[0])  # the gap is still the nearest point's
+        assert sel.lateral_m[0] == pytest.approx(rear_left[1])
+    # mirrored, turned away from the path: every corner is 4.2 m or more right of it
+    away = _bodies([(12.0, -2.0 - 2.0 * 10.0 * math.sin(h))], [-h], [10.0], [2.5])
+    sel = TargetTracker(1, SensorParams(), DT).update(det, 0.0, "exact", 3.2, placement=placement,
+                                                      bodies=away)  # fmt: skip
+    assert sel.index.tolist() == [-1]
+
+
+@pytest.mark.parametrize("mode", ["none", "exact", "map"])
+def test_an_object_moving_against_the_path_is_no_target(mode):
+    # two cars 30 m ahead on the path, one facing the ego (its front bumper nearest) and one
+    # driving away (its rear bumper nearest, 4.5 m nearer than its front)
+    det, placement = _on_straight_map([(30.0, 0.0), (45.5, 0.0)])
+    bodies = _bodies([(30.0, 0.0), (50.0, 0.0)], [math.pi, 0.0], [4.5, 4.5], [1.8, 1.8])
+    place = placement if mode == "map" else None
+    road = "exact" if mode == "map" else mode
+    for compiled in (True, False):
+        plain = TargetTracker(1, SensorParams(), DT).update(det, 0.0, road, 3.2, placement=place,
+                                                            compiled=compiled)  # fmt: skip
+        assert plain.index.tolist() == [0]  # the nearest point alone: the oncoming car
+        sel = TargetTracker(1, SensorParams(), DT).update(
+            det, 0.0, road, 3.2, placement=place, bodies=bodies, compiled=compiled
+        )
+        assert sel.index.tolist() == [1]
+        assert sel.gap_m[0] == pytest.approx(45.5)
 
 
 # --- select_targets -----------------------------------------------------------------------------

@@ -8,7 +8,7 @@ import pytest
 from sumo_cavoid.control.geometry import path_coordinates, path_point
 from sumo_cavoid.control.interface import reindex_state
 from sumo_cavoid.control.sensors import SensorParams, radar
-from sumo_cavoid.control.targeting import Placement, TargetTracker
+from sumo_cavoid.control.targeting import Bodies, Placement, TargetTracker
 
 NOISY = SensorParams(range_noise_m=0.5, bearing_noise_deg=0.3, range_rate_noise_mps=0.2,
                      dropout=0.3, target_hold_s=0.3)  # fmt: skip
@@ -80,7 +80,8 @@ class Scene:
 @pytest.mark.parametrize("mode", ["none", "paper", "exact"])
 @pytest.mark.parametrize("with_speed", [True, False])
 @pytest.mark.parametrize("with_map", [False, True])
-def test_compiled_tracker_equals_the_numpy_reference(mode, with_speed, with_map):
+@pytest.mark.parametrize("with_bodies", [False, True])
+def test_compiled_tracker_equals_the_numpy_reference(mode, with_speed, with_map, with_bodies):
     n, m, dt = 6, 14, 0.1
     scene = Scene(n, m, seed=len(mode) + 2 * with_speed)
     fast, ref = TargetTracker(n, NOISY, dt), TargetTracker(n, NOISY, dt)
@@ -98,9 +99,18 @@ def test_compiled_tracker_equals_the_numpy_reference(mode, with_speed, with_map)
         if with_map:
             k = det.ego.size
             placement = Placement(det.rho_m * np.cos(det.theta_rad), scene.rng.normal(0, 2, k),
-                                  np.full(k, 3.5), scene.rng.random(k) < 0.5)  # fmt: skip
+                                  np.full(k, 3.5), scene.rng.random(k) < 0.5,
+                                  scene.rng.normal(0, 0.3, k))  # fmt: skip
+        bodies = None
+        if with_bodies:  # turned bodies, a few of them against the path
+            r, o = scene.rng, n + m
+            bodies = Bodies(r.normal(0, 50, n), r.normal(0, 5, n), r.normal(0, 0.1, n),
+                            r.normal(0, 50, o), r.normal(0, 5, o),
+                            np.where(r.random(o) < 0.2, np.pi, r.normal(0, 0.5, o)),
+                            r.uniform(3, 12, o), r.uniform(1.6, 2.6, o))  # fmt: skip
         args = (det, curvature, mode, 3.5, speed if with_speed else None, ids, placement)
-        a, b = fast.update(*args), ref.update(*args, compiled=False)
+        a = fast.update(*args, bodies=bodies)
+        b = ref.update(*args, compiled=False, bodies=bodies)
         assert_same(a, b)
         assert_same_state(fast, ref)
         held += int(b.held.sum())

@@ -37,7 +37,7 @@ from sumo_cavoid.control.sensors import (
     fov_of,
     radar_arrays,
 )
-from sumo_cavoid.control.targeting import Placement, TargetTracker, _track_kernel
+from sumo_cavoid.control.targeting import Bodies, Placement, TargetTracker, _track_kernel
 
 MODE_NAMES = np.array([m.name.lower() for m in Mode], dtype=object)
 # The leader estimator's alpha-beta filter has a double pole at exp(-dt / this): an 8 m/s^2
@@ -198,7 +198,10 @@ class CavoidController:
             placement, rate = self._placement(obs.lane_map, world, i, heading, detections, speed)
             detections = replace(detections, rho_rate_mps=rate)
         width = self._full("lane_width", cfg.lane_width_m)
-        sel = self.tracker.update(detections, c, self._yaw_mode, width, speed, world.ids, placement)
+        bodies = Bodies(world.x_m[i], world.y_m[i], heading, world.x_m, world.y_m,
+                        world.heading_rad, world.length_m, world.width_m)  # fmt: skip
+        sel = self.tracker.update(detections, c, self._yaw_mode, width, speed, world.ids, placement,
+                                  bodies=bodies)  # fmt: skip
         if timer is not None:
             timer.lap("tracking")
         leader_speed = np.maximum(speed + sel.range_rate_mps, 0.0)
@@ -250,8 +253,9 @@ class CavoidController:
             world.width_m,
         )  # fmt: skip
         speed, step_s = ov[i], float(obs.step_s)
+        ex, ey = ox[i], oy[i]
         sensed, pairs, values = _sense(
-            ox[i], oy[i], oh[i], speed, olen[i], cfg.compensation != "none", ox, oy, oh, ov,
+            ex, ey, oh[i], speed, olen[i], cfg.compensation != "none", ox, oy, oh, ov,
             olen, owid, i, yaw._heading, yaw._stages, yaw._seeded, curv._speed, curv._seeded,
             curv._c, yaw.alpha, yaw.dt_s, sensors.min_speed_for_curvature_mps,
             sensors.radar_range_m, *self._fov,
@@ -270,7 +274,8 @@ class CavoidController:
         floats, ints = _act(
             pairs[0], pairs[1], values[0], values[1], rate, c, mode,
             self._full("lane_width", cfg.lane_width_m), place.along_m, place.lateral_m,
-            place.width_m, place.mapped, prev, tracker._gap, tracker._rate, tracker._lateral,
+            place.width_m, place.mapped, place.heading_rad, ex, ey, heading, ox, oy, oh, olen,
+            owid, prev, tracker._gap, tracker._rate, tracker._lateral,
             tracker._target_speed, tracker._unseen_s, speed, tracker.dt_s,
             tracker.params.target_hold_s,
             cfg.planner.leader_model == "constant_accel", self.leader_speed, self.leader_accel,
@@ -335,7 +340,7 @@ class CavoidController:
             lane, world.lane_pos_m[i], e, px, py, det.rho_m
         )
         mapped = lane[e] >= 0
-        return Placement(along, lateral, width, mapped), _along_path_rate(
+        return Placement(along, lateral, width, mapped, path_rad), _along_path_rate(
             det.rho_rate_mps, det.theta_rad, bearing, path_rad, speed[e], mapped
         )
 
@@ -459,7 +464,8 @@ def _command(accel, target, gap, rate, d_des, a_des, throttle, brake, mode, late
     )
 
 
-_NO_PLACEMENT = Placement(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool))
+_NO_PLACEMENT = Placement(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool),
+                          np.zeros(0))  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -492,7 +498,8 @@ def _sense(
 @njit(cache=True, nogil=True, error_model="numpy")
 def _act(
     ego, obj, rho, theta, rho_rate, c, mode, width, map_along, map_lateral, map_width, mapped,
-    prev, last_gap, last_rate, last_lateral, last_speed, last_unseen, v_ego, dt, hold_s,
+    map_heading, rx, ry, rh, bx, by, bh, blen, bwid, prev, last_gap, last_rate, last_lateral,
+    last_speed, last_unseen, v_ego, dt, hold_s,
     const_accel, leader_speed, leader_accel, step_s, alpha, beta,
     v_des, mu, prev_a_des, risk_latched, plan_k,
     plant_k, t_speed, t_accel, t_corners, b_speed, b_accel, b_corners, integral, previous_error,
@@ -509,7 +516,8 @@ def _act(
     n = c.size
     col, held, tracked = _track_kernel(
         ego, obj, rho, theta, rho_rate, c, mode, width, map_along, map_lateral, map_width,
-        mapped, prev, last_gap, last_rate, last_lateral, last_speed, last_unseen, v_ego, dt,
+        mapped, map_heading, rx, ry, rh, bx, by, bh, blen, bwid, prev, last_gap, last_rate,
+        last_lateral, last_speed, last_unseen, v_ego, dt,
         hold_s,
     )  # fmt: skip
     floats = np.full((17, n), np.nan)

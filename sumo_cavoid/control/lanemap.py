@@ -331,11 +331,22 @@ class BoundLaneMap:
         pairs = self.lane_map._pairs  # (route, lane) -> index, filled as pairs are met
         found = [pairs.get(key, None) for key in zip(self.routes, lane_ids, strict=True)]
         if None in found:
-            index = self.lane_map._index
-            for k, key in enumerate(zip(self.routes, lane_ids, strict=True)):
-                if found[k] is None:
-                    found[k] = pairs[key] = index.get(f"{key[0]}{ROUTE_SEP}{key[1]}", -1)
+            found = [self.lookup_one(k, lane) if f is None else f
+                     for k, (f, lane) in enumerate(zip(found, lane_ids, strict=True))]  # fmt: skip
         return np.array(found, dtype=np.int64)
+
+    def on_route(self, k: int, lane_id: str) -> bool:
+        """Whether ego ``k``'s route takes the lane ``lane_id`` (its map holds it)."""
+        return bool(self.lookup_one(k, lane_id) >= 0)
+
+    def lookup_one(self, k: int, lane_id: str) -> int:
+        """:meth:`lookup` of one ego's lane."""
+        key = (self.routes[k], lane_id)
+        found = self.lane_map._pairs.get(key)
+        if found is None:
+            found = self.lane_map._index.get(f"{key[0]}{ROUTE_SEP}{key[1]}", -1)
+            self.lane_map._pairs[key] = found
+        return found
 
     def place(self, *args, **kwargs):
         """:meth:`LaneMap.place`."""

@@ -2,12 +2,13 @@
 
 Each step, every ego's detections are placed relative to its predicted path by the chosen
 distance compensation (``geometry.path_coordinates``, or the lane map's path given as a
-:class:`Placement`); an object is a candidate when its
-lateral offset is within half a lane width and it is ahead; the target is the nearest candidate
-by along-path distance, chosen as an argmin over the stacked candidates (data, not branches, as
-openpilot's lead selection). A :class:`TargetTracker` holds a target through a short dropout by
-predicting its gap forward. Also here: the summary figures ``target_switches`` and
-``target_agreement`` of docs/outputs.md section 2.
+:class:`Placement`); an object is a candidate when it is ahead and in the corridor of half a
+lane width either side of the path (its nearest point; on the lane map's path, given its
+:class:`Bodies`, any part of its body) and, given its :class:`Bodies`, moves the path's way
+(docs/method.md section 2); the target is the nearest candidate by along-path distance, chosen
+as an argmin over the stacked candidates (data, not branches, as openpilot's lead selection). A :class:`TargetTracker` holds a target
+through a short dropout by predicting its gap forward. Also here: the summary figures
+``target_switches`` and ``target_agreement`` of docs/outputs.md section 2.
 """
 
 from __future__ import annotations
@@ -100,6 +101,23 @@ class Placement(NamedTuple):
     lateral_m: NDArray[np.float64]
     width_m: NDArray[np.float64]
     mapped: NDArray[np.bool_]
+    heading_rad: NDArray[np.float64] = np.zeros(0)  # the path's direction at the foot
+
+
+class Bodies(NamedTuple):
+    """The radar's pose per ego and every object's box, network frame (``sim.World``'s
+    columns): with them an object moving against the path is no target, and on the lane map's
+    path an object is in the corridor when any part of its body is, not only its nearest point
+    (docs/method.md section 2)."""
+
+    radar_x_m: NDArray[np.float64]  # (n,) the ego's front bumper, where the radar sits
+    radar_y_m: NDArray[np.float64]
+    radar_heading_rad: NDArray[np.float64]  # (n,) the direction the detections' bearings are from
+    x_m: NDArray[np.float64]  # (m,) each object's front bumper centre
+    y_m: NDArray[np.float64]
+    heading_rad: NDArray[np.float64]
+    length_m: NDArray[np.float64]
+    width_m: NDArray[np.float64]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +156,7 @@ class Selection:
 
 _NONE = np.zeros(0)
 _NO_PLACEMENT = Placement(_NONE, _NONE, _NONE, np.zeros(0, dtype=bool))
+_NO_BODIES = Bodies(*(_NONE,) * 8)
 
 
 class TargetTracker:
@@ -251,6 +270,7 @@ class TargetTracker:
         object_ids: Sequence[str] | None = None,
         placement: Placement | None = None,
         compiled: bool = True,
+        bodies: Bodies | None = None,
     ) -> Selection:
         """Select this step's targets.
 
@@ -270,6 +290,9 @@ class TargetTracker:
         placement : Placement, optional
             The lane map's placement of the detections (compensation ``"map"``), which replaces
             the yaw-rate one (``mode``) where it is ``mapped``.
+        bodies : Bodies, optional
+            The radar's pose and the objects' boxes: the corridor test takes the whole body
+            and leaves out objects moving against the path (without: the nearest point only).
         compiled : bool
             False: the NumPy reference of the compiled selection (for tests).
 
@@ -288,14 +311,14 @@ class TargetTracker:
             col, held, (gap, rate, lat, target_speed, unseen_s, *last) = _track_kernel(
                 d.ego, d.obj, d.rho_m, d.theta_rad, d.rho_rate_mps, c,
                 COMPENSATION_MODES.index(mode), w, p.along_m,
-                p.lateral_m, p.width_m, p.mapped, prev, self._gap, self._rate, self._lateral,
-                self._target_speed, self._unseen_s,
+                p.lateral_m, p.width_m, p.mapped, p.heading_rad, *(bodies or _NO_BODIES), prev,
+                self._gap, self._rate, self._lateral, self._target_speed, self._unseen_s,
                 _NONE if v_ego is None else v_ego, self.dt_s,
                 self.params.target_hold_s,
             )  # fmt: skip
         else:
             col, gap, rate, lat, held, target_speed, unseen_s = self._select_numpy(
-                detections, c, mode, w, v_ego, placement, prev
+                detections, c, mode, w, v_ego, placement, prev, bodies
             )
             last = np.array((gap, rate, lat))
 
@@ -307,7 +330,7 @@ class TargetTracker:
             index=col, gap_m=gap, range_rate_mps=rate, lateral_m=lat, held=held, same=same
         )
 
-    def _select_numpy(self, detections, c, mode, w, v_ego, placement, prev):
+    def _select_numpy(self, detections, c, mode, w, v_ego, placement, prev, bodies=None):
         """The NumPy reference of ``_track_kernel`` (tests/test_targeting_compiled.py)."""
         n = self.n
         # Path coordinates of the detections (the scan's pairs, row-major).
@@ -316,13 +339,30 @@ class TargetTracker:
         c = np.where(np.isfinite(c), c, 0.0)  # a bad curvature reads as a straight road
         along_f, lat_f = path_coordinates(x, y, c[i], mode)
         w = w[i]
+        mapped = np.zeros(i.size, dtype=bool)
         if placement is not None:
             mapped = placement.mapped
             along_f = np.where(mapped, placement.along_m, along_f)
             lat_f = np.where(mapped, placement.lateral_m, lat_f)
             w = np.where(mapped, placement.width_m, w)
         ok = np.isfinite(along_f) & np.isfinite(lat_f)
-        cand = np.flatnonzero(candidate_mask(along_f, lat_f, ok, w))
+        inside = candidate_mask(along_f, lat_f, ok, w)
+        if bodies is not None and bodies.x_m.size:
+            b = bodies
+            # the path's direction at the foot: the lane map's, else the circle's tangent
+            psi = b.radar_heading_rad[i] + (c[i] * along_f if mode != "none" else 0.0)
+            if placement is not None and placement.heading_rad.size:
+                psi = np.where(mapped, placement.heading_rad, psi)
+                bearing = b.radar_heading_rad[i] + detections.theta_rad
+                lo, hi = _body_span(
+                    lat_f, psi, b.radar_x_m[i] + detections.rho_m * np.cos(bearing),
+                    b.radar_y_m[i] + detections.rho_m * np.sin(bearing), b.x_m[j], b.y_m[j],
+                    b.heading_rad[j], b.length_m[j], b.width_m[j],
+                )  # fmt: skip
+                body_in = ok & (lo <= w / 2.0) & (hi >= -w / 2.0) & (along_f > 0.0)
+                inside = np.where(mapped, body_in, inside)
+            inside &= np.cos(b.heading_rad[j] - psi) >= 0.0  # not moving against the path
+        cand = np.flatnonzero(inside)
 
         # The held target's predicted gap: a candidate only if it is not seen this step.
         has_prev = prev >= 0
@@ -425,13 +465,35 @@ def target_agreement(selected_ids: Sequence[str | None], truth_ids: Sequence[str
     return sum(s == t for s, t in zip(sel, truth, strict=True)) / len(sel)
 
 
+def _body_span(lateral, psi, near_x, near_y, x, y, heading, length, width):
+    """The lateral offsets from the path that a body spans, ``(lo, hi)``: its corners' offsets
+    measured across the path's direction ``psi`` at the foot of its nearest point (whose offset
+    is ``lateral``), so a body turned toward the path (a car merging, a truck at a lane drop)
+    is in the corridor as soon as a corner is, while its nearest point may still be outside.
+    The nearest point is on the body, so the span holds ``lateral``. NumPy or scalars (the
+    kernel calls it per detection)."""
+    nx, ny = -np.sin(psi), np.cos(psi)  # the path's left normal
+    front = (x - near_x) * nx + (y - near_y) * ny  # the front bumper centre, across the path
+    back = -length * (np.cos(heading) * nx + np.sin(heading) * ny)  # front to back, across
+    side = width / 2.0 * np.abs(np.cos(heading) * ny - np.sin(heading) * nx)  # half width, across
+    lo = lateral + front + np.minimum(back, 0.0) - side
+    hi = lateral + front + np.maximum(back, 0.0) + side
+    return np.minimum(lo, lateral), np.maximum(hi, lateral)
+
+
+_body_span_one = njit(cache=True, nogil=True, error_model="numpy", inline="always")(_body_span)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _track_kernel(
-    ego, obj, rho, theta, rho_rate, c, mode, w, map_along, map_lateral, map_width, mapped, prev,
+    ego, obj, rho, theta, rho_rate, c, mode, w, map_along, map_lateral, map_width, mapped,
+    map_heading, rx, ry, rh, bx, by, bh, blen, bwid, prev,
     last_gap, last_rate, last_lateral, last_speed, last_unseen, v_ego, dt, hold_s,
 ):  # pragma: no cover (compiled)  # fmt: skip
-    """:meth:`TargetTracker._select_numpy` detection by detection, then ego by ego."""
+    """:meth:`TargetTracker._select_numpy` detection by detection, then ego by ego (``rx``
+    to ``bwid``: the :class:`Bodies`, empty for the nearest point's test alone)."""
     n, k = c.size, ego.size
+    whole = bx.size > 0
     nan = np.nan
     best = np.full(n, -1, dtype=np.intp)  # each ego's nearest candidate detection
     best_along = np.full(n, np.inf)
@@ -442,13 +504,27 @@ def _track_kernel(
         ce = c[e] if np.isfinite(c[e]) else 0.0  # a bad curvature reads as a straight road
         along, lateral = path_point(rho[p] * np.cos(theta[p]), rho[p] * np.sin(theta[p]), ce, mode)
         width = w[e]
-        if mapped.size and mapped[p]:
+        on_map = mapped.size > 0 and mapped[p]
+        if on_map:
             along, lateral, width = map_along[p], map_lateral[p], map_width[p]
         if not (np.isfinite(along) and np.isfinite(lateral)):
             continue
         if obj[p] == prev[e]:
             prev_seen[e] = True
-        if abs(lateral) <= width / 2.0 and along > 0.0 and along < best_along[e]:
+        inside = abs(lateral) <= width / 2.0
+        if whole:
+            o = obj[p]
+            psi = rh[e] + (ce * along if mode != 0 else 0.0)
+            if on_map and map_heading.size:
+                psi = map_heading[p]
+                bearing = rh[e] + theta[p]
+                lo, hi = _body_span_one(
+                    lateral, psi, rx[e] + rho[p] * np.cos(bearing),
+                    ry[e] + rho[p] * np.sin(bearing), bx[o], by[o], bh[o], blen[o], bwid[o],
+                )  # fmt: skip
+                inside = lo <= width / 2.0 and hi >= -width / 2.0
+            inside = inside and np.cos(bh[o] - psi) >= 0.0
+        if inside and along > 0.0 and along < best_along[e]:
             best[e], best_along[e], best_lat[e] = p, along, lateral
     col = np.full(n, -1, dtype=np.int64)
     held = np.zeros(n, dtype=np.bool_)

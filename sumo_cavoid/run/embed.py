@@ -240,13 +240,14 @@ class Driver:
         held = self._held(ids, speed)
         if held.any():
             _restart(self.controller, ids, held, speed)
-        sim.ignore_leaders(ids, own)  # SUMO's car following leaves its own leader to us
+        lane_map = None if self._maps is None else self._maps.of(ids)
+        # SUMO's car following leaves its own leader to us where that leader is in the path
+        sim.ignore_leaders(ids, _in_path(own, index, world, lane_map))
         lane_speed = sim.desired_speeds(ids, self._max_speed)
         obs = Observation(
             time_s=world.time_s, step_s=dt, mu=self.mu, ids=ids, index=index, world=world,
             set_speed_mps=np.where(np.isnan(self._wanted), lane_speed, self._wanted),
-            leader_gap_m=gaps, leader_speed_mps=world.speeds(mine),
-            lane_map=None if self._maps is None else self._maps.of(ids),
+            leader_gap_m=gaps, leader_speed_mps=world.speeds(mine), lane_map=lane_map,
         )  # fmt: skip
         command = self.controller.step(obs)
         accel = command_accel(command, ids)
@@ -269,6 +270,29 @@ class Driver:
         held = total > HELD_SHORTFALL_MPS
         self._shortfall = np.where(held, 0.0, total)
         return held
+
+
+def _in_path(
+    leaders: list[str | None], index: np.ndarray, world: World, lane_map: BoundLaneMap | None
+) -> list[str | None]:
+    """SUMO's leaders of the driven vehicles (rows ``index`` of ``world``), less those not on
+    the lanes the vehicle drives: a vehicle on another internal lane of a junction, merging
+    into it (a roundabout's ring at its entry, two lanes joining), is SUMO's "leader" by right
+    of way, which SUMO's junction model keeps (docs/studies.md section 5). Without a lane map
+    only the vehicle's own lane counts (every leader on an internal lane stays the controller's)."""
+    lanes = world.lane_id
+    if not lanes or lane_map is None:
+        return leaders
+    out = leaders
+    rows = world.index(leaders)
+    for k, r in enumerate(rows.tolist()):
+        if r < 0 or lanes[r] == lanes[index[k]]:
+            continue  # no leader, or one in the same lane: the usual case
+        if not lane_map.on_route(k, lanes[r]):
+            if out is leaders:
+                out = list(leaders)
+            out[k] = None
+    return out
 
 
 def _restart(controller, ids: tuple[str, ...], held: np.ndarray, speed_mps: np.ndarray) -> None:
