@@ -181,6 +181,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
         return _fail(str(e))
     out = Path(args.out)
     problem = results.out_dir_problem(out, [j.name for j in jobs])
+    problem = problem or results.own_file_problem(out / "summary.csv")
     if problem:
         return _fail(problem)
     done = total = 0
@@ -217,10 +218,12 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from sumo_cavoid.study import results
+    from sumo_cavoid.study import report, results
     from sumo_cavoid.study.claims import PAPER_RUNS
+    from sumo_cavoid.study.rundir import META_FILE
 
     problem = results.out_dir_problem(Path(args.out), PAPER_RUNS)
+    problem = problem or results.own_files_problem(Path(args.out), (META_FILE, *report.PAPER_FILES))
     if not problem and args.docs:
         from sumo_cavoid.study import docblock
 
@@ -256,7 +259,10 @@ def cmd_report(args: argparse.Namespace) -> int:
         return _fail(f"{out}: not a directory of run outputs")
     if not any((p / "summary.json").is_file() for p in out.iterdir() if p.is_dir()):
         return _fail(f"{out}: holds no run outputs (no NAME/summary.json); nothing was written")
-    claims = report.write_report(out)
+    try:
+        claims = report.write_report(out)
+    except FileExistsError as e:  # a file of the user's where the report would go
+        return _fail(str(e))
     if claims:
         print(f"{out / 'report.html'}: {sum(c.passed for c in claims)}/{len(claims)} claims hold")
     else:  # not the paper's runs: a report of the runs themselves

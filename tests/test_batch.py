@@ -89,7 +89,7 @@ def test_local_batch_keeps_failed_runs_and_resumes(tmp_path, capsys):
     assert cli.main(["report", str(out)]) == 0
     assert "no claims" in capsys.readouterr().out
     md = (out / "report.md").read_text()
-    assert md.startswith("# Runs in out") and "## Claims" not in md and "fleet TET [s]" in md
+    assert md.splitlines()[1] == "# Runs in out" and "## Claims" not in md and "fleet TET [s]" in md
     assert "2 runs finished, 2 failed" in md
     assert not (out / "claims.json").exists() and not (out / "figures").exists()
     assert (out / "report.html").read_text().count("<tr><td>base__controller=") == 2

@@ -106,7 +106,7 @@ STUDY = {
     "mu": 0.9,
     "sumo": {"net_file": "n.net.xml", "route_files": ["r.rou.xml"], "end_s": 10.0,
              "step_s": 0.1, "options": []},
-    "control": {"controller": "cavoid", "share": 0.5, "vtypes": [], "seed": 0},
+    "control": {"controller": "cavoid", "share": 0.5, "vtypes": ["passenger"], "seed": 0},
     "measures": {"ttc_threshold_s": 3.0},
     "controller": {}, "sensors": {},
 }  # fmt: skip
@@ -240,7 +240,9 @@ def test_a_path_that_is_not_a_file(tmp_path):
         ('"a\\nb" = 1', '"a\\nb"'),
         ('[road]\nkind = "net"\nnet_file = "a\\nb"\nroute = ["x"]', "road.net_file"),
         ("duration_s = 86400\n[road]\nlength_m = 1e12\n[traffic]\nflow_veh_h = 5000",
-         "traffic.flow_veh_h"),
+         "road.length_m"),
+        ("duration_s = 10\n[road]\nlanes = 8\nlength_m = 1e6\n[traffic]\nflow_veh_h = 50000",
+         "traffic.flow_veh_h"),  # on the longest road there is
     ],
 )  # fmt: skip
 def test_found_crashes(tmp_path, text, field):

@@ -160,3 +160,69 @@ def test_a_dangling_link_as_out_is_bad_input(tmp_path, capsys):
     scenario = straight_scenario(tmp_path, "s", duration_s=5.0)
     assert run_cli("run", str(scenario), "--out", str(link)) == 2
     assert one_line(capsys) == f"error: {link}: --out: exists and is not a directory\n"
+
+
+def _run_outputs(out, *names: str) -> None:
+    """Run folders as a run writes them (no SUMO needed to report on them)."""
+    for name in names:
+        (out / name).mkdir(parents=True)
+        (out / name / "summary.json").write_text('{"collisions": 0}')
+        (out / name / "timeseries.csv").write_text("time_s,vehicle\n0,ego\n")
+
+
+def _files(folder) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.mark.parametrize("name", ["report.md", "report.html"])
+def test_report_leaves_the_users_report_alone(tmp_path, capsys, name):
+    _run_outputs(tmp_path, "a")
+    (tmp_path / name).write_text("MY OWN NOTES\n")
+    before = _files(tmp_path)
+    assert run_cli("report", str(tmp_path)) == 2
+    assert one_line(capsys) == (
+        f"error: {tmp_path / name}: file: exists and was not written by this tool (it is left "
+        "as it is); move it away and run again\n"
+    )
+    assert _files(tmp_path) == before  # nothing written, the user's file included
+
+
+def test_report_replaces_its_own_report(tmp_path, capsys):
+    _run_outputs(tmp_path, "a")
+    assert run_cli("report", str(tmp_path)) == 0
+    _run_outputs(tmp_path, "b")
+    assert run_cli("report", str(tmp_path)) == 0
+    assert "\n| b | " in (tmp_path / "report.md").read_text()
+    assert "<td>b</td>" in (tmp_path / "report.html").read_text()
+
+
+def test_batch_and_reproduce_leave_the_users_tables_alone(tmp_path, capsys):
+    straight_scenario(tmp_path, "s", duration_s=2.0)
+    grid = tmp_path / "grid.toml"
+    grid.write_text('scenarios = ["s.toml"]\n')
+    out = tmp_path / "out"
+    out.mkdir()
+    for name, command in (
+        ("summary.csv", ["batch", str(grid), "--out", str(out)]),
+        ("claims.json", ["reproduce", "--out", str(out)]),
+        ("report.html", ["reproduce", "--out", str(out)]),
+    ):
+        (out / name).write_text("my,data\n")
+        assert run_cli(*command) == 2, command
+        assert one_line(capsys).startswith(
+            f"error: {out / name}: file: exists and was not written by this tool"
+        )
+        assert _files(out) == {name: b"my,data\n"}  # nothing ran, nothing was written
+        (out / name).unlink()
+
+
+@pytest.mark.sumo
+def test_batch_replaces_its_own_summary_csv(tmp_path, capsys):
+    straight_scenario(tmp_path, "s", duration_s=2.0, controller="sumo:ACC")
+    grid = tmp_path / "grid.toml"
+    grid.write_text('scenarios = ["s.toml"]\n')
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "summary.csv").write_text("scenario,status,resumed,error\nold,ok,False,\n")
+    assert run_cli("batch", str(grid), "--out", str(out), "--workers", "1") == 0
+    assert (out / "summary.csv").read_text().splitlines()[1].startswith("s,ok,False,")

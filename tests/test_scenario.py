@@ -110,6 +110,16 @@ BAD = [
         "road.kind: must be one of 'straight', 'curved', 'net'",
     ),
     ("lanes_zero", _replace("lanes = 2", "lanes = 0"), "road.lanes: must be > 0"),
+    (
+        "road_too_long",
+        _replace("length_m = 3000.0", "length_m = 1e12"),
+        "road.length_m: must be at most 1000000 m, got 1000000000000.0",
+    ),
+    (
+        "curve_too_long",
+        _replace('kind = "straight"', 'kind = "curved"\nlead_in_m = 2e6'),
+        "road.lead_in_m: makes the road 2002071 m long (lead_in_m + arc + run_out_m); it must be",
+    ),
     ("lanes_float", _replace("lanes = 2", "lanes = 2.5"), "road.lanes: must be an integer"),
     (
         "ego_lane",
@@ -181,6 +191,16 @@ BAD = [
         "driven_with_profile",
         VALID + 'controller = "cavoid"\nspeed_profile = [[0, 36]]\n',
         "vehicle[0].speed_profile: is for vehicles without a controller",
+    ),
+    (
+        "profile_empty",
+        VALID + "speed_profile = []\n",
+        "vehicle[0].speed_profile: is an empty list; leave it out to drive at speed_kmh throughout",
+    ),
+    (
+        "lane_changes_empty",
+        VALID + "lane_changes = []\n",
+        "vehicle[0].lane_changes: is an empty list; leave it out for no lane change",
     ),
     (
         "vehicle_controller",

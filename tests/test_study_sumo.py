@@ -416,6 +416,16 @@ BAD = [
      "sumo.options[0]: '--end' is set by the tool"),
     ('config = "m.sumocfg"\n[control]\nvtypes = ["bicycle"]',
      "control.vtypes: selects no vehicle type the route files use (they use: car, truck)"),
+    ('config = "m.sumocfg"\n[control]\nvtypes = []',
+     "control.vtypes: is an empty list; leave it out to draw among every road motor vehicle"),
+    # an option SUMO does not know: SUMO's reason, and the option it is in
+    ('config = "m.sumocfg"\noptions = ["--no-such-option"]',
+     "sumo.options[0]: SUMO cannot load it: On processing option '--no-such-option': No option "
+     "with the name 'no-such-option' exists."),
+    ('config = "m.sumocfg"\noptions = ["--lateral-resolution", "0.8", '
+     '"--device.rerouting.probabilty", "0.5"]',
+     "sumo.options[2]: SUMO cannot load it: On processing option '--device.rerouting.probabilty': "
+     "No option with the name 'device.rerouting.probabilty' exists."),
 ]  # fmt: skip
 
 

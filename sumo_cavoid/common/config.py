@@ -125,7 +125,9 @@ def build(cls: type[T], table: Mapping[str, Any] | None, where: str) -> T:
     Raises
     ------
     ConfigError
-        On an unknown key, a value of the wrong type, or a range check of ``cls.problems()``.
+        On an unknown key, a value of the wrong type, an empty list for a field of
+        ``cls.NOT_EMPTY`` (field -> what to write instead), or a range check of
+        ``cls.problems()``.
     """
     table = {} if table is None else table
     if not isinstance(table, Mapping):
@@ -133,6 +135,9 @@ def build(cls: type[T], table: Mapping[str, Any] | None, where: str) -> T:
     hints, names = _fields_of(cls)
     check_keys(table, names, where)
     values = {k: coerce(v, hints[k], join(where, k)) for k, v in table.items()}
+    for key, hint in getattr(cls, "NOT_EMPTY", {}).items():  # [] would mean the key left out
+        if key in values and not values[key]:
+            raise ConfigError(join(where, key), f"is an empty list; {hint}")
     obj = cls(**values)
     problems = getattr(obj, "problems", None)
     if problems is not None:

@@ -10,7 +10,7 @@ import bisect
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -83,6 +83,10 @@ class Vehicle:
     controller: str = ""  # "": follows speed_profile; else driven like the ego ("cavoid", ...)
     set_speed_kmh: float | None = None  # v_des of a driven vehicle; default: speed_kmh
     depart_s: float = 0.0  # > 0: enters at the road's start then (gap_m is not used)
+    NOT_EMPTY: ClassVar[dict[str, str]] = {
+        "speed_profile": "leave it out to drive at speed_kmh throughout",
+        "lane_changes": "leave it out for no lane change",
+    }
 
     @property
     def set_speed_mps(self) -> float:

@@ -17,6 +17,9 @@ from sumo_cavoid.common import config
 
 EDGE_ID = "road"
 ARC_STEP_M = 1.0  # shape-point spacing on arcs: the heading changes by ARC_STEP_M / R per point
+# a built-in road's length along its centre line, at most: the road's geometry and the route's
+# lane map are sampled along it (per metre), which beyond this no longer fits in memory
+MAX_LENGTH_M = 1e6
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,8 @@ class Road:
         out = config.positive(self, "lanes", "lane_width_m", "length_m", "arc_deg")
         out += config.within(self, "lanes", 1, 8) + config.within(self, "lane_width_m", 2.0, 6.0)
         out += config.non_negative(self, "lead_in_m", "run_out_m")
+        if self.kind == "straight" and not self.length_m <= MAX_LENGTH_M:
+            out.append(("length_m", f"must be at most {MAX_LENGTH_M:.0f} m, got {self.length_m!r}"))
         if self.kind == "curved":
             if abs(self.radius_m) < 20.0:
                 out.append(
@@ -46,6 +51,14 @@ class Road:
             elif abs(self.radius_m) <= self.lanes * self.lane_width_m:
                 out.append(("radius_m", "must exceed the road's total width"))
             out += config.within(self, "arc_deg", 0.0, 350.0)
+            if not out and not self.route_length_m <= MAX_LENGTH_M:
+                parts = {"lead_in_m": self.lead_in_m, "run_out_m": self.run_out_m,
+                         "radius_m": abs(self.radius_m) * math.radians(self.arc_deg)}  # fmt: skip
+                out.append((
+                    max(parts, key=parts.__getitem__),
+                    f"makes the road {self.route_length_m:.0f} m long (lead_in_m + arc + "
+                    f"run_out_m); it must be at most {MAX_LENGTH_M:.0f} m",
+                ))  # fmt: skip
         if self.kind == "net":
             if not self.net_file:
                 out.append(("net_file", "is required when kind = 'net'"))

@@ -17,7 +17,7 @@ import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from sumo_cavoid.common import config
 from sumo_cavoid.common.config import ConfigError
@@ -76,6 +76,9 @@ class Control:
     compensation: Literal["map", "exact", "paper", "none"] = "map"  # along each vehicle's route
     actuation: Literal["plant", "lag", "ideal"] = "plant"
     lane_width_m: float = 3.2  # SUMO's default lane width: the target corridor's width
+    NOT_EMPTY: ClassVar[dict[str, str]] = {
+        "vtypes": "leave it out to draw among every road motor vehicle"
+    }
 
     def problems(self) -> list[tuple[str, str]]:
         out = config.within(self, "share", 0.0, 1.0)

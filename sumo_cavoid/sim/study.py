@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -115,13 +116,44 @@ def start(study: Study, work_dir: Path, backend: Backend = "libsumo") -> Simulat
         except Exception as e:  # SUMO refused the user's files: its own message is the error
             log = work_dir / LOG_FILE
             text = said() + "\n" + (log.read_text(errors="replace") if log.exists() else "")
-            errors = [line.strip()[len("Error:"):].strip() for line in text.splitlines()
-                      if line.strip().startswith("Error:")]  # fmt: skip
-            message = "; ".join(dict.fromkeys(errors)) or str(e) or type(e).__name__
-            field = "sumo.config" if study.config_file is not None else "sumo"
+            errors = _load_errors(text)
+            message = "; ".join(errors) or str(e) or type(e).__name__
+            field = _field_at_fault(study, errors)
             raise ScenarioError(str(study.path), field, f"SUMO cannot load it: {message}") from None
     tmp = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
     return StudySimulation(api, study.step_s, work_dir / SSM_FILE, tmp, study.net_file)
+
+
+def _load_errors(text: str) -> list[str]:
+    """SUMO's errors in its output ``text``, once each: an ``Error:`` line with the indented
+    lines after it, which hold the reason (``On processing option '--x':`` / `` No option with
+    the name 'x' exists.``)."""
+    errors: list[str] = []
+    reason = False  # the lines after an error, while they are indented
+    for line in text.splitlines():
+        if line.lstrip().startswith("Error:"):
+            errors.append(line.lstrip()[len("Error:") :].strip())
+            reason = True
+        elif reason and line[:1].isspace() and line.strip():
+            errors[-1] = f"{errors[-1]} {line.strip()}"
+        else:
+            reason = False
+    return list(dict.fromkeys(errors))
+
+
+# how SUMO names an option it cannot take: "On processing option '--x'", "While processing
+# option 'x'", and the value left over after an unknown one: "The parameter 'v' is not allowed"
+_OPTION_AT_FAULT = re.compile(r"processing option '-*([^']*)'|The parameter '([^']*)' is not")
+
+
+def _field_at_fault(study: Study, errors: list[str]) -> str:
+    """The study's field SUMO's ``errors`` point at: ``sumo.options[i]`` for an option of the
+    study's own, else the files SUMO read."""
+    named = {g for m in _OPTION_AT_FAULT.finditer(" ".join(errors)) for g in m.groups() if g}
+    for i, option in enumerate(study.options):
+        if option in named or (option.startswith("-") and option.lstrip("-") in named):
+            return f"sumo.options[{i}]"
+    return "sumo.config" if study.config_file is not None else "sumo"
 
 
 @contextlib.contextmanager

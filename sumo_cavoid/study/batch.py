@@ -334,13 +334,17 @@ def run_batch(
     """Run ``jobs`` and write ``out_dir/summary.csv``; rows in the order of ``jobs``.
 
     Raises :class:`ScenarioError` before anything is written when ``scheduler`` cannot be
-    reached or another batch holds the lock of ``out_dir`` (:mod:`sumo_cavoid.study.lock`).
+    reached or another batch holds the lock of ``out_dir`` (:mod:`sumo_cavoid.study.lock`),
+    and :class:`FileExistsError` when a ``summary.csv`` there is not this tool's.
     ``on_plan`` is told, before the first run starts, how many runs will run and which finished
     ones run again.
     """
     from sumo_cavoid.study import lock
-    from sumo_cavoid.study.results import run_dir_problem, write_csv
+    from sumo_cavoid.study.results import own_file_problem, run_dir_problem, write_csv
 
+    problem = own_file_problem(out_dir / "summary.csv")
+    if problem:  # the user's file: the batch would replace it as it ends
+        raise FileExistsError(problem)
     with contextlib.ExitStack() as stack:
         client = stack.enter_context(connect(scheduler)) if scheduler else None
         stale_lock = stack.enter_context(lock.hold(out_dir))

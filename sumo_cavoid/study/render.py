@@ -13,6 +13,7 @@ from typing import Any
 import pandas as pd
 
 from sumo_cavoid.study.claims import PAPER_RUNS, Claim
+from sumo_cavoid.study.results import OWN_MARK
 from sumo_cavoid.study.rundir import RunSet, is_paper_set
 
 # The columns of the per-run table in the report (all summary fields go to summary.csv).
@@ -122,7 +123,7 @@ def render_markdown(
     """
     paper = is_paper_set(runs)
     fields = TABLE_FIELDS if paper else TABLE_FIELDS + FLEET_FIELDS
-    lines = ["# " + _title(runs, out_dir.name), "", _intro(claim_list, runs), ""]
+    lines = [OWN_MARK, "# " + _title(runs, out_dir.name), "", _intro(claim_list, runs), ""]
     if runs.failed:
         lines += ["**Failed runs:**", ""]
         lines += [f"- `{n}`: {_md_escape(e)}" for n, e in runs.failed.items()]
@@ -203,6 +204,7 @@ def render_html(claim_list: list[Claim], runs: RunSet, figs: list[tuple[str, Pat
     title = _title(runs, "this directory")
     parts = [
         "<!DOCTYPE html>",
+        OWN_MARK,
         '<html lang="en"><head><meta charset="utf-8">',
         f"<title>sumo_cavoid: {e(title)}</title>",
         f"<style>{_CSS}</style></head><body>",

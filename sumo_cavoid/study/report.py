@@ -47,6 +47,9 @@ def write_report(out_dir: Path) -> list[Claim]:
     """
     out_dir = Path(out_dir)
     runs = load_dir(out_dir)
+    problem = results.own_files_problem(out_dir, _written(runs))
+    if problem:  # a user's file of one of these names: nothing is written
+        raise FileExistsError(problem)
     if not is_paper_set(runs):  # a batch or a study: its runs and the fleet's figures
         figs = []
         if runs.studies:  # a sweep of study runs: its measures against the swept value
@@ -65,6 +68,17 @@ def write_report(out_dir: Path) -> list[Claim]:
     results.write_text(out_dir / "report.md", render_markdown(claim_list, runs, figs, out_dir))
     results.write_text(out_dir / "report.html", render_html(claim_list, runs, figs))
     return claim_list
+
+
+PAPER_FILES = ("claims.json", "summary.csv", "report.md", "report.html")  # beside the paper's runs
+
+
+def _written(runs: RunSet) -> tuple[str, ...]:
+    """The files of ``results.OPENINGS`` that :func:`write_report` replaces when they are there
+    (beside other runs than the paper's, a ``summary.csv`` that is there is kept, not replaced)."""
+    if is_paper_set(runs):
+        return PAPER_FILES
+    return (("sweep.csv",) if runs.studies else ()) + ("report.md", "report.html")
 
 
 def draw_figures(runs: RunSet, fig_dir: Path) -> list[tuple[str, Path]]:

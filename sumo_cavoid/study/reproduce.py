@@ -119,8 +119,16 @@ def run_all(
     -------
     ReproduceResult
         Its ``exit_status`` is 1 when any run failed, else 0.
+
+    Raises
+    ------
+    FileExistsError
+        Before any run, when a file of the user's has the name of one written beside the runs.
     """
     out_dir = Path(out_dir)
+    problem = results.own_files_problem(out_dir, (META_FILE, *report.PAPER_FILES))
+    if problem:
+        raise FileExistsError(problem)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     outcomes: dict[str, RunOutcome] = {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import json
 import os
@@ -63,6 +64,41 @@ STUDY_FILES = frozenset(
     ("summary.json", "study.json", "tripinfo.xml", "sumo.log", "model_types.add.xml", "ssm.xml",
      "sumo_outputs")
 )  # fmt: skip
+
+
+# A file a command writes beside the runs is this tool's when it opens as the tool writes it: a
+# table with its first columns, a JSON file with its first key, report.md and report.html with
+# OWN_MARK (a comment no reader shows). Any other file of such a name is the user's, and is left
+# as it is (own_file_problem).
+OWN_MARK = "<!-- written by sumo-cavoid: `sumo-cavoid report DIR` rewrites this file -->"
+OPENINGS = {
+    "summary.csv": "scenario,status,",
+    "sweep.csv": "line,x,measure,class,",
+    "claims.json": '[\n  {\n    "id": ',
+    "reproduce.json": '{\n  "runs": ',
+    "report.md": OWN_MARK + "\n",
+    "report.html": "<!DOCTYPE html>\n" + OWN_MARK + "\n",
+}
+
+
+def own_file_problem(path: Path) -> str | None:
+    """Why ``path``, a file of :data:`OPENINGS`, must not be replaced (one line), or None."""
+    if not path.exists() and not path.is_symlink():
+        return None
+    opening = OPENINGS[path.name].encode()
+    if path.is_file() and not path.is_symlink():
+        with contextlib.suppress(OSError), path.open("rb") as f:  # (CRLF: written on Windows)
+            if f.read(2 * len(opening)).replace(b"\r\n", b"\n").startswith(opening):
+                return None
+    return (
+        f"{path}: file: exists and was not written by this tool (it is left as it is); "
+        "move it away and run again"
+    )
+
+
+def own_files_problem(out: Path, names: Iterable[str]) -> str | None:
+    """The first of :func:`own_file_problem` for the files ``names`` under ``out``, or None."""
+    return next(filter(None, (own_file_problem(out / name) for name in names)), None)
 
 
 def out_dir_problem(out: Path, names: Iterable[str] = ()) -> str | None:
