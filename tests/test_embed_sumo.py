@@ -283,3 +283,59 @@ def test_a_driver_refuses_what_it_cannot_drive_with(road):
             plug.step()
     finally:
         api.close()
+
+
+def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
+    """A car stands on the first edge; SUMO teleports the driven car queued behind it onto the
+    next edge (``--time-to-teleport 2``), putting it back at speed. The driver takes it on
+    again when it is back, its controller restarted at the speed SUMO gave it (a second later
+    SUMO delivers every command), and nothing collides."""
+    root = tmp_path
+    (root / "t.nod.xml").write_text(
+        '<nodes><node id="A" x="0" y="0"/><node id="B" x="600" y="0"/>'
+        '<node id="C" x="2000" y="0"/></nodes>'
+    )
+    (root / "t.edg.xml").write_text(
+        '<edges><edge id="AB" from="A" to="B" numLanes="1" speed="20"/>'
+        '<edge id="BC" from="B" to="C" numLanes="1" speed="20"/></edges>'
+    )
+    (root / "t.rou.xml").write_text(
+        '<routes><vType id="car" sigma="0"/><route id="r" edges="AB BC"/>'
+        '<vehicle id="block" type="car" route="r" depart="0" departSpeed="10">'
+        '<stop lane="AB_0" endPos="300" duration="1000"/></vehicle>'
+        '<vehicle id="f0" type="car" route="r" depart="5" departSpeed="10"/></routes>'
+    )
+    subprocess.run(
+        [sumo_binary("netconvert"), "-n", "t.nod.xml", "-e", "t.edg.xml", "-o", "t.net.xml"],
+        cwd=root, env=sumo_env(), check=True, capture_output=True,
+    )  # fmt: skip
+    api = libsumo()
+    api.start([sumo_binary("sumo"), "-n", str(root / "t.net.xml"), "-r", str(root / "t.rou.xml"),
+               "--step-length", f"{STEP_S:g}", "--no-step-log", "true", "--no-warnings", "true",
+               "--collision.action", "warn", "--time-to-teleport", "2"])  # fmt: skip
+    gone = back = None
+    delivered, collisions = [], 0
+    try:
+        driver = Driver.attach(api)
+        driver.add("f0")
+        commanded = None
+        while api.simulation.getTime() < 120.0 and "f0" not in api.simulation.getArrivedIDList():
+            api.simulationStep()
+            t = api.simulation.getTime()
+            collisions += len(api.simulation.getCollisions())
+            here = "f0" in api.vehicle.getIDList()
+            if gone is None and api.simulation.getEndingTeleportNumber():
+                gone = t
+            if here and commanded is not None and back is not None:
+                delivered.append(abs(api.vehicle.getSpeed("f0") - commanded))
+            step = driver.step()
+            if gone is not None and back is None and "f0" in step.ids:
+                back = t  # driven again
+            commanded = dict(zip(step.ids, step.speed_mps.tolist(), strict=True)).get("f0")
+    finally:
+        api.close()
+    assert gone is not None  # SUMO teleported it
+    assert back is not None and back - gone < 1.0
+    assert collisions == 0
+    # SUMO limits the first steps after putting it back, then delivers every command exactly
+    assert len(delivered) > 100 and max(delivered[10:]) < 1e-6

@@ -225,7 +225,7 @@ ROUNDABOUT = {
 def test_an_entry_merging_into_a_roundabout_yields_to_the_ring(tmp_path_factory, tmp_path):
     """A vehicle on the ring crossing an entry is SUMO's "leader" of the entering car from
     another internal lane, by right of way, before the controller's path holds it: SUMO's
-    junction model keeps that one (run/embed.py, ``_in_path``; docs/studies.md section 5). Every
+    junction model keeps that one (run/embed.py, ``_not_merging``; docs/studies.md section 5). Every
     vehicle driven by cavoid, four minutes of flows from three arms: no collision (with SUMO's
     car following ignoring every lane leader, these runs had one junction collision in each of
     two seeds)."""

@@ -44,7 +44,7 @@ def _on_straight_map(points_xy, lane_width_m=3.2):
 def _bodies(front_xy, heading_rad, length_m, width_m):
     x, y = np.asarray(front_xy, dtype=float).T
     zero = np.zeros(1)
-    return Bodies(zero, zero, zero, x, y, np.asarray(heading_rad, float),
+    return Bodies(zero, zero, zero, np.full(1, 1.8), x, y, np.asarray(heading_rad, float),
                   np.asarray(length_m, float), np.asarray(width_m, float))  # fmt: skip
 
 
@@ -77,11 +77,14 @@ def test_a_body_turned_into_the_path_is_a_candidate_before_its_nearest_point_is(
 
 
 @pytest.mark.parametrize("mode", ["none", "exact", "map"])
-def test_an_object_moving_against_the_path_is_no_target(mode):
-    # two cars 30 m ahead on the path, one facing the ego (its front bumper nearest) and one
-    # driving away (its rear bumper nearest, 4.5 m nearer than its front)
-    det, placement = _on_straight_map([(30.0, 0.0), (45.5, 0.0)])
-    bodies = _bodies([(30.0, 0.0), (50.0, 0.0)], [math.pi, 0.0], [4.5, 4.5], [1.8, 1.8])
+def test_an_object_moving_against_the_path_is_a_target_only_in_the_egos_way(mode):
+    # Two 1.8 m wide cars centred 2.4 m left of the path, their right sides 1.5 m left of it:
+    # inside the +-1.6 m lane corridor, outside the ego's half width 0.9 m and the 0.3 m
+    # clearance. The one facing the ego (its front bumper's right corner nearest, 30 m ahead)
+    # passes alongside; the one driving away (its rear bumper's, 40 m ahead) is followed.
+    # Straight in the ego's way, 20 m ahead, a car facing it is the target.
+    det, placement = _on_straight_map([(30.0, 1.5), (40.0, 1.5)])
+    passing = _bodies([(30.0, 2.4), (44.5, 2.4)], [math.pi, 0.0], [4.5, 4.5], [1.8, 1.8])
     place = placement if mode == "map" else None
     road = "exact" if mode == "map" else mode
     for compiled in (True, False):
@@ -89,10 +92,18 @@ def test_an_object_moving_against_the_path_is_no_target(mode):
                                                             compiled=compiled)  # fmt: skip
         assert plain.index.tolist() == [0]  # the nearest point alone: the oncoming car
         sel = TargetTracker(1, SensorParams(), DT).update(
-            det, 0.0, road, 3.2, placement=place, bodies=bodies, compiled=compiled
+            det, 0.0, road, 3.2, placement=place, bodies=passing, compiled=compiled
         )
         assert sel.index.tolist() == [1]
-        assert sel.gap_m[0] == pytest.approx(45.5)
+        assert sel.gap_m[0] == pytest.approx(40.0)
+    det, placement = _on_straight_map([(20.0, 0.0), (40.0, 1.5)])
+    in_the_way = _bodies([(20.0, 0.0), (44.5, 2.4)], [math.pi, 0.0], [4.5, 4.5], [1.8, 1.8])
+    for compiled in (True, False):
+        sel = TargetTracker(1, SensorParams(), DT).update(
+            det, 0.0, road, 3.2, placement=placement if mode == "map" else None,
+            bodies=in_the_way, compiled=compiled,
+        )  # fmt: skip
+        assert sel.index.tolist() == [0]
 
 
 # --- select_targets -----------------------------------------------------------------------------

@@ -100,12 +100,13 @@ def test_compiled_tracker_equals_the_numpy_reference(mode, with_speed, with_map,
             k = det.ego.size
             placement = Placement(det.rho_m * np.cos(det.theta_rad), scene.rng.normal(0, 2, k),
                                   np.full(k, 3.5), scene.rng.random(k) < 0.5,
-                                  scene.rng.normal(0, 0.3, k))  # fmt: skip
+                                  scene.rng.normal(0, 0.3, k),
+                                  scene.rng.normal(0, 0.5, n))  # fmt: skip
         bodies = None
         if with_bodies:  # turned bodies, a few of them against the path
             r, o = scene.rng, n + m
             bodies = Bodies(r.normal(0, 50, n), r.normal(0, 5, n), r.normal(0, 0.1, n),
-                            r.normal(0, 50, o), r.normal(0, 5, o),
+                            r.uniform(1.6, 2.0, n), r.normal(0, 50, o), r.normal(0, 5, o),
                             np.where(r.random(o) < 0.2, np.pi, r.normal(0, 0.5, o)),
                             r.uniform(3, 12, o), r.uniform(1.6, 2.6, o))  # fmt: skip
         args = (det, curvature, mode, 3.5, speed if with_speed else None, ids, placement)

@@ -198,8 +198,8 @@ class CavoidController:
             placement, rate = self._placement(obs.lane_map, world, i, heading, detections, speed)
             detections = replace(detections, rho_rate_mps=rate)
         width = self._full("lane_width", cfg.lane_width_m)
-        bodies = Bodies(world.x_m[i], world.y_m[i], heading, world.x_m, world.y_m,
-                        world.heading_rad, world.length_m, world.width_m)  # fmt: skip
+        bodies = Bodies(world.x_m[i], world.y_m[i], heading, world.width_m[i], world.x_m,
+                        world.y_m, world.heading_rad, world.length_m, world.width_m)  # fmt: skip
         sel = self.tracker.update(detections, c, self._yaw_mode, width, speed, world.ids, placement,
                                   bodies=bodies)  # fmt: skip
         if timer is not None:
@@ -274,8 +274,8 @@ class CavoidController:
         floats, ints = _act(
             pairs[0], pairs[1], values[0], values[1], rate, c, mode,
             self._full("lane_width", cfg.lane_width_m), place.along_m, place.lateral_m,
-            place.width_m, place.mapped, place.heading_rad, ex, ey, heading, ox, oy, oh, olen,
-            owid, prev, tracker._gap, tracker._rate, tracker._lateral,
+            place.width_m, place.mapped, place.heading_rad, place.ego_lateral_m, ex, ey, heading,
+            owid[i], ox, oy, oh, olen, owid, prev, tracker._gap, tracker._rate, tracker._lateral,
             tracker._target_speed, tracker._unseen_s, speed, tracker.dt_s,
             tracker.params.target_hold_s,
             cfg.planner.leader_model == "constant_accel", self.leader_speed, self.leader_accel,
@@ -328,19 +328,25 @@ class CavoidController:
         their range rates as rates along the path (:func:`_along_path_rate`).
 
         A detection goes back to the network frame through the radar's own pose; the ego's
-        place on its path is SUMO's lane and lane position (its front bumper's).
+        place on its path is SUMO's lane and lane position (its front bumper's), and its offset
+        from the path is its front bumper's, placed with the detections (off the lane's centre
+        in the sublane model).
         """
         lane_ids = world.lane_id
         lane = lane_map.lookup([lane_ids[r] for r in i.tolist()])
-        e = det.ego
+        e, k, n = det.ego, det.ego.size, i.size
         bearing = heading_rad[e] + det.theta_rad
-        px = world.x_m[i][e] + det.rho_m * np.cos(bearing)
-        py = world.y_m[i][e] + det.rho_m * np.sin(bearing)
-        along, lateral, width, path_rad = lane_map.place(
-            lane, world.lane_pos_m[i], e, px, py, det.rho_m
-        )
+        ex, ey = world.x_m[i], world.y_m[i]
+        px = np.concatenate((ex[e] + det.rho_m * np.cos(bearing), ex))
+        py = np.concatenate((ey[e] + det.rho_m * np.sin(bearing), ey))
+        placed = lane_map.place(
+            lane, world.lane_pos_m[i], np.concatenate((e, np.arange(n))), px, py,
+            np.concatenate((det.rho_m, np.zeros(n))),
+        )  # fmt: skip
+        along, lateral, width, path_rad = (values[:k] for values in placed)
         mapped = lane[e] >= 0
-        return Placement(along, lateral, width, mapped, path_rad), _along_path_rate(
+        ego_lateral = placed[1][k:]
+        return Placement(along, lateral, width, mapped, path_rad, ego_lateral), _along_path_rate(
             det.rho_rate_mps, det.theta_rad, bearing, path_rad, speed[e], mapped
         )
 
@@ -465,7 +471,7 @@ def _command(accel, target, gap, rate, d_des, a_des, throttle, brake, mode, late
 
 
 _NO_PLACEMENT = Placement(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool),
-                          np.zeros(0))  # fmt: skip
+                          np.zeros(0), np.zeros(0))  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -498,7 +504,8 @@ def _sense(
 @njit(cache=True, nogil=True, error_model="numpy")
 def _act(
     ego, obj, rho, theta, rho_rate, c, mode, width, map_along, map_lateral, map_width, mapped,
-    map_heading, rx, ry, rh, bx, by, bh, blen, bwid, prev, last_gap, last_rate, last_lateral,
+    map_heading, ego_lateral, rx, ry, rh, ew, bx, by, bh, blen, bwid, prev, last_gap, last_rate,
+    last_lateral,
     last_speed, last_unseen, v_ego, dt, hold_s,
     const_accel, leader_speed, leader_accel, step_s, alpha, beta,
     v_des, mu, prev_a_des, risk_latched, plan_k,
@@ -516,7 +523,8 @@ def _act(
     n = c.size
     col, held, tracked = _track_kernel(
         ego, obj, rho, theta, rho_rate, c, mode, width, map_along, map_lateral, map_width,
-        mapped, map_heading, rx, ry, rh, bx, by, bh, blen, bwid, prev, last_gap, last_rate,
+        mapped, map_heading, ego_lateral, rx, ry, rh, ew, bx, by, bh, blen, bwid, prev, last_gap,
+        last_rate,
         last_lateral, last_speed, last_unseen, v_ego, dt,
         hold_s,
     )  # fmt: skip

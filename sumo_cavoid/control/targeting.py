@@ -4,11 +4,12 @@ Each step, every ego's detections are placed relative to its predicted path by t
 distance compensation (``geometry.path_coordinates``, or the lane map's path given as a
 :class:`Placement`); an object is a candidate when it is ahead and in the corridor of half a
 lane width either side of the path (its nearest point; on the lane map's path, given its
-:class:`Bodies`, any part of its body) and, given its :class:`Bodies`, moves the path's way
-(docs/method.md section 2); the target is the nearest candidate by along-path distance, chosen
-as an argmin over the stacked candidates (data, not branches, as openpilot's lead selection). A :class:`TargetTracker` holds a target
-through a short dropout by predicting its gap forward. Also here: the summary figures
-``target_switches`` and ``target_agreement`` of docs/outputs.md section 2.
+:class:`Bodies`, any part of its body; for an object moving against the path, the ego's own
+width); docs/method.md section 2. The target is the nearest candidate by along-path distance,
+chosen as an argmin over the stacked candidates (data, not branches, as openpilot's lead
+selection). A :class:`TargetTracker` holds a target through a short dropout by predicting its
+gap forward. Also here: the summary figures ``target_switches`` and ``target_agreement`` of
+docs/outputs.md section 2.
 """
 
 from __future__ import annotations
@@ -102,17 +103,19 @@ class Placement(NamedTuple):
     width_m: NDArray[np.float64]
     mapped: NDArray[np.bool_]
     heading_rad: NDArray[np.float64] = np.zeros(0)  # the path's direction at the foot
+    ego_lateral_m: NDArray[np.float64] = np.zeros(0)  # (n,) each ego's own offset from its path
 
 
 class Bodies(NamedTuple):
     """The radar's pose per ego and every object's box, network frame (``sim.World``'s
-    columns): with them an object moving against the path is no target, and on the lane map's
-    path an object is in the corridor when any part of its body is, not only its nearest point
-    (docs/method.md section 2)."""
+    columns): with them an object moving against the path is a target only in the ego's own
+    way, and on the lane map's path an object is in the corridor when any part of its body is,
+    not only its nearest point (docs/method.md section 2)."""
 
     radar_x_m: NDArray[np.float64]  # (n,) the ego's front bumper, where the radar sits
     radar_y_m: NDArray[np.float64]
     radar_heading_rad: NDArray[np.float64]  # (n,) the direction the detections' bearings are from
+    ego_width_m: NDArray[np.float64]  # (n,)
     x_m: NDArray[np.float64]  # (m,) each object's front bumper centre
     y_m: NDArray[np.float64]
     heading_rad: NDArray[np.float64]
@@ -156,7 +159,12 @@ class Selection:
 
 _NONE = np.zeros(0)
 _NO_PLACEMENT = Placement(_NONE, _NONE, _NONE, np.zeros(0, dtype=bool))
-_NO_BODIES = Bodies(*(_NONE,) * 8)
+_NO_BODIES = Bodies(*(_NONE,) * 9)
+# The ego's own way: its half width and this much either side of it. Any part of a body in it
+# makes a candidate (a truck turned toward the path at a lane drop); an object moving against the
+# path is a candidate only there (a car turning across the path, one standing in it), not when it
+# will pass alongside.
+PASSING_CLEARANCE_M = 0.3
 
 
 class TargetTracker:
@@ -311,7 +319,8 @@ class TargetTracker:
             col, held, (gap, rate, lat, target_speed, unseen_s, *last) = _track_kernel(
                 d.ego, d.obj, d.rho_m, d.theta_rad, d.rho_rate_mps, c,
                 COMPENSATION_MODES.index(mode), w, p.along_m,
-                p.lateral_m, p.width_m, p.mapped, p.heading_rad, *(bodies or _NO_BODIES), prev,
+                p.lateral_m, p.width_m, p.mapped, p.heading_rad, p.ego_lateral_m,
+                *(bodies or _NO_BODIES), prev,
                 self._gap, self._rate, self._lateral, self._target_speed, self._unseen_s,
                 _NONE if v_ego is None else v_ego, self.dt_s,
                 self.params.target_hold_s,
@@ -353,15 +362,22 @@ class TargetTracker:
             psi = b.radar_heading_rad[i] + (c[i] * along_f if mode != "none" else 0.0)
             if placement is not None and placement.heading_rad.size:
                 psi = np.where(mapped, placement.heading_rad, psi)
+            lo, hi, centre = lat_f, lat_f, np.zeros(i.size)
+            if placement is not None and placement.heading_rad.size:
                 bearing = b.radar_heading_rad[i] + detections.theta_rad
-                lo, hi = _body_span(
+                s_lo, s_hi = _body_span(
                     lat_f, psi, b.radar_x_m[i] + detections.rho_m * np.cos(bearing),
                     b.radar_y_m[i] + detections.rho_m * np.sin(bearing), b.x_m[j], b.y_m[j],
                     b.heading_rad[j], b.length_m[j], b.width_m[j],
                 )  # fmt: skip
-                body_in = ok & (lo <= w / 2.0) & (hi >= -w / 2.0) & (along_f > 0.0)
-                inside = np.where(mapped, body_in, inside)
-            inside &= np.cos(b.heading_rad[j] - psi) >= 0.0  # not moving against the path
+                lo, hi = np.where(mapped, s_lo, lo), np.where(mapped, s_hi, hi)
+                if placement.ego_lateral_m.size:
+                    own = placement.ego_lateral_m[i]
+                    centre = np.where(mapped & np.isfinite(own), own, 0.0)
+            way = np.minimum(w / 2.0, b.ego_width_m[i] / 2.0 + PASSING_CLEARANCE_M)
+            in_way = ok & (lo <= centre + way) & (hi >= centre - way) & (along_f > 0.0)
+            along_path = np.cos(b.heading_rad[j] - psi) >= 0.0
+            inside = (inside & along_path) | in_way
         cand = np.flatnonzero(inside)
 
         # The held target's predicted gap: a candidate only if it is not seen this step.
@@ -487,7 +503,7 @@ _body_span_one = njit(cache=True, nogil=True, error_model="numpy", inline="alway
 @njit(cache=True, nogil=True, error_model="numpy")
 def _track_kernel(
     ego, obj, rho, theta, rho_rate, c, mode, w, map_along, map_lateral, map_width, mapped,
-    map_heading, rx, ry, rh, bx, by, bh, blen, bwid, prev,
+    map_heading, ego_lateral, rx, ry, rh, ew, bx, by, bh, blen, bwid, prev,
     last_gap, last_rate, last_lateral, last_speed, last_unseen, v_ego, dt, hold_s,
 ):  # pragma: no cover (compiled)  # fmt: skip
     """:meth:`TargetTracker._select_numpy` detection by detection, then ego by ego (``rx``
@@ -515,6 +531,7 @@ def _track_kernel(
         if whole:
             o = obj[p]
             psi = rh[e] + (ce * along if mode != 0 else 0.0)
+            lo, hi, centre = lateral, lateral, 0.0
             if on_map and map_heading.size:
                 psi = map_heading[p]
                 bearing = rh[e] + theta[p]
@@ -522,8 +539,11 @@ def _track_kernel(
                     lateral, psi, rx[e] + rho[p] * np.cos(bearing),
                     ry[e] + rho[p] * np.sin(bearing), bx[o], by[o], bh[o], blen[o], bwid[o],
                 )  # fmt: skip
-                inside = lo <= width / 2.0 and hi >= -width / 2.0
-            inside = inside and np.cos(bh[o] - psi) >= 0.0
+                if ego_lateral.size and np.isfinite(ego_lateral[e]):
+                    centre = ego_lateral[e]
+            way = min(width / 2.0, ew[e] / 2.0 + PASSING_CLEARANCE_M)
+            in_way = lo <= centre + way and hi >= centre - way
+            inside = (inside and np.cos(bh[o] - psi) >= 0.0) or in_way
         if inside and along > 0.0 and along < best_along[e]:
             best[e], best_along[e], best_lat[e] = p, along, lateral
     col = np.full(n, -1, dtype=np.int64)

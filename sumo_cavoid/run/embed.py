@@ -33,9 +33,10 @@ from sumo_cavoid.sim import lanemap as sim_lanemap
 from sumo_cavoid.sim.study import StudySimulation
 
 LEADER_RANGE_M = 250.0  # how far ahead SUMO's own lane leader is read (the Observation's truth)
-# SUMO's junction model delivered this much less speed than commanded, summed over the steps
-# since the controller last restarted the vehicle: the controller's own state of it (its plant's
-# speed) no longer matches, so it restarts at SUMO's speed (docs/studies.md section 5)
+# SUMO delivered a speed this far from the commanded one, summed over the steps since the
+# controller last restarted the vehicle (less: its junction model held it; more: a teleport put it
+# back): the controller's own state of it (its plant's speed) no longer matches, so it restarts at
+# SUMO's speed (docs/studies.md section 5)
 HELD_SHORTFALL_MPS = 0.5
 
 
@@ -180,10 +181,12 @@ class Driver:
         joined = [v for v in self._members if v in present and v not in kept]
         if kept == self._ids and not joined:
             return  # the usual step: nobody came or went (no per-vehicle work)
+        teleporting = set(self.simulation.api.simulation.getStartingTeleportIDList())
         for vid in self._ids:
-            if vid not in present:  # arrived or teleported away
+            if vid not in present:  # arrived, or teleported: then driven again when it is back
                 self.simulation.let_go(vid)
-                self._members.pop(vid, None)
+                if vid not in teleporting:
+                    self._members.pop(vid, None)
         if self._ids and not can_reindex(self.controller):
             raise TypeError(
                 f"{type(self.controller).__name__} has no reindex: it cannot take vehicles on "
@@ -241,8 +244,9 @@ class Driver:
         if held.any():
             _restart(self.controller, ids, held, speed)
         lane_map = None if self._maps is None else self._maps.of(ids)
-        # SUMO's car following leaves its own leader to us where that leader is in the path
-        sim.ignore_leaders(ids, _in_path(own, index, world, lane_map))
+        # SUMO's car following leaves its own leader to us, but for a merge's right of way
+        exits = None if self._maps is None else self._maps.exits
+        sim.ignore_leaders(ids, _not_merging(own, index, world, lane_map, exits))
         lane_speed = sim.desired_speeds(ids, self._max_speed)
         obs = Observation(
             time_s=world.time_s, step_s=dt, mu=self.mu, ids=ids, index=index, world=world,
@@ -257,8 +261,8 @@ class Driver:
         return DriveStep(world.time_s, ids, accel, speed_next, dict(command.log), obs, tuple(mine))
 
     def _held(self, ids: tuple[str, ...], speed_mps: np.ndarray) -> np.ndarray:
-        """Which vehicles SUMO's junction model has held back by more than
-        :data:`HELD_SHORTFALL_MPS` in all since their last restart (their shortfall restarts)."""
+        """Which vehicles SUMO has moved at other speeds than commanded, by more than
+        :data:`HELD_SHORTFALL_MPS` in all since their last restart (their sum restarts)."""
         sent_ids, sent = self._sent
         before = self._shortfall
         if sent_ids is not ids:  # the group changed: align by id (newcomers were not sent any)
@@ -266,29 +270,41 @@ class Driver:
             known = rows >= 0
             sent = np.where(known, sent[rows] if len(sent) else 0.0, speed_mps)
             before = np.where(known, before[rows] if len(before) else 0.0, 0.0)
-        total = before + np.maximum(sent - speed_mps, 0.0)
+        # SUMO delivers a command exactly unless its junction model cuts it short; a vehicle
+        # faster than commanded was put back by a teleport, and starts afresh as well
+        total = before + np.abs(sent - speed_mps)
         held = total > HELD_SHORTFALL_MPS
         self._shortfall = np.where(held, 0.0, total)
         return held
 
 
-def _in_path(
-    leaders: list[str | None], index: np.ndarray, world: World, lane_map: BoundLaneMap | None
+def _not_merging(
+    leaders: list[str | None],
+    index: np.ndarray,
+    world: World,
+    lane_map: BoundLaneMap | None,
+    exits: Mapping[str, str] | None,
 ) -> list[str | None]:
-    """SUMO's leaders of the driven vehicles (rows ``index`` of ``world``), less those not on
-    the lanes the vehicle drives: a vehicle on another internal lane of a junction, merging
-    into it (a roundabout's ring at its entry, two lanes joining), is SUMO's "leader" by right
-    of way, which SUMO's junction model keeps (docs/studies.md section 5). Without a lane map
-    only the vehicle's own lane counts (every leader on an internal lane stays the controller's)."""
+    """SUMO's leaders of the driven vehicles (rows ``index`` of ``world``), less the merging
+    ones: a vehicle on a junction's internal lane that is not on the vehicle's route but leads
+    into a lane that is (a roundabout's ring at its entry, two approaches joining one exit) is
+    SUMO's "leader" by right of way, which SUMO's junction model keeps (docs/studies.md
+    section 5). Needs the lane map (``compensation = "map"``); without it every leader is the
+    controller's."""
     lanes = world.lane_id
-    if not lanes or lane_map is None:
+    if not lanes or lane_map is None or not exits:
         return leaders
     out = leaders
     rows = world.index(leaders)
     for k, r in enumerate(rows.tolist()):
         if r < 0 or lanes[r] == lanes[index[k]]:
             continue  # no leader, or one in the same lane: the usual case
-        if not lane_map.on_route(k, lanes[r]):
+        beyond = exits.get(lanes[r])  # None: the leader is not inside a junction
+        if (
+            beyond is not None
+            and not lane_map.on_route(k, lanes[r])
+            and lane_map.on_route(k, beyond)
+        ):
             if out is leaders:
                 out = list(leaders)
             out[k] = None
@@ -312,6 +328,7 @@ class _RouteMaps:
 
     def __init__(self, simulation: StudySimulation, net_file: Path) -> None:
         self.simulation, self.net = simulation, net_file
+        self.exits = sim_lanemap.junction_exits(net_file)  # internal lane -> the lane beyond
         self.routes: dict[tuple[str, ...], int] = {}
         self.map: LaneMap | None = None
         self.mapped = 0  # routes on ``map``

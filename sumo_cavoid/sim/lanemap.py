@@ -95,3 +95,26 @@ def lane_map(net_path: Path, route: tuple[str, ...]) -> LaneMap:
     """The lane map of ``route`` on the network ``net_path`` (cached by path and mtime)."""
     net_path = Path(net_path).resolve()
     return _cached(str(net_path), net_path.stat().st_mtime_ns, tuple(route))
+
+
+@functools.lru_cache(maxsize=4)
+def _exits(path: str, mtime_ns: int) -> dict[str, str]:
+    net, out = _read(path, mtime_ns), {}
+    for edge in net.getEdges(withInternal=True):
+        if not edge.getFunction() == "internal":
+            continue
+        for lane in edge.getLanes():
+            nxt = lane
+            while nxt is not None and nxt.getEdge().getFunction() == "internal":
+                conns = nxt.getOutgoing()
+                nxt = conns[0].getToLane() if conns else None
+            if nxt is not None:
+                out[lane.getID()] = nxt.getID()
+    return out
+
+
+def junction_exits(net_path: Path) -> dict[str, str]:
+    """Each junction internal lane of ``net_path`` and the lane beyond the junction it leads
+    into (through the junction's other internal lanes, where a connection is split)."""
+    net_path = Path(net_path).resolve()
+    return _exits(str(net_path), net_path.stat().st_mtime_ns)
