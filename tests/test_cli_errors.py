@@ -34,6 +34,12 @@ def _cases() -> dict[str, tuple[list[str], str]]:
             ["run", "{t}/rou.toml", "--out", "{o}"],
             "error: {t}/rou.toml: road.net_file: ",
         ),
+        # a network that reads as one, but that SUMO refuses: SUMO's own message
+        "scenario net SUMO refuses": (
+            ["run", "{t}/refused.toml", "--out", "{o}"],
+            "error: {t}/refused.toml: road.net_file: SUMO cannot load it: Attribute 'type' in "
+            "definition of junction 'end' is not a valid node type.;",
+        ),
         "scenario a directory": (["run", "{t}", "--out", "{o}"], "error: {t}: "),
         "two scenarios one name": (
             ["run", "{t}/good.toml", "{t}/good.toml", "--out", "{o}"],
@@ -127,6 +133,14 @@ def folder(tmp_path_factory) -> Path:
         text.replace(
             'kind = "straight"\nlanes = 2\nlane_width_m = 4.0\nlength_m = 3000.0',
             'kind = "net"\nnet_file = "routes.net.xml"\nroute = ["road"]',
+        )
+    )
+    net = Path(__file__).resolve().parents[1] / "networks" / "straight.net.xml"
+    (t / "refused.net.xml").write_text(net.read_text().replace('"dead_end"', '"garbage"'))
+    (t / "refused.toml").write_text(
+        text.replace(
+            'kind = "straight"\nlanes = 2\nlane_width_m = 4.0\nlength_m = 3000.0',
+            'kind = "net"\nnet_file = "refused.net.xml"\nroute = ["road"]',
         )
     )
     (t / "dirnet.toml").write_text(

@@ -270,7 +270,18 @@ def test_a_driver_refuses_what_it_cannot_drive_with(road):
         for speed in (-5.0, float("nan"), float("inf")):
             with pytest.raises(ValueError, match="set_speed_mps must be a finite speed >= 0"):
                 driver.add("f0", set_speed_mps=speed)
-        assert driver.ids == ()
+        # ids that are not SUMO's (strings) would wait forever; a speed that is not a number
+        with pytest.raises(TypeError, match="ids must be SUMO vehicle ids \\(str\\), got 5"):
+            driver.add([5])
+        with pytest.raises(TypeError, match="ids must be a vehicle id or an iterable of them"):
+            driver.add(5)
+        for name in ("set_speed_mps", "max_speed_mps"):
+            for value in ("25", True):
+                with pytest.raises(TypeError, match=f"{name} must be a number in m/s, got"):
+                    driver.add("f0", **{name: value})
+        with pytest.raises(TypeError):
+            driver.add(["f0", 7])  # refused whole: f0 is not added either
+        assert driver.ids == () and not driver._members
         driver.add("f0")
         while "f0" not in driver.ids:
             api.simulationStep()

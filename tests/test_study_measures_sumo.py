@@ -58,6 +58,8 @@ def test_drac_behind_a_leader_braking_at_a_known_rate(road, tmp_path):
         route_files = ["brake.rou.xml"]
         end_s = 25.0
         step_s = 0.1
+        [control]
+        share = 0.0
         [measures]
         drac_threshold_mps2 = 0.8
     """)  # fmt: skip
@@ -198,7 +200,8 @@ def test_the_default_study_has_no_ssm_device(merge, tmp_path):
 
 @pytest.mark.parametrize("ssm", ['"some"', "1.5", "true"])
 def test_a_bad_ssm_value_is_one_line(merge, tmp_path, ssm):
-    path = _study(merge, "badssm", f'[sumo]\nconfig = "m.sumocfg"\n[measures]\nssm = {ssm}\n')
+    table = f'[sumo]\nconfig = "m.sumocfg"\n[control]\n[measures]\nssm = {ssm}\n'
+    path = _study(merge, "badssm", table)
     with pytest.raises(ScenarioError, match=r"measures\.ssm: must"):
         st.load(path)
 
@@ -228,7 +231,7 @@ def test_what_only_sumo_finds_is_the_files_error_with_sumos_message(merge, tmp_p
         table = 'config = "refused.sumocfg"'
         field = "sumo.config"
     path = merge / "refused.toml"
-    path.write_text(f'name = "refused"\n[sumo]\n{table}\n')
+    path.write_text(f'name = "refused"\n[control]\n[sumo]\n{table}\n')
     study = st.load(path)  # what the tool checks itself passes
     with pytest.raises(ScenarioError) as caught:
         traffic.run_study(study, tmp_path)
@@ -248,7 +251,7 @@ def test_the_command_line_gives_sumos_refusal_as_one_line_and_exit_2(merge, tmp_
         '</input><time><foo value="1"/></time></configuration>'
     )
     path = merge / "refused2.toml"
-    path.write_text('name = "refused2"\n[sumo]\nconfig = "refused2.sumocfg"\n')
+    path.write_text('name = "refused2"\n[control]\n[sumo]\nconfig = "refused2.sumocfg"\n')
     out = tmp_path / "out"
     assert cli.main(["run", str(path), "--out", str(out)]) == 2
     captured = capfd.readouterr()

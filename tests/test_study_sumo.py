@@ -5,6 +5,7 @@ demand."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -418,6 +419,21 @@ BAD = [
      "control.vtypes: selects no vehicle type the route files use (they use: car, truck)"),
     ('config = "m.sumocfg"\n[control]\nvtypes = []',
      "control.vtypes: is an empty list; leave it out to draw among every road motor vehicle"),
+    # what SUMO finds only when it inserts a vehicle, after the run has started
+    ('net_file = "m.net.xml"\nroute_files = ["gap.rou.xml"]',
+     "sumo.route_files[0]: gap.rou.xml: flow 'f' has no valid route: no connection between "
+     "edge 'main' and edge 'out' (route 'r') in m.net.xml; SUMO would stop the run"),
+    ('net_file = "m.net.xml"\nroute_files = ["m.rou.xml"]\nadditional_files = ["gap.add.xml"]',
+     "sumo.additional_files[0]: gap.add.xml: vehicle 'v' has no valid route: no connection "
+     "between edge 'ramp' and edge 'main'"),
+    # what SUMO would run silently otherwise
+    ('net_file = "m.net.xml"\nroute_files = ["empty.rou.xml"]',
+     "sumo.route_files: the route files hold no vehicle, trip or flow"),
+    ('config = "m.sumocfg"\nend_s = 30.05\nstep_s = 0.1',
+     "sumo.end_s: must be a whole number of steps of 0.1 s, got 30.05"),
+    ('config = "odd_end.sumocfg"', "sumo.config: must be a whole number of steps of 0.1 s"),
+    ('config = "m.sumocfg"\nadditional_files = ["nope.add.xml"]',
+     "sumo.additional_files[0]: no such file: nope.add.xml"),
     # an option SUMO does not know: SUMO's reason, and the option it is in
     ('config = "m.sumocfg"\noptions = ["--no-such-option"]',
      "sumo.options[0]: SUMO cannot load it: On processing option '--no-such-option': No option "
@@ -432,16 +448,80 @@ BAD = [
 @pytest.mark.parametrize(("table", "message"), BAD)
 def test_bad_study_files_are_one_line_and_exit_2(merge, tmp_path, capsys, table, message):
     (merge / "bad.rou.xml").write_text('<routes><flow id="f" from="main" to="nowhere"/></routes>')
+    # a route from main straight onto out, past the acceleration lane between them; the flow
+    # departs late, so only SUMO's insertion at 50 s would find it; another route unused
+    (merge / "gap.rou.xml").write_text(
+        '<routes><route id="r" edges="main out"/><route id="unused" edges="ramp out"/>'
+        '<flow id="f" route="r" begin="50" end="60" period="5"/></routes>'
+    )
+    (merge / "gap.add.xml").write_text(
+        '<additional><vehicle id="v" depart="0"><route edges="ramp main"/></vehicle></additional>'
+    )
+    (merge / "empty.rou.xml").write_text("<routes/>\n")
     cfg = (merge / "m.sumocfg").read_text()
     (merge / "zero.sumocfg").write_text(cfg.replace('<end value="90"/>', '<end value="0"/>'))
+    (merge / "odd_end.sumocfg").write_text(cfg.replace('<end value="90"/>', '<end value="9.05"/>'))
     path = merge / "bad_study.toml"
-    path.write_text(f'name = "bad"\n[sumo]\n{table}\n')
+    control = "" if "[control]" in table else "[control]\nshare = 0.0\n"
+    path.write_text(f'name = "bad"\n{control}[sumo]\n{table}\n')
     out = tmp_path / "out"
     assert cli.main(["run", str(path), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"error: {path}: ")
     assert message in err
     assert not out.exists()
+
+
+def test_a_study_without_a_control_table_is_refused(merge, tmp_path, capsys):
+    """Without [control] a study would run SUMO alone, unasked (share = 0 says so)."""
+    path = _study(merge, "nocontrol", '[sumo]\nconfig = "m.sumocfg"\nend_s = 5.0\n')
+    out = tmp_path / "out"
+    assert cli.main(["run", str(path), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: {path}: control: the table is missing; a study needs [control] with controller "
+        "and share (share = 0 runs SUMO alone)\n"
+    )
+    assert not out.exists()
+
+
+def test_a_configs_study_adds_its_own_additional_files_after_the_configs(merge, tmp_path):
+    """``additional_files`` beside ``config``: SUMO loads both the config's additional files and
+    the study's (a vehicle type each), so route files may use the types of both."""
+    (merge / "slow.add.xml").write_text('<additional><vType id="slow" maxSpeed="5"/></additional>')
+    (merge / "slower.add.xml").write_text(
+        '<additional><vType id="slower" maxSpeed="3"/></additional>'
+    )
+    (merge / "slow.rou.xml").write_text(
+        '<routes><vehicle id="s" type="slow" depart="0"><route edges="main accel out"/>'
+        '</vehicle><vehicle id="t" type="slower" depart="0"><route edges="ramp accel out"/>'
+        '</vehicle><route id="unused" edges="ramp out"/></routes>'  # no vehicle drives it
+    )
+    cfg = (merge / "m.sumocfg").read_text().replace("m.rou.xml", "slow.rou.xml")
+    cfg = cfg.replace("</input>", '<additional-files value="slow.add.xml"/></input>')
+    (merge / "slow.sumocfg").write_text(cfg)
+    path = _study(merge, "slow", """
+        [sumo]
+        config = "slow.sumocfg"
+        additional_files = ["slower.add.xml"]
+        end_s = 10.0
+        [control]
+    """)  # fmt: skip
+    study = st.load(path)
+    assert [p.name for p in study.additional_files] == ["slow.add.xml", "slower.add.xml"]
+    speeds = {}
+
+    def watch() -> None:
+        import libsumo
+
+        for vid in libsumo.vehicle.getIDList():
+            speeds[vid] = libsumo.vehicle.getMaxSpeed(vid)
+
+    traffic.run_study(study, tmp_path, on_step=watch)
+    assert speeds == {"s": 5.0, "t": 3.0}
+    resolved = json.loads((tmp_path / "slow" / "study.json").read_text())
+    assert [Path(p).name for p in resolved["sumo"]["additional_files"]] == [
+        "slow.add.xml", "slower.add.xml"
+    ]  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -452,7 +532,7 @@ def test_the_configs_end_reads_as_sumo_reads_it(merge, end, end_s):
     SUMO's clock times are seconds."""
     cfg = (merge / "m.sumocfg").read_text().replace('<end value="90"/>', f'<end value="{end}"/>')
     (merge / "end.sumocfg").write_text(cfg)
-    path = _study(merge, "end", '[sumo]\nconfig = "end.sumocfg"\n')
+    path = _study(merge, "end", '[sumo]\nconfig = "end.sumocfg"\n[control]\n')
     assert st.load(path).end_s == end_s
 
 
@@ -471,7 +551,7 @@ def test_the_configs_own_outputs_are_written_into_the_runs_folder(merge, tmp_pat
         )
     )
     (merge / "outs.sumocfg").write_text(cfg)
-    path = _study(merge, "outs", '[sumo]\nconfig = "outs.sumocfg"\nend_s = 20.0\n')
+    path = _study(merge, "outs", '[sumo]\nconfig = "outs.sumocfg"\nend_s = 20.0\n[control]\n')
     study = st.load(path)
     assert dict(study.config_outputs) == {"fcd-output": "fcd.xml", "summary": "sum.xml"}
     for _ in range(2):
@@ -487,6 +567,7 @@ def test_the_configs_own_outputs_are_written_into_the_runs_folder(merge, tmp_pat
         config = "outs2.sumocfg"
         end_s = 5.0
         options = ["--summary-output", "{mine}"]
+        [control]
     """)  # fmt: skip
     assert st.load(path2).config_outputs == ()
     traffic.run_study(st.load(path2), tmp_path)

@@ -145,6 +145,22 @@ def test_mean_ci95_is_students_t():
     assert math.isnan(sweep.mean_ci95([1.0, math.nan])[1])
 
 
+def test_the_drawn_band_of_a_measure_never_goes_below_zero():
+    """Collisions over three seeds, 0, 0 and 3: the t interval's half-width (3.73) exceeds the
+    mean (1); a count cannot be negative, so the band starts at 0, and ends at mean + half."""
+    mean, half, _ = sweep.mean_ci95([0.0, 0.0, 3.0])
+    assert half > mean
+    records = [
+        {"x": 0.0, "mean": mean, "ci95": half},
+        {"x": 1.0, "mean": 5.0, "ci95": 1.0},
+        {"x": 2.0, "mean": 2.0, "ci95": math.nan},  # one seed: no interval
+    ]
+    x, y, low, high = sweep.band(records)
+    assert list(x) == [0.0, 1.0, 2.0] and list(y) == [mean, 5.0, 2.0]
+    assert list(low) == [0.0, 4.0, 2.0]
+    assert list(high) == pytest.approx([mean + half, 6.0, 2.0])
+
+
 def test_study_digest_is_the_same_in_every_process(sweep_dir):
     """The vType filter is a set: its digest must not depend on the process's hash seed."""
     grid, _ = sweep_dir

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from numbers import Real
 from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
@@ -138,11 +139,21 @@ class Driver:
         caller has it. Adding a vehicle again sets its set speed anew (as a driver changes
         it), from the next step on.
         """
+        for name, speed in (("set_speed_mps", set_speed_mps), ("max_speed_mps", max_speed_mps)):
+            if speed is not None and (isinstance(speed, bool) or not isinstance(speed, Real)):
+                raise TypeError(f"{name} must be a number in m/s, got {speed!r}")
         if set_speed_mps is not None and not (math.isfinite(set_speed_mps) and set_speed_mps >= 0):
             raise ValueError(f"set_speed_mps must be a finite speed >= 0, got {set_speed_mps!r}")
         if max_speed_mps is not None and not (math.isfinite(max_speed_mps) and max_speed_mps > 0):
             raise ValueError(f"max_speed_mps must be a finite speed > 0, got {max_speed_mps!r}")
-        for vid in [ids] if isinstance(ids, str) else ids:
+        # SUMO's ids are strings: any other id would wait, never inserted, forever
+        if not isinstance(ids, str | Iterable):
+            raise TypeError(f"ids must be a vehicle id or an iterable of them, got {ids!r}")
+        ids = [ids] if isinstance(ids, str) else list(ids)
+        for vid in ids:
+            if not isinstance(vid, str):
+                raise TypeError(f"ids must be SUMO vehicle ids (str), got {vid!r}")
+        for vid in ids:
             member = self._members.setdefault(vid, _Member(set_speed_mps, max_speed_mps))
             member.set_speed_mps = set_speed_mps
             if max_speed_mps is not None:

@@ -80,6 +80,23 @@ def build(path: Path, data: dict[str, Any], overrides: Mapping[str, Any] | None,
         raise ScenarioError(str(path), e.field, e.message) from None
 
 
+def check_whole_steps(length_s: float, step_s: float, field: str) -> None:
+    """A run's length must be a whole number of steps: SUMO would silently end at the next one."""
+    if abs(length_s / step_s - round(length_s / step_s)) > 1e-6:
+        raise ConfigError(
+            field, f"must be a whole number of steps of {step_s:g} s, got {length_s:g}"
+        )
+
+
+def first_unconnected(net, edge_ids) -> int | None:
+    """The index of the first edge of a route (ids in ``net``) that does not follow the one
+    before it (SUMO refuses such a route), or None."""
+    for i in range(1, len(edge_ids)):
+        if net.getEdge(edge_ids[i]) not in net.getEdge(edge_ids[i - 1]).getOutgoing():
+            return i
+    return None
+
+
 def run_name(data: Mapping[str, Any], path: Path) -> str:
     """The ``name`` field (default: the file's stem), checked as the name of a run directory."""
     name = data.get("name", path.stem)
@@ -194,8 +211,7 @@ def from_mapping(data: Mapping[str, Any], path: Path) -> Scenario:
     name = run_name(data, path)
     duration_s = _number(data, "duration_s", 40.0, 0.1, 86400.0)
     step_s = _number(data, "step_s", 0.1, 0.001, 1.0)
-    if abs(duration_s / step_s - round(duration_s / step_s)) > 1e-6:
-        raise ConfigError("duration_s", f"must be a whole number of steps of {step_s:g} s")
+    check_whole_steps(duration_s, step_s, "duration_s")
     mu = _number(data, "mu", 0.9, 0.05, 1.2)
     seed = config.coerce(data.get("seed", 0), int, "seed")
     if not 0 <= seed < 2**31:
@@ -343,15 +359,14 @@ def _net_route(net_path: Path, road: Road) -> tuple[int, int, float]:
         net = _read_net(str(net_path), net_path.stat().st_mtime_ns)
     except Exception as e:  # sumolib raises whatever its XML parser does
         raise ConfigError("road.net_file", f"not a SUMO network ({unreadable_reason(e)})") from None
-    edges = []
     for i, edge_id in enumerate(road.route):
         if not net.hasEdge(edge_id):
             raise ConfigError(f"road.route[{i}]", f"no edge {edge_id!r} in {road.net_file}")
-        edges.append(net.getEdge(edge_id))
-        if i and edges[-1] not in edges[-2].getOutgoing():
-            raise ConfigError(
-                f"road.route[{i}]", f"edge {edge_id!r} does not follow {road.route[i - 1]!r}"
-            )
+    if (i := first_unconnected(net, road.route)) is not None:
+        raise ConfigError(
+            f"road.route[{i}]", f"edge {road.route[i]!r} does not follow {road.route[i - 1]!r}"
+        )
+    edges = [net.getEdge(e) for e in road.route]
     most = max(e.getLaneNumber() for e in edges)
     return edges[0].getLaneNumber(), most, edges[0].getLength()
 

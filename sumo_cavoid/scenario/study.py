@@ -28,7 +28,9 @@ from sumo_cavoid.control.sensors import SensorParams
 from sumo_cavoid.scenario.load import (
     build,
     check_controller,
+    check_whole_steps,
     controller_params,
+    first_unconnected,
     output_table,
     read_toml,
     run_name,
@@ -219,6 +221,12 @@ def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Study:
 def from_mapping(data: dict[str, Any], path: Path) -> Study:
     config.check_keys(data, TOP_KEYS, "")
     name = run_name(data, path)
+    if "control" not in data:  # without it the study would be SUMO alone, unasked
+        raise ConfigError(
+            "control",
+            "the table is missing; a study needs [control] with controller and share "
+            "(share = 0 runs SUMO alone)",
+        )
     mu = config.coerce(data.get("mu", 0.9), float, "mu")
     if not 0.05 <= mu <= 1.2:
         raise ConfigError("mu", f"must be between 0.05 and 1.2, got {mu!r}")
@@ -248,6 +256,11 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
             )
     net_obj = _read_net(net, "sumo.config" if cfg_file else "sumo.net_file")
     types, used = _check_routes(net_obj, routes, adds, net.name)
+    if not used:  # docs/studies.md section 5: nothing to drive, nothing to measure
+        raise ConfigError(
+            "sumo.config" if cfg_file else "sumo.route_files",
+            "the route files hold no vehicle, trip or flow",
+        )
     vtypes = None
     if control.vtypes:
         vtypes = _select_types(control.vtypes, types, used)
@@ -314,7 +327,7 @@ def _sumo_files(table: SumoTable, here: Path):
             raise ConfigError("sumo.config", f"{table.config} names no net-file")
         net = nets[0]
         routes = files("route-files", "r")
-        adds = files("additional-files", "a")
+        adds = files("additional-files", "a") + _own_additional(table, here)
         if end_s is None and "end" in values:
             end_s = _config_number(values, "end")
             if end_s < 0:  # SUMO's "no end" (its default, -1)
@@ -331,16 +344,23 @@ def _sumo_files(table: SumoTable, here: Path):
         routes = tuple(
             _file(here, r, f"sumo.route_files[{i}]") for i, r in enumerate(table.route_files)
         )
-        adds = tuple(
-            _file(here, a, f"sumo.additional_files[{i}]")
-            for i, a in enumerate(table.additional_files)
-        )
+        adds = _own_additional(table, here)
     step_s = SUMO_STEP_S if step_s is None else step_s
     if not 0.001 <= step_s <= 1.0:
         raise ConfigError("sumo.step_s", f"must be between 0.001 and 1, got {step_s!r}")
     if end_s is not None and end_s <= 0:
         raise ConfigError("sumo.end_s", f"must be > 0, got {end_s!r}")
+    if end_s is not None:
+        check_whole_steps(end_s, step_s, "sumo.end_s" if table.end_s is not None else "sumo.config")
     return cfg_file, net, routes, adds, end_s, step_s, outputs
+
+
+def _own_additional(table: SumoTable, here: Path) -> tuple[Path, ...]:
+    """The study's ``additional_files`` (relative to the study file): loaded after a config's
+    own, as SUMO's ``-a`` on the command line would replace the config's list."""
+    return tuple(
+        _file(here, a, f"sumo.additional_files[{i}]") for i, a in enumerate(table.additional_files)
+    )
 
 
 # SUMO's output options without the "-output" suffix, by the name they are another name of
@@ -418,17 +438,29 @@ _TYPED = ("vehicle", "trip", "flow")
 
 
 def _check_routes(net, routes: tuple[Path, ...], adds: tuple[Path, ...], net_name: str):
-    """Every edge a route, trip or flow names is in the network.
+    """Every edge a route, trip or flow names is in the network, and every route a vehicle or
+    flow drives leads from each edge to the next (SUMO finds that only when it inserts the
+    vehicle, and stops the run).
 
     Returns the vehicle types the files define (id -> (vClass, attributes); a distribution's id
     maps to its members as ``("", {"members": ...})``) and the types vehicles use.
     """
     types: dict[str, tuple[str, dict[str, str]]] = {}
     used: set[str] = set()
+    named: dict[str, tuple[str, Path, ET.Element]] = {}  # route or distribution id -> where
+    driven: list[tuple[str, Path, ET.Element, ET.Element | str]] = []  # (..., vehicle, route)
     for group, files in (("route_files", routes), ("additional_files", adds)):
         for i, path in enumerate(files):
             where = f"sumo.{group}[{i}]"
             root = _xml_root(path, where)
+            for el in root.iter():
+                if el.tag in ("route", "routeDistribution") and el.get("id"):
+                    named[el.get("id", "")] = (where, path, el)
+                if el.tag in ("vehicle", "flow"):
+                    inner = el.find("route")
+                    if inner is not None or el.get("route"):
+                        driven.append((where, path, el, inner if inner is not None
+                                       else el.get("route", "")))  # fmt: skip
             for dist in root.iter("vTypeDistribution"):
                 members = [t.get("id", "") for t in dist.iter("vType")]
                 members += (dist.get("vTypes") or "").split()
@@ -447,7 +479,32 @@ def _check_routes(net, routes: tuple[Path, ...], adds: tuple[Path, ...], net_nam
                             )
                 if el.tag in _TYPED:
                     used.add(el.get("type", DEFAULT_VTYPE))
+    for where, path, vehicle, route in driven:
+        _check_connected(net, net_name, named, where, path, vehicle, route)
     return types, used
+
+
+def _check_connected(net, net_name: str, named, where: str, path: Path, vehicle, route) -> None:
+    """A vehicle's or flow's route (its own ``<route>``, or the id of a route or distribution)
+    leads from each edge to the next; an id the files lack is SUMO's to refuse when it loads."""
+    if isinstance(route, str):
+        if route not in named:
+            return
+        where, path, route = named[route]
+    members = [route] if route.tag == "route" else list(route.iter("route"))
+    if route.tag == "routeDistribution":
+        members += [named[r][2] for r in (route.get("routes") or "").split() if r in named]
+    owner = f"{vehicle.tag} {vehicle.get('id') or '?'!r}"
+    for r in members:
+        edges = (r.get("edges") or "").split()
+        if (k := first_unconnected(net, edges)) is not None:
+            which = f" (route {r.get('id')!r})" if r.get("id") else ""
+            raise ConfigError(
+                where,
+                f"{path.name}: {owner} has no valid route: no connection between edge "
+                f"{edges[k - 1]!r} and edge {edges[k]!r}{which} in {net_name}; SUMO would stop "
+                "the run when it inserts the vehicle",
+            )
 
 
 # vClasses no car-following controller drives unless named (control.vtypes): people, bicycles,

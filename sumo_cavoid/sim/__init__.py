@@ -13,9 +13,12 @@ needs, and one ``getSubscriptionResults`` per vehicle and step returns them.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import itertools
 import math
+import os
+import sys
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,7 +30,7 @@ from typing import Literal
 import numpy as np
 
 from sumo_cavoid.control.interface import World, rows_of
-from sumo_cavoid.scenario import Scenario
+from sumo_cavoid.scenario import Scenario, ScenarioError
 from sumo_cavoid.sim import protocol as tc
 from sumo_cavoid.sim.roads import build_network, sumo_binary, sumo_home
 from sumo_cavoid.sim.routes import route_xml
@@ -332,10 +335,15 @@ def command(
 
 
 def start(scenario: Scenario, backend: Backend = "libsumo", gui: bool = False) -> Simulation:
-    """Build the road (cached), write the routes and start SUMO; vehicles enter at t = 0."""
+    """Build the road (cached), write the routes and start SUMO; vehicles enter at t = 0.
+
+    A network of the user's (``road.net_file``) that SUMO refuses is the scenario's
+    :class:`ScenarioError`, with SUMO's own message (:func:`connect_checked`); the tool's own
+    network and routes are not input, and their failure stays a failed run."""
     net = scenario.net_path or build_network(scenario.road)
     routes = functools.partial(route_xml, scenario)
-    return launch(net, routes, scenario.step_s, scenario.seed, backend, gui)
+    refused = (str(scenario.path), "road.net_file") if scenario.net_path else None
+    return launch(net, routes, scenario.step_s, scenario.seed, backend, gui, refused)
 
 
 def libsumo() -> ModuleType:
@@ -372,9 +380,12 @@ def launch(
     seed: int = 0,
     backend: Backend = "libsumo",
     gui: bool = False,
+    refused: tuple[str, str] | None = None,
 ) -> Simulation:
     """Start SUMO on ``net`` with the route file ``routes(ssm_file)`` (the text, given where the
-    SSM output goes); both live in a temporary directory :meth:`Simulation.cleanup` removes."""
+    SSM output goes); both live in a temporary directory :meth:`Simulation.cleanup` removes.
+    With ``refused`` (file, field), SUMO refusing to load them raises that :class:`ScenarioError`
+    (:func:`connect_checked`)."""
     tmp = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
     ssm_file = Path(tmp.name) / "ssm.xml"
     route_path = Path(tmp.name) / "scenario.rou.xml"
@@ -384,7 +395,12 @@ def launch(
         raise RuntimeError(problem)
     cmd = command(net, route_path, step_s, seed, ssm_file, gui)
     try:
-        api = connect(cmd, "traci" if gui else backend)
+        if refused is None:
+            api = connect(cmd, "traci" if gui else backend)
+        else:  # SUMO's errors also go to the log: a TraCI SUMO writes its own standard error
+            log = Path(tmp.name) / "sumo.log"
+            cmd += ["--log", str(log)]
+            api = connect_checked(cmd, "traci" if gui else backend, *refused, log)
     except BaseException:
         tmp.cleanup()
         raise
@@ -408,3 +424,74 @@ def connect(cmd: list[str], backend: Backend) -> ModuleType:
     with contextlib.redirect_stdout(io.StringIO()):  # its "Retrying in 1 seconds"
         api.start(cmd, label=f"sumo_cavoid-{next(_labels)}")
     return api
+
+
+def connect_checked(
+    cmd: list[str],
+    backend: Backend,
+    file: str,
+    field: str | Callable[[list[str]], str],
+    log: Path | None = None,
+) -> ModuleType:
+    """:func:`connect`, where SUMO refusing its input files is the input's error: a
+    :class:`ScenarioError` of ``file`` and ``field`` (or ``field(errors)``, the field SUMO's
+    errors point at) with SUMO's own message, its ``Error:`` lines from its standard error and
+    from ``log`` (the ``--log`` file of ``cmd``) as one line."""
+    # libsumo's SUMO writes on this process's standard error; a TraCI SUMO is a child that
+    # would keep writing its warnings into the catch, so it keeps its own (they are in the log)
+    caught = _stderr_kept() if backend == "libsumo" else contextlib.nullcontext(lambda: "")
+    with caught as said:
+        try:
+            return connect(cmd, backend)
+        except Exception as e:  # SUMO refused the user's files: its own message is the error
+            text = said() + "\n" + (log.read_text(errors="replace") if log and log.exists() else "")
+            errors = load_errors(text)
+            message = "; ".join(errors) or str(e) or type(e).__name__
+            where = field(errors) if callable(field) else field
+            raise ScenarioError(file, where, f"SUMO cannot load it: {message}") from None
+
+
+def load_errors(text: str) -> list[str]:
+    """SUMO's errors in its output ``text``, once each: an ``Error:`` line with the indented
+    lines after it, which hold the reason (``On processing option '--x':`` / `` No option with
+    the name 'x' exists.``)."""
+    errors: list[str] = []
+    reason = False  # the lines after an error, while they are indented
+    for line in text.splitlines():
+        if line.lstrip().startswith("Error:"):
+            errors.append(line.lstrip()[len("Error:") :].strip())
+            reason = True
+        elif reason and line[:1].isspace() and line.strip():
+            errors[-1] = f"{errors[-1]} {line.strip()}"
+        else:
+            reason = False
+    return list(dict.fromkeys(errors))
+
+
+@contextlib.contextmanager
+def _stderr_kept():
+    """Catch what is written on the process's standard error (SUMO writes its load errors there
+    itself, beside this process's Python) while the block runs; a failed load gives its text to
+    the one-line error instead, and a good one passes it on (warnings are never silenced)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as caught:
+        os.dup2(caught.fileno(), 2)
+        failed = False
+
+        def said() -> str:
+            os.dup2(saved, 2)
+            caught.seek(0)
+            return caught.read().decode(errors="replace")
+
+        try:
+            yield said
+        except BaseException:
+            failed = True
+            raise
+        finally:
+            text = said()
+            os.close(saved)
+            if text and not failed:
+                sys.stderr.write(text)
+                sys.stderr.flush()

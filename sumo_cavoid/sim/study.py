@@ -9,19 +9,17 @@ the chosen vehicles are switched to.
 
 from __future__ import annotations
 
-import contextlib
-import os
+import functools
 import re
-import sys
 import tempfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from sumo_cavoid.scenario.model import SUMO_MODELS, ScenarioError
+from sumo_cavoid.scenario.model import SUMO_MODELS
 from sumo_cavoid.scenario.study import DEFAULT_VTYPE, Study
-from sumo_cavoid.sim import Backend, Simulation, connect, sumo_binary
+from sumo_cavoid.sim import Backend, Simulation, connect_checked, sumo_binary
 from sumo_cavoid.sim import protocol as tc
 
 TRIPINFO_FILE = "tripinfo.xml"
@@ -77,8 +75,8 @@ def command(study: Study, work_dir: Path, extra_additional: Path | None = None) 
     adds = [str(p) for p in study.additional_files]
     if extra_additional is not None:
         adds.append(str(extra_additional))
-    if adds and (extra_additional is not None or study.config_file is None):
-        cmd += ["-a", ",".join(adds)]  # on the command line it replaces the config's list
+    if adds:  # the config's own and the study's: on the command line it replaces the config's
+        cmd += ["-a", ",".join(adds)]
     cmd += ["--step-length", f"{study.step_s:g}"]
     if study.end_s is not None:
         cmd += ["--end", f"{study.end_s:g}"]
@@ -107,38 +105,10 @@ def start(study: Study, work_dir: Path, backend: Backend = "libsumo") -> Simulat
         extra = work_dir / MODEL_TYPES_FILE
         extra.write_text(model_types_xml(study, vtypes))
     cmd = command(study, work_dir, extra)
-    # libsumo's SUMO writes on this process's standard error; a TraCI SUMO is a child that
-    # would keep writing its warnings into the catch, so it keeps its own (they are in the log)
-    caught = _stderr_kept() if backend == "libsumo" else contextlib.nullcontext(lambda: "")
-    with caught as said:
-        try:
-            api = connect(cmd, backend)
-        except Exception as e:  # SUMO refused the user's files: its own message is the error
-            log = work_dir / LOG_FILE
-            text = said() + "\n" + (log.read_text(errors="replace") if log.exists() else "")
-            errors = _load_errors(text)
-            message = "; ".join(errors) or str(e) or type(e).__name__
-            field = _field_at_fault(study, errors)
-            raise ScenarioError(str(study.path), field, f"SUMO cannot load it: {message}") from None
+    field = functools.partial(_field_at_fault, study)
+    api = connect_checked(cmd, backend, str(study.path), field, work_dir / LOG_FILE)
     tmp = tempfile.TemporaryDirectory(prefix="sumo_cavoid-")
     return StudySimulation(api, study.step_s, work_dir / SSM_FILE, tmp, study.net_file)
-
-
-def _load_errors(text: str) -> list[str]:
-    """SUMO's errors in its output ``text``, once each: an ``Error:`` line with the indented
-    lines after it, which hold the reason (``On processing option '--x':`` / `` No option with
-    the name 'x' exists.``)."""
-    errors: list[str] = []
-    reason = False  # the lines after an error, while they are indented
-    for line in text.splitlines():
-        if line.lstrip().startswith("Error:"):
-            errors.append(line.lstrip()[len("Error:") :].strip())
-            reason = True
-        elif reason and line[:1].isspace() and line.strip():
-            errors[-1] = f"{errors[-1]} {line.strip()}"
-        else:
-            reason = False
-    return list(dict.fromkeys(errors))
 
 
 # how SUMO names an option it cannot take: "On processing option '--x'", "While processing
@@ -154,35 +124,6 @@ def _field_at_fault(study: Study, errors: list[str]) -> str:
         if option in named or (option.startswith("-") and option.lstrip("-") in named):
             return f"sumo.options[{i}]"
     return "sumo.config" if study.config_file is not None else "sumo"
-
-
-@contextlib.contextmanager
-def _stderr_kept():
-    """Catch what is written on the process's standard error (SUMO writes its load errors there
-    itself, beside this process's Python) while the block runs; a failed load gives its text to
-    the one-line error instead, and a good one passes it on (warnings are never silenced)."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as caught:
-        os.dup2(caught.fileno(), 2)
-        failed = False
-
-        def said() -> str:
-            os.dup2(saved, 2)
-            caught.seek(0)
-            return caught.read().decode(errors="replace")
-
-        try:
-            yield said
-        except BaseException:
-            failed = True
-            raise
-        finally:
-            text = said()
-            os.close(saved)
-            if text and not failed:
-                sys.stderr.write(text)
-                sys.stderr.flush()
 
 
 class StudySimulation(Simulation):

@@ -146,6 +146,17 @@ def points(
     return x_field, lines, records
 
 
+def band(records: list[dict[str, Any]]) -> tuple[np.ndarray, ...]:
+    """x, the mean and the 95 % interval's ends of one line's points, as drawn: every measure is
+    a count, a time, a rate or a speed, never below 0, so the interval is cut at 0 (the
+    symmetric t interval of a few seeds would reach below it); no interval: both ends at the
+    mean."""
+    x = np.array([r["x"] for r in records], dtype=float)
+    y = np.array([r["mean"] for r in records], dtype=float)
+    h = np.nan_to_num(np.array([r["ci95"] for r in records], dtype=float))
+    return x, y, np.maximum(y - h, 0.0), y + h
+
+
 def sweep_figure(x_field: str, lines: list[str], records: list[dict[str, Any]],
                  title: str, path: Path) -> Path:  # fmt: skip
     """One row of panels per measure, one column per class; a line per combination of the
@@ -164,13 +175,12 @@ def sweep_figure(x_field: str, lines: list[str], records: list[dict[str, Any]],
                     for r in records
                     if (r["line"], r["measure"], r["class"]) == (line, measure, cls)
                 ]
-                x = np.array([r["x"] for r in sel], dtype=float)
-                y = np.array([r["mean"] for r in sel], dtype=float)
-                h = np.nan_to_num(np.array([r["ci95"] for r in sel], dtype=float))
+                x, y, low, high = band(sel)
                 name = ", ".join(f"{k}={v}" for k, v in zip(lines, line, strict=True))
-                drawn = ax.errorbar(x, y, yerr=h, marker="o", capsize=3, label=name or "mean")
+                yerr = np.array([y - low, high - y])
+                drawn = ax.errorbar(x, y, yerr=yerr, marker="o", capsize=3, label=name or "mean")
                 color = drawn.lines[0].get_color()
-                ax.fill_between(x, y - h, y + h, color=color, alpha=0.15, lw=0)
+                ax.fill_between(x, low, high, color=color, alpha=0.15, lw=0)
             ax.set_title(f"{cls}", fontsize=9)
             ax.set_ylabel(label, fontsize=8)
             ax.set_xlabel(x_field, fontsize=8)
@@ -192,7 +202,7 @@ def write_sweep(
     by = f", one line per {', '.join(lines)}" if lines else ""
     caption = (
         f"Every main measure by class (controlled, other, all) against {x_field}{by}: the mean "
-        "over seeds, shaded by its 95 % interval (Student's t)."
+        "over seeds, shaded by its 95 % interval (Student's t), cut at 0."
     )
     path = sweep_figure(x_field, lines, records, f"Sweep over {x_field}", fig_dir / "sweep.png")
     return records, [(caption, path)]
