@@ -300,7 +300,8 @@ def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
     """A car stands on the first edge; SUMO teleports the driven car queued behind it onto the
     next edge (``--time-to-teleport 2``), putting it back at speed. The driver takes it on
     again when it is back, its controller restarted at the speed SUMO gave it (a second later
-    SUMO delivers every command), and nothing collides."""
+    SUMO delivers every command), and nothing collides; the jump of its speed reads as no
+    acceleration."""
     root = tmp_path
     (root / "t.nod.xml").write_text(
         '<nodes><node id="A" x="0" y="0"/><node id="B" x="600" y="0"/>'
@@ -325,7 +326,7 @@ def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
                "--step-length", f"{STEP_S:g}", "--no-step-log", "true", "--no-warnings", "true",
                "--collision.action", "warn", "--time-to-teleport", "2"])  # fmt: skip
     gone = back = None
-    delivered, collisions = [], 0
+    delivered, accels, collisions = [], [], 0
     try:
         driver = Driver.attach(api)
         driver.add("f0")
@@ -340,6 +341,9 @@ def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
             if here and commanded is not None and back is not None:
                 delivered.append(abs(api.vehicle.getSpeed("f0") - commanded))
             step = driver.step()
+            if step.observation is not None and "f0" in step.ids:
+                world = step.observation.world
+                accels.append(float(world.accel_mps2[world.row("f0")]))
             if gone is not None and back is None and "f0" in step.ids:
                 back = t  # driven again
             commanded = dict(zip(step.ids, step.speed_mps.tolist(), strict=True)).get("f0")
@@ -350,3 +354,5 @@ def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
     assert collisions == 0
     # SUMO limits the first steps after putting it back, then delivers every command exactly
     assert len(delivered) > 100 and max(delivered[10:]) < 1e-6
+    # the jump of its speed at the teleport is no acceleration of its own (within mu g)
+    assert max(map(abs, accels)) < 9.81

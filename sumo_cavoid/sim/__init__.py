@@ -183,7 +183,20 @@ class Simulation:
     def _accelerations(self, ids: tuple[str, ...], speed: np.ndarray) -> np.ndarray:
         """Each vehicle's acceleration over the last step: SUMO's own ``(v - v_before) / TS``
         (``MSVehicle::executeMove``), from the speeds this read and the last one, bit for bit;
-        read from SUMO for a vehicle the last read did not see, or after more than one step."""
+        read from SUMO for a vehicle the last read did not see, or after more than one step; 0
+        for one SUMO has just put back after a teleport (its speed jumped: no braking of its
+        own, nor a measure's hard brake)."""
+        accel = self._derived_accelerations(ids, speed)
+        back = self.api.simulation.getEndingTeleportIDList()
+        if back:
+            where = dict(zip(ids, range(len(ids)), strict=True))
+            rows = [where[v] for v in back if v in where]
+            if rows:
+                accel = accel.copy()
+                accel[rows] = 0.0
+        return accel
+
+    def _derived_accelerations(self, ids: tuple[str, ...], speed: np.ndarray) -> np.ndarray:
         last_ids, last_speed, last_time = self._last_speeds
         self._last_speeds = (ids, speed, self.time_s)
         one_step = abs(self.time_s - last_time - self._dt) <= 1e-9  # False for the first read
