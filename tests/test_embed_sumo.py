@@ -356,3 +356,47 @@ def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
     assert len(delivered) > 100 and max(delivered[10:]) < 1e-6
     # the jump of its speed at the teleport is no acceleration of its own (within mu g)
     assert max(map(abs, accels)) < 9.81
+
+
+def test_a_teleport_to_the_routes_end_ends_the_vehicles_membership(tmp_path):
+    """A driven car whose teleport takes it past its route's end has arrived: a later vehicle
+    SUMO inserts under its id is not driven unless it is added again."""
+    root = tmp_path
+    (root / "t.nod.xml").write_text(
+        '<nodes><node id="A" x="0" y="0"/><node id="B" x="600" y="0"/>'
+        '<node id="C" x="2000" y="0"/></nodes>'
+    )
+    (root / "t.edg.xml").write_text(
+        '<edges><edge id="AB" from="A" to="B" numLanes="1" speed="20"/>'
+        '<edge id="BC" from="B" to="C" numLanes="1" speed="20"/></edges>'
+    )
+    (root / "t.rou.xml").write_text(
+        '<routes><vType id="car" sigma="0"/><route id="r" edges="AB BC"/>'
+        '<route id="s" edges="AB"/>'
+        '<vehicle id="block" type="car" route="r" depart="0" departSpeed="10">'
+        '<stop lane="AB_0" endPos="300" duration="1000"/></vehicle>'
+        '<vehicle id="f0" type="car" route="s" depart="5" departSpeed="10"/></routes>'
+    )
+    subprocess.run(
+        [sumo_binary("netconvert"), "-n", "t.nod.xml", "-e", "t.edg.xml", "-o", "t.net.xml"],
+        cwd=root, env=sumo_env(), check=True, capture_output=True,
+    )  # fmt: skip
+    api = libsumo()
+    api.start([sumo_binary("sumo"), "-n", str(root / "t.net.xml"), "-r", str(root / "t.rou.xml"),
+               "--step-length", f"{STEP_S:g}", "--no-step-log", "true", "--no-warnings", "true",
+               "--time-to-teleport", "2"])  # fmt: skip
+    arrived, driven_again = False, False
+    try:
+        driver = Driver.attach(api)
+        driver.add("f0")
+        while api.simulation.getTime() < 80.0:
+            api.simulationStep()
+            arrived = arrived or "f0" in api.simulation.getArrivedIDList()
+            step = driver.step()
+            if arrived and api.simulation.getTime() > 60.0 and "f0" not in api.vehicle.getIDList():
+                api.vehicle.add("f0", "r", depart="now", departPos="400")  # the id used again
+            driven_again = driven_again or (arrived and "f0" in step.ids)
+    finally:
+        api.close()
+    assert arrived  # its teleport ended its trip
+    assert not driven_again

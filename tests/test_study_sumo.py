@@ -472,6 +472,47 @@ def test_bad_study_files_are_one_line_and_exit_2(merge, tmp_path, capsys, table,
     assert not out.exists()
 
 
+GOOD = [
+    # SUMO is told to drop a vehicle with a broken route
+    ('net_file = "m.net.xml"\nroute_files = ["gap.rou.xml"]\n'
+     'options = ["--ignore-route-errors", "true"]'),
+    # the broken flow begins at 50 s, after the run's end
+    'net_file = "m.net.xml"\nroute_files = ["gap.rou.xml"]\nend_s = 40.0',
+    # a distribution's broken member has probability 0: SUMO never draws it
+    'net_file = "m.net.xml"\nroute_files = ["dist.rou.xml"]',
+    # the config begins at 0.5 s: its end is a whole number of steps after that
+    'config = "late.sumocfg"',
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("table", GOOD)
+def test_study_files_sumo_runs_are_not_refused(merge, tmp_path, table):
+    """What SUMO runs to its end: a broken route SUMO is told to drop, or one no vehicle takes
+    before the end, and an end counted from the config's begin (SUMO itself runs each)."""
+    (merge / "gap.rou.xml").write_text(
+        '<routes><route id="r" edges="main out"/><route id="fine" edges="main accel out"/>'
+        '<flow id="g" route="fine" begin="0" end="30" period="10"/>'  # (sorted by departure)
+        '<flow id="f" route="r" begin="50" end="60" period="5"/></routes>'
+    )
+    (merge / "dist.rou.xml").write_text(
+        '<routes><routeDistribution id="d">'
+        '<route id="ok" edges="main accel out" probability="1"/>'
+        '<route id="broken" edges="ramp out" probability="0"/></routeDistribution>'
+        '<flow id="f" route="d" begin="0" end="30" period="10"/></routes>'
+    )
+    cfg = (merge / "m.sumocfg").read_text()
+    assert '<begin value="0"/><end value="90"/>' in cfg
+    late = cfg.replace(
+        '<begin value="0"/><end value="90"/>', '<begin value="0.5"/><end value="20.5"/>'
+    )
+    (merge / "late.sumocfg").write_text(late)
+    path = merge / "good_study.toml"
+    path.write_text(f'name = "good"\n[control]\nshare = 0.0\n[sumo]\n{table}\n')
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "out")]) == 0
+    summary = json.loads((tmp_path / "out" / "good" / "summary.json").read_text())
+    assert summary["vehicles"] > 0
+
+
 def test_a_study_without_a_control_table_is_refused(merge, tmp_path, capsys):
     """Without [control] a study would run SUMO alone, unasked (share = 0 says so)."""
     path = _study(merge, "nocontrol", '[sumo]\nconfig = "m.sumocfg"\nend_s = 5.0\n')

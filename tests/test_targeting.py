@@ -76,23 +76,21 @@ def test_a_body_turned_into_the_path_is_a_candidate_before_its_nearest_point_is(
     assert sel.index.tolist() == [-1]
 
 
-@pytest.mark.parametrize("mode", ["none", "exact", "map"])
-def test_an_object_moving_against_the_path_is_a_target_only_in_the_egos_way(mode):
-    # Two 1.8 m wide cars centred 2.4 m left of the path, their right sides 1.5 m left of it:
-    # inside the +-1.6 m lane corridor, outside the ego's half width 0.9 m and the 0.3 m
-    # clearance. The one facing the ego (its front bumper's right corner nearest, 30 m ahead)
-    # passes alongside; the one driving away (its rear bumper's, 40 m ahead) is followed.
+def test_an_object_moving_against_the_path_is_a_target_only_in_the_egos_way():
+    # Two 1.8 m wide cars centred 2.4 m left of the lane map's path, their right sides 1.5 m
+    # left of it: inside the +-1.6 m lane corridor, outside the ego's half width 0.9 m and the
+    # 0.3 m clearance. The one facing the ego (its front bumper's right corner nearest, 30 m
+    # ahead) passes alongside; the one driving away (its rear bumper's, 40 m ahead) is followed.
     # Straight in the ego's way, 20 m ahead, a car facing it is the target.
     det, placement = _on_straight_map([(30.0, 1.5), (40.0, 1.5)])
     passing = _bodies([(30.0, 2.4), (44.5, 2.4)], [math.pi, 0.0], [4.5, 4.5], [1.8, 1.8])
-    place = placement if mode == "map" else None
-    road = "exact" if mode == "map" else mode
     for compiled in (True, False):
-        plain = TargetTracker(1, SensorParams(), DT).update(det, 0.0, road, 3.2, placement=place,
-                                                            compiled=compiled)  # fmt: skip
+        plain = TargetTracker(1, SensorParams(), DT).update(
+            det, 0.0, "exact", 3.2, placement=placement, compiled=compiled
+        )
         assert plain.index.tolist() == [0]  # the nearest point alone: the oncoming car
         sel = TargetTracker(1, SensorParams(), DT).update(
-            det, 0.0, road, 3.2, placement=place, bodies=passing, compiled=compiled
+            det, 0.0, "exact", 3.2, placement=placement, bodies=passing, compiled=compiled
         )
         assert sel.index.tolist() == [1]
         assert sel.gap_m[0] == pytest.approx(40.0)
@@ -100,9 +98,21 @@ def test_an_object_moving_against_the_path_is_a_target_only_in_the_egos_way(mode
     in_the_way = _bodies([(20.0, 0.0), (44.5, 2.4)], [math.pi, 0.0], [4.5, 4.5], [1.8, 1.8])
     for compiled in (True, False):
         sel = TargetTracker(1, SensorParams(), DT).update(
-            det, 0.0, road, 3.2, placement=placement if mode == "map" else None,
-            bodies=in_the_way, compiled=compiled,
-        )  # fmt: skip
+            det, 0.0, "exact", 3.2, placement=placement, bodies=in_the_way, compiled=compiled
+        )
+        assert sel.index.tolist() == [0]
+
+
+@pytest.mark.parametrize("mode", ["none", "exact"])
+def test_the_yaw_rate_modes_keep_the_papers_nearest_point_rule(mode):
+    # A car turning across the path 20 m ahead (heading 100 degrees, its nearest point 1.5 m to
+    # the side, inside the +-1.6 m corridor) stays the target with its box given, as without.
+    det, _ = _on_straight_map([(20.0, 1.5)])
+    crossing = _bodies([(20.0, 1.5)], [math.radians(100.0)], [4.5], [1.8])
+    for compiled in (True, False):
+        sel = TargetTracker(1, SensorParams(), DT).update(
+            det, 0.0, mode, 3.2, bodies=crossing, compiled=compiled
+        )
         assert sel.index.tolist() == [0]
 
 

@@ -2,14 +2,14 @@
 
 Each step, every ego's detections are placed relative to its predicted path by the chosen
 distance compensation (``geometry.path_coordinates``, or the lane map's path given as a
-:class:`Placement`); an object is a candidate when it is ahead and in the corridor of half a
-lane width either side of the path (its nearest point; on the lane map's path, given its
-:class:`Bodies`, any part of its body; for an object moving against the path, the ego's own
-width); docs/method.md section 2. The target is the nearest candidate by along-path distance,
-chosen as an argmin over the stacked candidates (data, not branches, as openpilot's lead
-selection). A :class:`TargetTracker` holds a target through a short dropout by predicting its
-gap forward. Also here: the summary figures ``target_switches`` and ``target_agreement`` of
-docs/outputs.md section 2.
+:class:`Placement`); an object is a candidate when it is ahead and its nearest point is in the
+corridor of half a lane width either side of the path (on the lane map's path, given its
+:class:`Bodies`, also when any part of its body is in the ego's own way, and an object moving
+against the path only then); docs/method.md section 2. The target is the nearest candidate by
+along-path distance, chosen as an argmin over the stacked candidates (data, not branches, as
+openpilot's lead selection). A :class:`TargetTracker` holds a target through a short dropout by
+predicting its gap forward. Also here: the summary figures ``target_switches`` and
+``target_agreement`` of docs/outputs.md section 2.
 """
 
 from __future__ import annotations
@@ -108,9 +108,9 @@ class Placement(NamedTuple):
 
 class Bodies(NamedTuple):
     """The radar's pose per ego and every object's box, network frame (``sim.World``'s
-    columns): with them an object moving against the path is a target only in the ego's own
-    way, and on the lane map's path an object is in the corridor when any part of its body is,
-    not only its nearest point (docs/method.md section 2)."""
+    columns): with them, on the lane map's path, an object any part of whose body is in the
+    ego's own way is a candidate, and one moving against the path only there (docs/method.md
+    section 2); the yaw-rate modes keep the paper's nearest point."""
 
     radar_x_m: NDArray[np.float64]  # (n,) the ego's front bumper, where the radar sits
     radar_y_m: NDArray[np.float64]
@@ -356,28 +356,23 @@ class TargetTracker:
             w = np.where(mapped, placement.width_m, w)
         ok = np.isfinite(along_f) & np.isfinite(lat_f)
         inside = candidate_mask(along_f, lat_f, ok, w)
-        if bodies is not None and bodies.x_m.size:
-            b = bodies
-            # the path's direction at the foot: the lane map's, else the circle's tangent
-            psi = b.radar_heading_rad[i] + (c[i] * along_f if mode != "none" else 0.0)
-            if placement is not None and placement.heading_rad.size:
-                psi = np.where(mapped, placement.heading_rad, psi)
-            lo, hi, centre = lat_f, lat_f, np.zeros(i.size)
-            if placement is not None and placement.heading_rad.size:
-                bearing = b.radar_heading_rad[i] + detections.theta_rad
-                s_lo, s_hi = _body_span(
-                    lat_f, psi, b.radar_x_m[i] + detections.rho_m * np.cos(bearing),
-                    b.radar_y_m[i] + detections.rho_m * np.sin(bearing), b.x_m[j], b.y_m[j],
-                    b.heading_rad[j], b.length_m[j], b.width_m[j],
-                )  # fmt: skip
-                lo, hi = np.where(mapped, s_lo, lo), np.where(mapped, s_hi, hi)
-                if placement.ego_lateral_m.size:
-                    own = placement.ego_lateral_m[i]
-                    centre = np.where(mapped & np.isfinite(own), own, 0.0)
+        spanned = bodies is not None and bodies.x_m.size > 0 and placement is not None
+        if spanned and placement.heading_rad.size:  # the lane map's path: the ego's way
+            b, psi = bodies, placement.heading_rad
+            bearing = b.radar_heading_rad[i] + detections.theta_rad
+            lo, hi = _body_span(
+                lat_f, psi, b.radar_x_m[i] + detections.rho_m * np.cos(bearing),
+                b.radar_y_m[i] + detections.rho_m * np.sin(bearing), b.x_m[j], b.y_m[j],
+                b.heading_rad[j], b.length_m[j], b.width_m[j],
+            )  # fmt: skip
+            centre = np.zeros(i.size)
+            if placement.ego_lateral_m.size:
+                own = placement.ego_lateral_m[i]
+                centre = np.where(np.isfinite(own), own, 0.0)
             way = np.minimum(w / 2.0, b.ego_width_m[i] / 2.0 + PASSING_CLEARANCE_M)
             in_way = ok & (lo <= centre + way) & (hi >= centre - way) & (along_f > 0.0)
             along_path = np.cos(b.heading_rad[j] - psi) >= 0.0
-            inside = (inside & along_path) | in_way
+            inside = np.where(mapped, (inside & along_path) | in_way, inside)
         cand = np.flatnonzero(inside)
 
         # The held target's predicted gap: a candidate only if it is not seen this step.
@@ -528,19 +523,16 @@ def _track_kernel(
         if obj[p] == prev[e]:
             prev_seen[e] = True
         inside = abs(lateral) <= width / 2.0
-        if whole:
-            o = obj[p]
-            psi = rh[e] + (ce * along if mode != 0 else 0.0)
-            lo, hi, centre = lateral, lateral, 0.0
-            if on_map and map_heading.size:
-                psi = map_heading[p]
-                bearing = rh[e] + theta[p]
-                lo, hi = _body_span_one(
-                    lateral, psi, rx[e] + rho[p] * np.cos(bearing),
-                    ry[e] + rho[p] * np.sin(bearing), bx[o], by[o], bh[o], blen[o], bwid[o],
-                )  # fmt: skip
-                if ego_lateral.size and np.isfinite(ego_lateral[e]):
-                    centre = ego_lateral[e]
+        if whole and on_map and map_heading.size:  # the lane map's path: the ego's way
+            o, psi = obj[p], map_heading[p]
+            bearing = rh[e] + theta[p]
+            lo, hi = _body_span_one(
+                lateral, psi, rx[e] + rho[p] * np.cos(bearing),
+                ry[e] + rho[p] * np.sin(bearing), bx[o], by[o], bh[o], blen[o], bwid[o],
+            )  # fmt: skip
+            centre = 0.0
+            if ego_lateral.size and np.isfinite(ego_lateral[e]):
+                centre = ego_lateral[e]
             way = min(width / 2.0, ew[e] / 2.0 + PASSING_CLEARANCE_M)
             in_way = lo <= centre + way and hi >= centre - way
             inside = (inside and np.cos(bh[o] - psi) >= 0.0) or in_way

@@ -192,7 +192,9 @@ class Driver:
         joined = [v for v in self._members if v in present and v not in kept]
         if kept == self._ids and not joined:
             return  # the usual step: nobody came or went (no per-vehicle work)
-        teleporting = set(self.simulation.api.simulation.getStartingTeleportIDList())
+        sumo = self.simulation.api.simulation
+        # a teleport can end the trip (at the route's end): then it arrived too
+        teleporting = set(sumo.getStartingTeleportIDList()) - set(sumo.getArrivedIDList())
         for vid in self._ids:
             if vid not in present:  # arrived, or teleported: then driven again when it is back
                 self.simulation.let_go(vid)

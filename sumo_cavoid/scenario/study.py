@@ -10,6 +10,7 @@ wrong`` on the command line, exit 2).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -255,7 +256,8 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
                 "section 5)",
             )
     net_obj = _read_net(net, "sumo.config" if cfg_file else "sumo.net_file")
-    types, used = _check_routes(net_obj, routes, adds, net.name)
+    lenient = _ignores_route_errors(table.options, cfg_file)
+    types, used = _check_routes(net_obj, routes, adds, net.name, end_s, lenient)
     if not used:  # docs/studies.md section 5: nothing to drive, nothing to measure
         raise ConfigError(
             "sumo.config" if cfg_file else "sumo.route_files",
@@ -305,7 +307,7 @@ def _sumo_files(table: SumoTable, here: Path):
     if bool(table.config) == bool(table.net_file):
         raise ConfigError("sumo", "give either config or net_file (with route_files)")
     end_s, step_s = table.end_s, table.step_s
-    cfg_file, outputs = None, ()
+    cfg_file, outputs, begin_s = None, (), 0.0
     if table.config:
         cfg_file = _file(here, table.config, "sumo.config")
         root = _xml_root(cfg_file, "sumo.config")
@@ -336,6 +338,8 @@ def _sumo_files(table: SumoTable, here: Path):
                 raise ConfigError("sumo.config", f"end {values['end']!r} ends before any step")
         if step_s is None and "step-length" in values:
             step_s = _config_number(values, "step-length")
+        if "begin" in values:
+            begin_s = _config_number(values, "begin")
         outputs = _config_outputs(values, table.options)
     else:
         net = _file(here, table.net_file, "sumo.net_file")
@@ -350,8 +354,15 @@ def _sumo_files(table: SumoTable, here: Path):
         raise ConfigError("sumo.step_s", f"must be between 0.001 and 1, got {step_s!r}")
     if end_s is not None and end_s <= 0:
         raise ConfigError("sumo.end_s", f"must be > 0, got {end_s!r}")
-    if end_s is not None:
-        check_whole_steps(end_s, step_s, "sumo.end_s" if table.end_s is not None else "sumo.config")
+    if end_s is not None:  # SUMO steps from its begin
+        field = "sumo.end_s" if table.end_s is not None else "sumo.config"
+        if begin_s == 0.0:
+            check_whole_steps(end_s, step_s, field)
+        elif abs((end_s - begin_s) / step_s - round((end_s - begin_s) / step_s)) > 1e-6:
+            raise ConfigError(
+                field, f"must be a whole number of steps of {step_s:g} s after the config's "
+                f"begin {begin_s:g} s, got {end_s:g}",
+            )  # fmt: skip
     return cfg_file, net, routes, adds, end_s, step_s, outputs
 
 
@@ -437,10 +448,45 @@ _EDGE_ATTRS = {"route": ("edges",), "trip": ("from", "to", "via"), "flow": ("fro
 _TYPED = ("vehicle", "trip", "flow")
 
 
-def _check_routes(net, routes: tuple[Path, ...], adds: tuple[Path, ...], net_name: str):
+def _ignores_route_errors(options: tuple[str, ...], cfg_file: Path | None) -> bool:
+    """Whether SUMO is told to drop a vehicle with a broken route (``--ignore-route-errors``,
+    in the study's options or its config) instead of stopping the run."""
+    for k, option in enumerate(options):
+        name, _, value = option.partition("=")
+        if name == "--ignore-route-errors":
+            if not value and k + 1 < len(options) and not options[k + 1].startswith("-"):
+                value = options[k + 1]
+            return value.strip().lower() not in ("false", "0", "no", "off")
+    if cfg_file is not None:
+        with contextlib.suppress(ET.ParseError, OSError):
+            for el in ET.parse(cfg_file).getroot().iter("ignore-route-errors"):
+                return el.get("value", "").strip().lower() in ("true", "1", "yes", "on")
+    return False
+
+
+def _departs_after(el: ET.Element, end_s: float | None) -> bool:
+    """A vehicle departing, or a flow beginning, at or after the run's end (never inserted)."""
+    if end_s is None:
+        return False
+    text = el.get("depart" if el.tag == "vehicle" else "begin", "0")
+    try:
+        return float(text) >= end_s
+    except ValueError:  # "triggered", "now", [D:]H:M:S ...: left to SUMO
+        return False
+
+
+def _check_routes(
+    net,
+    routes: tuple[Path, ...],
+    adds: tuple[Path, ...],
+    net_name: str,
+    end_s: float | None = None,
+    lenient: bool = False,
+):
     """Every edge a route, trip or flow names is in the network, and every route a vehicle or
     flow drives leads from each edge to the next (SUMO finds that only when it inserts the
-    vehicle, and stops the run).
+    vehicle, and stops the run): but for vehicles that depart after ``end_s``, and not at all
+    when SUMO is told to drop such vehicles (``lenient``).
 
     Returns the vehicle types the files define (id -> (vClass, attributes); a distribution's id
     maps to its members as ``("", {"members": ...})``) and the types vehicles use.
@@ -480,7 +526,8 @@ def _check_routes(net, routes: tuple[Path, ...], adds: tuple[Path, ...], net_nam
                 if el.tag in _TYPED:
                     used.add(el.get("type", DEFAULT_VTYPE))
     for where, path, vehicle, route in driven:
-        _check_connected(net, net_name, named, where, path, vehicle, route)
+        if not lenient and not _departs_after(vehicle, end_s):
+            _check_connected(net, net_name, named, where, path, vehicle, route)
     return types, used
 
 
@@ -493,7 +540,12 @@ def _check_connected(net, net_name: str, named, where: str, path: Path, vehicle,
         where, path, route = named[route]
     members = [route] if route.tag == "route" else list(route.iter("route"))
     if route.tag == "routeDistribution":
-        members += [named[r][2] for r in (route.get("routes") or "").split() if r in named]
+        members = [r for r in members if not _never_drawn(r.get("probability"))]
+        ids = (route.get("routes") or "").split()
+        weights = (route.get("probabilities") or "").split()
+        weights += [None] * (len(ids) - len(weights))
+        drawn = [r for r, weight in zip(ids, weights, strict=False) if not _never_drawn(weight)]
+        members += [named[r][2] for r in drawn if r in named]
     owner = f"{vehicle.tag} {vehicle.get('id') or '?'!r}"
     for r in members:
         edges = (r.get("edges") or "").split()
@@ -505,6 +557,14 @@ def _check_connected(net, net_name: str, named, where: str, path: Path, vehicle,
                 f"{edges[k - 1]!r} and edge {edges[k]!r}{which} in {net_name}; SUMO would stop "
                 "the run when it inserts the vehicle",
             )
+
+
+def _never_drawn(probability: str | None) -> bool:
+    """A distribution member of probability 0, which SUMO never draws."""
+    try:
+        return probability is not None and float(probability) == 0.0
+    except ValueError:
+        return False
 
 
 # vClasses no car-following controller drives unless named (control.vtypes): people, bicycles,

@@ -143,6 +143,8 @@ class StudySimulation(Simulation):
             self.api.vehicle.subscribe(vid, (tc.VAR_ALLOWED_SPEED,))  # merges into its subscription
         self._route[vid] = tuple(self.api.vehicle.getRoute(vid))
         self._ignored[vid] = None
+        # a vehicle back from a teleport may still ignore the leader it had before
+        self.api.vehicle.setParameter(vid, CF_IGNORE_IDS, "")
 
     def let_go(self, vid: str, on_road: bool = False) -> None:
         """Forget a controlled vehicle; one still ``on_road`` is SUMO's to drive again."""
