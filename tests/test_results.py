@@ -226,3 +226,15 @@ def test_batch_replaces_its_own_summary_csv(tmp_path, capsys):
     (out / "summary.csv").write_text("scenario,status,resumed,error\nold,ok,False,\n")
     assert run_cli("batch", str(grid), "--out", str(out), "--workers", "1") == 0
     assert (out / "summary.csv").read_text().splitlines()[1].startswith("s,ok,False,")
+
+
+def test_an_empty_claims_list_is_the_tools_own_file_and_a_users_list_is_not(tmp_path):
+    """claims.json with no claim is written as ``[]``: the tool's, so a rerun replaces it; a
+    user's list of another shape is left alone."""
+    own = tmp_path / "claims.json"
+    results.write_json(own, [])
+    assert results.own_file_problem(own) is None
+    (tmp_path / "user").mkdir()
+    users = tmp_path / "user" / "claims.json"
+    users.write_text("[1, 2, 3]\n")
+    assert "not written by this tool" in results.own_file_problem(users)

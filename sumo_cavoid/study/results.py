@@ -72,12 +72,12 @@ STUDY_FILES = frozenset(
 # as it is (own_file_problem).
 OWN_MARK = "<!-- written by sumo-cavoid: `sumo-cavoid report DIR` rewrites this file -->"
 OPENINGS = {
-    "summary.csv": "scenario,status,",
-    "sweep.csv": "line,x,measure,class,",
-    "claims.json": '[\n  {\n    "id": ',
-    "reproduce.json": '{\n  "runs": ',
-    "report.md": OWN_MARK + "\n",
-    "report.html": "<!DOCTYPE html>\n" + OWN_MARK + "\n",
+    "summary.csv": ("scenario,status,",),
+    "sweep.csv": ("line,x,measure,class,",),
+    "claims.json": ('[\n  {\n    "id": ', "[]"),  # (no claim: an empty list)
+    "reproduce.json": ('{\n  "runs": ',),
+    "report.md": (OWN_MARK + "\n",),
+    "report.html": ("<!DOCTYPE html>\n" + OWN_MARK + "\n",),
 }
 
 
@@ -85,10 +85,11 @@ def own_file_problem(path: Path) -> str | None:
     """Why ``path``, a file of :data:`OPENINGS`, must not be replaced (one line), or None."""
     if not path.exists() and not path.is_symlink():
         return None
-    opening = OPENINGS[path.name].encode()
+    openings = tuple(o.encode() for o in OPENINGS[path.name])
     if path.is_file() and not path.is_symlink():
         with contextlib.suppress(OSError), path.open("rb") as f:  # (CRLF: written on Windows)
-            if f.read(2 * len(opening)).replace(b"\r\n", b"\n").startswith(opening):
+            head = f.read(2 * max(map(len, openings))).replace(b"\r\n", b"\n")
+            if head.startswith(openings):
                 return None
     return (
         f"{path}: file: exists and was not written by this tool (it is left as it is); "
