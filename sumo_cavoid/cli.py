@@ -252,7 +252,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from sumo_cavoid.study import report
+    from sumo_cavoid.study import render, report
 
     out = Path(args.dir)
     if not out.is_dir():
@@ -264,7 +264,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     except FileExistsError as e:  # a file of the user's where the report would go
         return _fail(str(e))
     if claims:
-        print(f"{out / 'report.html'}: {sum(c.passed for c in claims)}/{len(claims)} claims hold")
+        print(f"{out / 'report.html'}: {render.claims_held_text(claims)}")
     else:  # not the paper's runs: a report of the runs themselves
         print(f"{out / 'report.html'}: the runs' table (not the paper's runs: no claims)")
     return EXIT_OK

@@ -33,9 +33,16 @@ def test_report_rebuilds_from_a_run_directory(tmp_path, capsys):
     held = {c["id"] for c in claims if c["passed"]}
     assert "5.1-no-collision" in held and "5.1-settles" in held  # the 5.1 runs are there
     assert not any(i.startswith(("5.2", "5.3", "5.4")) for i in held)  # the rest are not
-    assert f": {len(held)}/{len(claims)} claims hold" in printed
+    not_run = [c for c in claims if not c["evaluated"]]
+    assert not_run and all(c["id"].startswith(("5.2", "5.3", "5.4")) for c in not_run)
+    assert all(not c["passed"] for c in not_run)  # never passed on absent evidence
+    assert (
+        f": {len(held)} of {len(claims)} claims hold ({len(not_run)} not run: their runs are "
+        "missing)" in printed
+    )
     no_collision = next(c for c in claims if c["id"] == "5.2-no-collision")
     assert "missing run(s)" in no_collision["measured"]
+    assert "| not run |" in (out / "report.md").read_text()
 
 
 @pytest.mark.sumo

@@ -66,7 +66,8 @@ class Claim:
     quantity is undefined), so tests and readers can check them without parsing text.
     ``margin`` is the distance to the threshold as a fraction (docs/reproduction.md section 2):
     ``(T - x) / T`` for an upper bound ``x < T``; None when a run is missing or a quantity is
-    undefined (the claim then fails).
+    undefined (the claim then fails). ``evaluated`` is False when the claim's runs are missing
+    (a directory of some of the paper's runs): it is not passed, and reported as not run.
     """
 
     id: str
@@ -75,6 +76,12 @@ class Claim:
     passed: bool
     margin: float | None
     values: dict[str, float | int | None] = field(default_factory=dict)
+    evaluated: bool = True
+
+    @property
+    def result(self) -> str:
+        """``pass``, ``FAIL`` or ``not run`` (its runs are missing)."""
+        return "pass" if self.passed else ("FAIL" if self.evaluated else "not run")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -193,7 +200,8 @@ def claims(
     def add(cid: str, text: str, names: Iterable[str], measure: Callable[[], Claim]) -> None:
         absent = missing(names)
         if absent:
-            out.append(Claim(cid, text, f"missing run(s): {', '.join(absent)}", False, None, {}))
+            measured = f"missing run(s): {', '.join(absent)}"
+            out.append(Claim(cid, text, measured, False, None, {}, evaluated=False))
         else:
             out.append(measure())
 

@@ -134,7 +134,7 @@ def render_markdown(
         for c in claim_list:
             lines.append(
                 f"| {c.id} | {_md_escape(c.text)} | {_md_escape(c.measured)} | "
-                f"{margin_text(c)} | {'pass' if c.passed else '**FAIL**'} |"
+                f"{margin_text(c)} | {'**FAIL**' if c.result == 'FAIL' else c.result} |"
             )
         lines.append("")
     tables = [("Runs", fields, runs.summaries)] if runs.summaries or not runs.studies else []
@@ -162,10 +162,17 @@ def _title(runs: RunSet, name: str) -> str:
     return f"Runs in {name}"
 
 
+def claims_held_text(claim_list: list[Claim]) -> str:
+    """``k of n claims hold`` and, where some claims' runs are missing, how many were not run."""
+    held = sum(c.passed for c in claim_list)
+    text = f"{held} of {len(claim_list)} claims hold"
+    not_run = sum(not c.evaluated for c in claim_list)
+    return text + (f" ({not_run} not run: their runs are missing)" if not_run else "")
+
+
 def _intro(claim_list: list[Claim], runs: RunSet) -> str:
     if is_paper_set(runs):
-        passed = sum(c.passed for c in claim_list)
-        return f"{passed} of {len(claim_list)} claims hold. {_timing_text(runs)}"
+        return f"{claims_held_text(claim_list)}. {_timing_text(runs)}"
     if runs.studies and not runs.summaries:
         return (
             f"{len(runs.studies)} study runs finished, {len(runs.failed)} failed. Measures by "
@@ -222,7 +229,7 @@ def render_html(claim_list: list[Claim], runs: RunSet, figs: list[tuple[str, Pat
             "<tr><th>id</th><th>claim</th><th>measured</th><th>margin</th><th>result</th></tr>",
         ]
         for c in claim_list:
-            cls, word = ("pass", "pass") if c.passed else ("fail", "FAIL")
+            cls, word = ("pass" if c.passed else "fail"), c.result
             parts.append(
                 f"<tr><td>{e(c.id)}</td><td>{e(c.text)}</td><td>{e(c.measured)}</td>"
                 f'<td class="num">{e(margin_text(c))}</td><td class="{cls}">{word}</td></tr>'
@@ -258,8 +265,6 @@ def claims_markdown(claim_list: list[Claim]) -> str:
     """The claims as a markdown table (for a terminal or a commit message)."""
     rows = ["| id | measured | margin | result |", "|---|---|---|---|"]
     rows += [
-        f"| {c.id} | {_md_escape(c.measured)} | {margin_text(c)} | "
-        f"{'pass' if c.passed else 'FAIL'} |"
-        for c in claim_list
+        f"| {c.id} | {_md_escape(c.measured)} | {margin_text(c)} | {c.result} |" for c in claim_list
     ]
     return "\n".join(rows)
