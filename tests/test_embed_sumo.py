@@ -296,13 +296,9 @@ def test_a_driver_refuses_what_it_cannot_drive_with(road):
         api.close()
 
 
-def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
-    """A car stands on the first edge; SUMO teleports the driven car queued behind it onto the
-    next edge (``--time-to-teleport 2``), putting it back at speed. The driver takes it on
-    again when it is back, its controller restarted at the speed SUMO gave it (a second later
-    SUMO delivers every command), and nothing collides; the jump of its speed reads as no
-    acceleration."""
-    root = tmp_path
+def _start_behind_a_standing_car(root: Path, f0_edges: str):
+    """SUMO on a two-edge road (AB, BC) where a car stands on AB for good and f0 (route
+    ``f0_edges``) queues behind it until SUMO teleports it (``--time-to-teleport 2``)."""
     (root / "t.nod.xml").write_text(
         '<nodes><node id="A" x="0" y="0"/><node id="B" x="600" y="0"/>'
         '<node id="C" x="2000" y="0"/></nodes>'
@@ -313,9 +309,10 @@ def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
     )
     (root / "t.rou.xml").write_text(
         '<routes><vType id="car" sigma="0"/><route id="r" edges="AB BC"/>'
+        f'<route id="f0r" edges="{f0_edges}"/>'
         '<vehicle id="block" type="car" route="r" depart="0" departSpeed="10">'
         '<stop lane="AB_0" endPos="300" duration="1000"/></vehicle>'
-        '<vehicle id="f0" type="car" route="r" depart="5" departSpeed="10"/></routes>'
+        '<vehicle id="f0" type="car" route="f0r" depart="5" departSpeed="10"/></routes>'
     )
     subprocess.run(
         [sumo_binary("netconvert"), "-n", "t.nod.xml", "-e", "t.edg.xml", "-o", "t.net.xml"],
@@ -325,6 +322,16 @@ def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
     api.start([sumo_binary("sumo"), "-n", str(root / "t.net.xml"), "-r", str(root / "t.rou.xml"),
                "--step-length", f"{STEP_S:g}", "--no-step-log", "true", "--no-warnings", "true",
                "--collision.action", "warn", "--time-to-teleport", "2"])  # fmt: skip
+    return api
+
+
+def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
+    """A car stands on the first edge; SUMO teleports the driven car queued behind it onto the
+    next edge (``--time-to-teleport 2``), putting it back at speed. The driver takes it on
+    again when it is back, its controller restarted at the speed SUMO gave it (a second later
+    SUMO delivers every command), and nothing collides; the jump of its speed reads as no
+    acceleration."""
+    api = _start_behind_a_standing_car(tmp_path, "AB BC")
     gone = back = None
     delivered, accels, collisions = [], [], 0
     try:
@@ -361,30 +368,7 @@ def test_a_teleported_vehicle_is_driven_again_when_it_is_back(tmp_path):
 def test_a_teleport_to_the_routes_end_ends_the_vehicles_membership(tmp_path):
     """A driven car whose teleport takes it past its route's end has arrived: a later vehicle
     SUMO inserts under its id is not driven unless it is added again."""
-    root = tmp_path
-    (root / "t.nod.xml").write_text(
-        '<nodes><node id="A" x="0" y="0"/><node id="B" x="600" y="0"/>'
-        '<node id="C" x="2000" y="0"/></nodes>'
-    )
-    (root / "t.edg.xml").write_text(
-        '<edges><edge id="AB" from="A" to="B" numLanes="1" speed="20"/>'
-        '<edge id="BC" from="B" to="C" numLanes="1" speed="20"/></edges>'
-    )
-    (root / "t.rou.xml").write_text(
-        '<routes><vType id="car" sigma="0"/><route id="r" edges="AB BC"/>'
-        '<route id="s" edges="AB"/>'
-        '<vehicle id="block" type="car" route="r" depart="0" departSpeed="10">'
-        '<stop lane="AB_0" endPos="300" duration="1000"/></vehicle>'
-        '<vehicle id="f0" type="car" route="s" depart="5" departSpeed="10"/></routes>'
-    )
-    subprocess.run(
-        [sumo_binary("netconvert"), "-n", "t.nod.xml", "-e", "t.edg.xml", "-o", "t.net.xml"],
-        cwd=root, env=sumo_env(), check=True, capture_output=True,
-    )  # fmt: skip
-    api = libsumo()
-    api.start([sumo_binary("sumo"), "-n", str(root / "t.net.xml"), "-r", str(root / "t.rou.xml"),
-               "--step-length", f"{STEP_S:g}", "--no-step-log", "true", "--no-warnings", "true",
-               "--time-to-teleport", "2"])  # fmt: skip
+    api = _start_behind_a_standing_car(tmp_path, "AB")
     arrived, driven_again = False, False
     try:
         driver = Driver.attach(api)

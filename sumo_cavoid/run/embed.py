@@ -309,8 +309,8 @@ def _not_merging(
         return leaders
     out = leaders
     rows = world.index(leaders)
-    for k, r in enumerate(rows.tolist()):
-        if r < 0 or lanes[r] == lanes[index[k]]:
+    for k, (r, own) in enumerate(zip(rows.tolist(), index.tolist(), strict=True)):
+        if r < 0 or lanes[r] == lanes[own]:
             continue  # no leader, or one in the same lane: the usual case
         beyond = exits.get(lanes[r])  # None: the leader is not inside a junction
         if (

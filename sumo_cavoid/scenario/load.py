@@ -80,11 +80,14 @@ def build(path: Path, data: dict[str, Any], overrides: Mapping[str, Any] | None,
         raise ScenarioError(str(path), e.field, e.message) from None
 
 
-def check_whole_steps(length_s: float, step_s: float, field: str) -> None:
-    """A run's length must be a whole number of steps: SUMO would silently end at the next one."""
-    if abs(length_s / step_s - round(length_s / step_s)) > 1e-6:
+def check_whole_steps(end_s: float, step_s: float, field: str, begin_s: float = 0.0) -> None:
+    """A run's end must be a whole number of steps after its begin: SUMO would silently end at
+    the next one."""
+    steps = (end_s - begin_s) / step_s
+    if abs(steps - round(steps)) > 1e-6:
+        after = f" after the config's begin {begin_s:g} s" if begin_s else ""
         raise ConfigError(
-            field, f"must be a whole number of steps of {step_s:g} s, got {length_s:g}"
+            field, f"must be a whole number of steps of {step_s:g} s{after}, got {end_s:g}"
         )
 
 

@@ -10,7 +10,6 @@ wrong`` on the command line, exit 2).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -247,7 +246,7 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
     sensors = config.build(SensorParams, data.get("sensors"), "sensors")
 
     here = path.parent
-    cfg_file, net, routes, adds, end_s, step_s, outputs = _sumo_files(table, here)
+    cfg_file, net, routes, adds, end_s, step_s, outputs, lenient = _sumo_files(table, here)
     for i, option in enumerate(table.options):
         if option.split("=")[0] in TOOL_OPTIONS:
             raise ConfigError(
@@ -256,7 +255,6 @@ def from_mapping(data: dict[str, Any], path: Path) -> Study:
                 "section 5)",
             )
     net_obj = _read_net(net, "sumo.config" if cfg_file else "sumo.net_file")
-    lenient = _ignores_route_errors(table.options, cfg_file)
     types, used = _check_routes(net_obj, routes, adds, net.name, end_s, lenient)
     if not used:  # docs/studies.md section 5: nothing to drive, nothing to measure
         raise ConfigError(
@@ -303,11 +301,12 @@ def _xml_root(path: Path, where: str) -> ET.Element:
 
 
 def _sumo_files(table: SumoTable, here: Path):
-    """The files SUMO reads, the end and the step: from the config, overridden by the table."""
+    """The files SUMO reads, the end and the step (from the config, overridden by the table),
+    and whether SUMO is told to drop vehicles with broken routes."""
     if bool(table.config) == bool(table.net_file):
         raise ConfigError("sumo", "give either config or net_file (with route_files)")
     end_s, step_s = table.end_s, table.step_s
-    cfg_file, outputs, begin_s = None, (), 0.0
+    cfg_file, outputs, begin_s, values = None, (), 0.0, {}
     if table.config:
         cfg_file = _file(here, table.config, "sumo.config")
         root = _xml_root(cfg_file, "sumo.config")
@@ -356,14 +355,9 @@ def _sumo_files(table: SumoTable, here: Path):
         raise ConfigError("sumo.end_s", f"must be > 0, got {end_s!r}")
     if end_s is not None:  # SUMO steps from its begin
         field = "sumo.end_s" if table.end_s is not None else "sumo.config"
-        if begin_s == 0.0:
-            check_whole_steps(end_s, step_s, field)
-        elif abs((end_s - begin_s) / step_s - round((end_s - begin_s) / step_s)) > 1e-6:
-            raise ConfigError(
-                field, f"must be a whole number of steps of {step_s:g} s after the config's "
-                f"begin {begin_s:g} s, got {end_s:g}",
-            )  # fmt: skip
-    return cfg_file, net, routes, adds, end_s, step_s, outputs
+        check_whole_steps(end_s, step_s, field, begin_s)
+    lenient = _ignores_route_errors(table.options, values)
+    return cfg_file, net, routes, adds, end_s, step_s, outputs, lenient
 
 
 def _own_additional(table: SumoTable, here: Path) -> tuple[Path, ...]:
@@ -448,20 +442,16 @@ _EDGE_ATTRS = {"route": ("edges",), "trip": ("from", "to", "via"), "flow": ("fro
 _TYPED = ("vehicle", "trip", "flow")
 
 
-def _ignores_route_errors(options: tuple[str, ...], cfg_file: Path | None) -> bool:
+def _ignores_route_errors(options: tuple[str, ...], values: dict[str, str]) -> bool:
     """Whether SUMO is told to drop a vehicle with a broken route (``--ignore-route-errors``,
-    in the study's options or its config) instead of stopping the run."""
+    in the study's options or its config's ``values``) instead of stopping the run."""
     for k, option in enumerate(options):
         name, _, value = option.partition("=")
         if name == "--ignore-route-errors":
             if not value and k + 1 < len(options) and not options[k + 1].startswith("-"):
                 value = options[k + 1]
             return value.strip().lower() not in ("false", "0", "no", "off")
-    if cfg_file is not None:
-        with contextlib.suppress(ET.ParseError, OSError):
-            for el in ET.parse(cfg_file).getroot().iter("ignore-route-errors"):
-                return el.get("value", "").strip().lower() in ("true", "1", "yes", "on")
-    return False
+    return values.get("ignore-route-errors", "").strip().lower() in ("true", "1", "yes", "on")
 
 
 def _departs_after(el: ET.Element, end_s: float | None) -> bool:
